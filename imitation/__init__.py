@@ -1,0 +1,1 @@
+"""Imitation: demonstrations, behaviour cloning, DAgger, apprenticeship learning."""

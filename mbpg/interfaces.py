@@ -1,0 +1,210 @@
+"""The shared contracts: policies, dynamics models, learners and planners.
+
+Everything in the library meets through these few names (see ``DESIGN.md``):
+
+* :class:`Policy` — anything that acts on numpy observations (learners' policies, planners, experts).
+* :class:`StochasticPolicy` — a torch module with ``distribution(obs)``; ``log_prob`` and
+  ``entropy`` follow from the distribution.
+* :class:`DeterministicPolicy` — a torch module mapping observations to actions (for DPG).
+* :class:`DynamicsModel` — batched one-step prediction; optional capabilities are methods that are
+  present or not (see :func:`capabilities`).
+* :class:`Learner` and :class:`Planner`.
+"""
+
+from __future__ import annotations
+
+import abc
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+
+import numpy as np
+import torch
+from gymnasium import spaces
+from torch import nn
+
+from mbpg.spaces import (
+    SUPPORTED_ACTION_SPACES,
+    SUPPORTED_OBSERVATION_SPACES,
+    check_space,
+    flat_dim,
+    obs_to_tensor,
+)
+
+if TYPE_CHECKING:  # pragma: no cover
+    import gymnasium as gym
+
+    from mbpg.results import PlanResult, TrainResult
+
+
+@runtime_checkable
+class Policy(Protocol):
+    """Anything that acts.
+
+    ``act(obs)`` takes one observation (shape ``observation_space.shape``) and returns one action,
+    or a batch ``[B, *shape]`` and returns ``[B, *action_shape]``. Numpy in, numpy out.
+    """
+
+    observation_space: spaces.Space
+    action_space: spaces.Space
+
+    def act(self, obs: Any, *, deterministic: bool = False) -> np.ndarray: ...
+
+    def reset(self) -> None:
+        """Clear internal state (a planner's warm start); a no-op for memoryless policies."""
+        ...
+
+
+class _TorchPolicy(nn.Module):
+    """Plumbing shared by the torch policies: spaces, numpy <-> torch at the boundary, batching."""
+
+    def __init__(self, observation_space: spaces.Space, action_space: spaces.Space) -> None:
+        super().__init__()
+        check_space(observation_space, name="observation_space", allowed=SUPPORTED_OBSERVATION_SPACES)
+        check_space(action_space, name="action_space", allowed=SUPPORTED_ACTION_SPACES)
+        self.observation_space = observation_space
+        self.action_space = action_space
+        self.obs_dim = flat_dim(observation_space)
+
+    def features(self, obs: Any) -> torch.Tensor:
+        """Observations (numpy or torch, single or batched) as a float tensor ``[B, obs_dim]``."""
+        return obs_to_tensor(self.observation_space, obs, dtype=self._dtype())[0]
+
+    def _dtype(self) -> torch.dtype:
+        return next(self.parameters(), torch.empty(0)).dtype
+
+    def reset(self) -> None:
+        """Stateless: nothing to reset."""
+
+    def _to_numpy_action(self, action: torch.Tensor, batched: bool) -> np.ndarray:
+        out = action.detach().cpu().numpy()
+        if isinstance(self.action_space, spaces.Discrete):
+            out = out.astype(np.int64) + self.action_space.start
+        else:
+            out = out.astype(self.action_space.dtype).reshape((-1, *self.action_space.shape))
+        return out if batched else out[0]
+
+
+class StochasticPolicy(_TorchPolicy, abc.ABC):
+    """A torch policy with an action distribution.
+
+    Subclasses implement :meth:`distribution` for a batch ``[B, obs_dim]`` of features; actions
+    of a Box space have shape ``[B, act_dim]`` in the distribution (``log_prob`` sums over
+    action dimensions), actions of a Discrete space are integer indices ``[B]`` from 0.
+    """
+
+    @abc.abstractmethod
+    def distribution(self, obs: Any) -> torch.distributions.Distribution:
+        """Action distribution for observations ``obs`` (numpy or torch; single or ``[B, ...]``)."""
+
+    def log_prob(self, obs: Any, actions: torch.Tensor) -> torch.Tensor:
+        """``log pi(a | s)`` summed over action dimensions: ``[B]``."""
+        return self.distribution(obs).log_prob(actions)
+
+    def entropy(self, obs: Any) -> torch.Tensor:
+        """Entropy of the action distribution at each observation: ``[B]``."""
+        return self.distribution(obs).entropy()
+
+    @abc.abstractmethod
+    def mode(self, obs: Any) -> torch.Tensor:
+        """The most likely action (mean of a Gaussian, argmax of a categorical): ``[B, ...]``."""
+
+    def act(self, obs: Any, *, deterministic: bool = False, generator: torch.Generator | None = None) -> np.ndarray:
+        """Sample an action (or take the mode when ``deterministic``) for numpy observations.
+
+        ``generator`` makes sampling reproducible; without it torch's global generator is used.
+        """
+        x, batched = obs_to_tensor(self.observation_space, obs, dtype=self._dtype())
+        with torch.no_grad():
+            action = self.mode(x) if deterministic else self.sample(x, generator=generator)
+        return self._to_numpy_action(action, batched)
+
+    @abc.abstractmethod
+    def sample(self, obs: Any, *, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Draw actions for a batch of observations with ``generator``: ``[B, ...]``."""
+
+
+class DeterministicPolicy(_TorchPolicy, abc.ABC):
+    """A torch policy ``a = mu(s)``: ``forward(obs [B, obs_dim]) -> actions [B, act_dim]``."""
+
+    @abc.abstractmethod
+    def forward(self, obs: torch.Tensor) -> torch.Tensor: ...
+
+    def act(self, obs: Any, *, deterministic: bool = True) -> np.ndarray:
+        """The action ``mu(obs)`` as numpy; ``deterministic`` is accepted for the Policy contract."""
+        x, batched = obs_to_tensor(self.observation_space, obs, dtype=self._dtype())
+        with torch.no_grad():
+            action = self.forward(x)
+        return self._to_numpy_action(action, batched)
+
+
+@runtime_checkable
+class DynamicsModel(Protocol):
+    """Batched one-step prediction on states.
+
+    ``step(state [B, state_dim], action [B, act_dim]) -> next_state [B, state_dim]``, numpy in and
+    numpy out, or torch in and torch out. Optional capabilities, present or not
+    (see :func:`capabilities`):
+
+    * ``reward(state, action, next_state) -> [B]`` where the reward is known;
+    * ``linearize(state, action) -> (A, B)``;
+    * ``casadi_step(x, u)`` — a symbolic casadi expression, for MPC;
+    * ``torch_step(state, action)`` — differentiable, for backpropagation through the model;
+    * ``fit(transitions) -> FitMetrics`` and ``predict(state, action) -> (mean, var)``;
+    * ``observe(state) -> obs`` and ``state_from_obs(obs) -> state``.
+    """
+
+    state_dim: int
+    action_dim: int
+
+    def step(self, state: Any, action: Any) -> Any: ...
+
+
+OPTIONAL_MODEL_CAPABILITIES = (
+    "reward",
+    "linearize",
+    "casadi_step",
+    "torch_step",
+    "fit",
+    "predict",
+    "observe",
+    "state_from_obs",
+)
+
+
+def capabilities(model: Any) -> frozenset[str]:
+    """The optional :class:`DynamicsModel` capabilities that ``model`` has."""
+    return frozenset(c for c in OPTIONAL_MODEL_CAPABILITIES if callable(getattr(model, c, None)))
+
+
+@runtime_checkable
+class Learner(Protocol):
+    """Improves a policy from experience.
+
+    ``policy`` is a :class:`Policy` at any time, so a learner can be evaluated mid-run.
+    ``callback(learner, metrics)`` is called after every update; returning ``False`` stops training.
+    """
+
+    @property
+    def policy(self) -> Policy: ...
+
+    def learn(
+        self,
+        env: gym.Env | str,
+        *,
+        total_steps: int,
+        callback: Any = None,
+        progress: bool = True,
+        checkpoint_dir: str | Path | None = None,
+    ) -> TrainResult: ...
+
+    def save(self, path: str | Path) -> None: ...
+
+    def load(self, path: str | Path) -> None: ...
+
+
+@runtime_checkable
+class Planner(Policy, Protocol):
+    """Plans with a model: ``plan(obs) -> PlanResult``; ``act(obs)`` is the first planned action."""
+
+    def plan(self, obs: Any) -> PlanResult: ...
+

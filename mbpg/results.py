@@ -1,0 +1,155 @@
+"""Typed results: frozen dataclasses with named fields that turn into dicts for logging and CSV."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+
+def _as_array(values: Sequence[float] | np.ndarray, name: str, dtype: Any = np.float64) -> np.ndarray:
+    arr = np.asarray(values, dtype=dtype)
+    if arr.ndim != 1:
+        raise ValueError(f"{name}: expected a 1-d sequence, got shape {arr.shape}")
+    arr.setflags(write=False)
+    return arr
+
+
+CURVE_COLUMNS = ("steps", "episodes", "wall_time", "return_mean", "return_std")
+
+
+@dataclass(frozen=True)
+class Curve:
+    """Evaluation return against experience, the one curve every learner and planner reports.
+
+    All arrays have shape ``[P]`` (one entry per evaluation point):
+
+    * ``steps`` — environment steps taken so far (real steps for model-based methods);
+    * ``episodes`` — episodes finished so far;
+    * ``wall_time`` — seconds since the run started;
+    * ``return_mean``, ``return_std`` — mean and standard deviation of the evaluation return.
+    """
+
+    steps: np.ndarray
+    episodes: np.ndarray
+    wall_time: np.ndarray
+    return_mean: np.ndarray
+    return_std: np.ndarray
+    label: str = ""
+
+    def __post_init__(self) -> None:
+        n = None
+        for name in CURVE_COLUMNS:
+            arr = _as_array(getattr(self, name), name, np.int64 if name in ("steps", "episodes") else np.float64)
+            object.__setattr__(self, name, arr)
+            if n is None:
+                n = len(arr)
+            elif len(arr) != n:
+                raise ValueError(f"Curve.{name}: expected {n} points like 'steps', got {len(arr)}")
+
+    def __len__(self) -> int:
+        return len(self.steps)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Curve):
+            return NotImplemented
+        return self.label == other.label and all(
+            np.array_equal(getattr(self, c), getattr(other, c)) for c in CURVE_COLUMNS
+        )
+
+    __hash__ = None  # type: ignore[assignment]
+
+    @classmethod
+    def from_points(cls, points: Sequence[Mapping[str, float]], label: str = "") -> Curve:
+        """Build from a list of dicts with the keys of :data:`CURVE_COLUMNS`."""
+        return cls(**{c: [p[c] for p in points] for c in CURVE_COLUMNS}, label=label)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"label": self.label, **{c: getattr(self, c).tolist() for c in CURVE_COLUMNS}}
+
+    def rows(self) -> list[dict[str, Any]]:
+        """One dict per evaluation point, for CSV."""
+        return [
+            {"label": self.label, **{c: getattr(self, c)[i].item() for c in CURVE_COLUMNS}}
+            for i in range(len(self))
+        ]
+
+
+@dataclass(frozen=True)
+class UpdateMetrics:
+    """What one learner update reports to callbacks and logs.
+
+    ``values`` holds the algorithm's own figures (``loss``, ``kl``, ``grad_norm``, ...).
+    """
+
+    iteration: int
+    steps: int
+    episodes: int
+    wall_time: float
+    episode_return_mean: float = float("nan")
+    values: Mapping[str, float] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        out = {k: v for k, v in dataclasses.asdict(self).items() if k != "values"}
+        out.update(self.values)
+        return out
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """What ``Learner.learn`` returns.
+
+    ``curve`` holds the returns of the training episodes finished in each update (what the learner
+    saw, not a separate evaluation); ``updates`` every update's :class:`UpdateMetrics`.
+    """
+
+    curve: Curve
+    updates: tuple[UpdateMetrics, ...]
+    total_steps: int
+    total_episodes: int
+    wall_time: float
+    stopped_early: bool = False
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "curve": self.curve.to_dict(),
+            "updates": [u.to_dict() for u in self.updates],
+            "total_steps": self.total_steps,
+            "total_episodes": self.total_episodes,
+            "wall_time": self.wall_time,
+            "stopped_early": self.stopped_early,
+        }
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """One plan from a :class:`~mbpg.interfaces.Planner`.
+
+    * ``actions`` — ``[H, act_dim]`` planned actions (the first is applied);
+    * ``states`` — ``[H + 1, state_dim]`` predicted states, the first the current one;
+    * ``cost`` — the objective value of the plan;
+    * ``success`` and ``status`` — the solver's verdict in its own words (ipopt's status string);
+    * ``fallback`` — which fallback produced ``actions`` when the solver failed (``""`` if none).
+    """
+
+    actions: np.ndarray
+    states: np.ndarray
+    cost: float
+    success: bool
+    status: str
+    fallback: str = ""
+    solve_time: float = float("nan")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "actions": np.asarray(self.actions).tolist(),
+            "states": np.asarray(self.states).tolist(),
+            "cost": float(self.cost),
+            "success": bool(self.success),
+            "status": self.status,
+            "fallback": self.fallback,
+            "solve_time": float(self.solve_time),
+        }

@@ -1,0 +1,1 @@
+"""Planners as policies: LQR, MPC and MCTS (see issue 4)."""
