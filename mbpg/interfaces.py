@@ -66,7 +66,19 @@ class _TorchPolicy(nn.Module):
         self.obs_dim = flat_dim(observation_space)
 
     def features(self, obs: Any) -> torch.Tensor:
-        """Observations (numpy or torch, single or batched) as a float tensor ``[B, obs_dim]``."""
+        """Observations (numpy or torch, single or batched) as a float tensor ``[B, obs_dim]``.
+
+        Idempotent: features ``[B, obs_dim]`` pass through (cast to the policy's dtype), so
+        ``mode``/``sample``/``distribution`` accept what :meth:`act` hands them. For a Discrete
+        space that means a 2-d tensor ``[B, n]`` is taken as one-hot rows, a 1-d one as indices.
+        """
+        if (
+            isinstance(obs, torch.Tensor)
+            and isinstance(self.observation_space, spaces.Discrete)
+            and obs.ndim == 2
+            and obs.shape[-1] == self.obs_dim
+        ):
+            return obs.to(self._dtype())
         return obs_to_tensor(self.observation_space, obs, dtype=self._dtype())[0]
 
     def _dtype(self) -> torch.dtype:
@@ -108,7 +120,9 @@ class StochasticPolicy(_TorchPolicy, abc.ABC):
     def mode(self, obs: Any) -> torch.Tensor:
         """The most likely action (mean of a Gaussian, argmax of a categorical): ``[B, ...]``."""
 
-    def act(self, obs: Any, *, deterministic: bool = False, generator: torch.Generator | None = None) -> np.ndarray:
+    def act(
+        self, obs: Any, *, deterministic: bool = False, generator: torch.Generator | None = None
+    ) -> np.ndarray:
         """Sample an action (or take the mode when ``deterministic``) for numpy observations.
 
         ``generator`` makes sampling reproducible; without it torch's global generator is used.
@@ -207,4 +221,3 @@ class Planner(Policy, Protocol):
     """Plans with a model: ``plan(obs) -> PlanResult``; ``act(obs)`` is the first planned action."""
 
     def plan(self, obs: Any) -> PlanResult: ...
-

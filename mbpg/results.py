@@ -43,7 +43,9 @@ class Curve:
     def __post_init__(self) -> None:
         n = None
         for name in CURVE_COLUMNS:
-            arr = _as_array(getattr(self, name), name, np.int64 if name in ("steps", "episodes") else np.float64)
+            arr = _as_array(
+                getattr(self, name), name, np.int64 if name in ("steps", "episodes") else np.float64
+            )
             object.__setattr__(self, name, arr)
             if n is None:
                 n = len(arr)

@@ -44,7 +44,11 @@ def check_observation(space: spaces.Space, obs: Any, *, name: str = "obs") -> tu
         if arr.ndim > 1:
             raise ValueError(f"{name}: expected an integer or a 1-d batch of integers, got shape {arr.shape}")
         if not np.issubdtype(arr.dtype, np.integer):
-            if np.issubdtype(arr.dtype, np.floating) and np.all(np.isfinite(arr)) and np.all(arr == np.round(arr)):
+            if (
+                np.issubdtype(arr.dtype, np.floating)
+                and np.all(np.isfinite(arr))
+                and np.all(arr == np.round(arr))
+            ):
                 arr = arr.astype(np.int64)
             else:
                 raise ValueError(f"{name}: expected integers in [0, {space.n}), got {arr!r}")
@@ -68,7 +72,9 @@ def check_observation(space: spaces.Space, obs: Any, *, name: str = "obs") -> tu
     raise TypeError(f"{name}: unsupported observation space {space!r} (supported: Box, Discrete)")
 
 
-def obs_to_tensor(space: spaces.Space, obs: Any, *, dtype: torch.dtype = torch.float32) -> tuple[torch.Tensor, bool]:
+def obs_to_tensor(
+    space: spaces.Space, obs: Any, *, dtype: torch.dtype = torch.float32
+) -> tuple[torch.Tensor, bool]:
     """Observation(s) as a float tensor ``[B, flat_dim]``: Box flattened, Discrete one-hot.
 
     ``obs`` may be numpy or torch; a torch tensor is trusted to be well-formed (learner internals),
@@ -93,9 +99,13 @@ def check_action(space: spaces.Space, action: Any, *, name: str = "action") -> n
     arr = np.asarray(action)
     if isinstance(space, spaces.Discrete):
         if arr.ndim != 0 or not np.issubdtype(arr.dtype, np.integer):
-            raise ValueError(f"{name}: expected an integer in [{space.start}, {space.start + space.n}), got {action!r}")
+            raise ValueError(
+                f"{name}: expected an integer in [{space.start}, {space.start + space.n}), got {action!r}"
+            )
         if not space.contains(np.int64(arr)):
-            raise ValueError(f"{name}: expected an integer in [{space.start}, {space.start + space.n}), got {int(arr)}")
+            raise ValueError(
+                f"{name}: expected an integer in [{space.start}, {space.start + space.n}), got {int(arr)}"
+            )
         return arr.astype(np.int64)
     if isinstance(space, spaces.Box):
         if arr.shape != space.shape:

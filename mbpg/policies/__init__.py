@@ -1,0 +1,33 @@
+"""Policies: linear and neural, stochastic (``distribution(obs)``) and deterministic (``forward``).
+
+Every class is constructed as ``Cls(observation_space, action_space, *, options)`` and meets the
+contracts of :mod:`mbpg.interfaces`: ``act`` on numpy observations (one in, one out; a batch in, a
+batch out), and torch methods on ``[B, obs_dim]`` batches for learners.
+
+=========================  ===========================  ==========================  =========
+class                      kind                         action space                dtype
+=========================  ===========================  ==========================  =========
+LinearGaussianPolicy       stochastic, N(W phi, s^2)    Box                         float64
+SoftmaxPolicy              stochastic, softmax(theta f) Discrete                    float64
+GaussianMLPPolicy          stochastic, N(mlp, s^2)      Box                         float32
+CategoricalMLPPolicy       stochastic, softmax(mlp)     Discrete                    float32
+TanhGaussianPolicy         stochastic, tanh-squashed    Box, finite bounds          float32
+DeterministicMLPPolicy     deterministic, mlp (+ tanh)  Box                         float32
+LinearFeedbackPolicy       deterministic, -K(x - x_ref) Box                         float64
+=========================  ===========================  ==========================  =========
+"""
+
+from mbpg.policies.linear import LinearFeedbackPolicy, LinearGaussianPolicy, SoftmaxPolicy
+from mbpg.policies.mlp import CategoricalMLPPolicy, DeterministicMLPPolicy, GaussianMLPPolicy
+from mbpg.policies.tanh import TanhGaussianPolicy, TanhNormal
+
+__all__ = [
+    "CategoricalMLPPolicy",
+    "DeterministicMLPPolicy",
+    "GaussianMLPPolicy",
+    "LinearFeedbackPolicy",
+    "LinearGaussianPolicy",
+    "SoftmaxPolicy",
+    "TanhGaussianPolicy",
+    "TanhNormal",
+]

@@ -1,0 +1,68 @@
+"""Checkpoints: atomic writes, ``weights_only`` loading and a checksum over the payload.
+
+``torch.load`` in 2.13 loads a file with flipped bytes inside a tensor silently, so the state is
+serialised to bytes, hashed with SHA-256, and both are stored in an outer container; loading
+verifies the hash before the state is unpickled (with ``weights_only=True``) and used.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import torch
+
+FORMAT = "mbpg-checkpoint-v1"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that is missing, truncated, corrupted or of another format."""
+
+
+def save_checkpoint(path: str | Path, state: dict[str, Any]) -> Path:
+    """Write ``state`` (tensors, numbers, strings, lists, dicts) to ``path`` atomically."""
+    path = Path(path)
+    buf = io.BytesIO()
+    torch.save(state, buf)
+    payload = buf.getvalue()
+    outer = {
+        "format": FORMAT,
+        "sha256": hashlib.sha256(payload).hexdigest(),
+        "payload": torch.frombuffer(bytearray(payload), dtype=torch.uint8),
+    }
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            torch.save(outer, fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def load_checkpoint(path: str | Path) -> dict[str, Any]:
+    """Read a checkpoint written by :func:`save_checkpoint`; raise :class:`CheckpointError` naming
+    the file and the reason if it is missing, truncated, corrupted or foreign."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such checkpoint file")
+    try:
+        outer = torch.load(path, weights_only=True, map_location="cpu")
+    except Exception as exc:
+        raise CheckpointError(f"{path}: not a readable checkpoint (truncated or foreign file): {exc}") from exc
+    if not isinstance(outer, dict) or outer.get("format") != FORMAT:
+        found = outer.get("format") if isinstance(outer, dict) else type(outer).__name__
+        raise CheckpointError(f"{path}: expected format {FORMAT!r}, got {found!r}")
+    payload = outer["payload"].numpy().tobytes()
+    digest = hashlib.sha256(payload).hexdigest()
+    if digest != outer.get("sha256"):
+        raise CheckpointError(f"{path}: checksum mismatch (file corrupted): stored {outer.get('sha256')}, computed {digest}")
+    return torch.load(io.BytesIO(payload), weights_only=True, map_location="cpu")

@@ -1,0 +1,57 @@
+"""Plots of comparisons: the mean over seeds of each entry's evaluation return, with a band."""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:  # pragma: no cover
+    from mbpg.experiment import Comparison
+    from mbpg.results import Curve
+
+
+def mean_and_band(curves: Sequence[Curve], grid: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Curves interpolated on ``grid`` (steps): mean, min and max over seeds, each ``[len(grid)]``.
+
+    Each seed's curve is defined only up to its last evaluation; beyond it the grid is NaN.
+    """
+    ys = np.array([np.interp(grid, c.steps, c.return_mean, left=np.nan, right=np.nan) for c in curves])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns past every seed's end
+        return np.nanmean(ys, axis=0), np.nanmin(ys, axis=0), np.nanmax(ys, axis=0)
+
+
+def plot_comparison(comparison: Comparison, path: str | Path, *, title: str | None = None) -> Path:
+    """Write a PNG: evaluation return against environment steps, mean over seeds, min-max band."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.2), dpi=120)
+    for entry, by_seed in comparison.curves.items():
+        curves = list(by_seed.values())
+        if not curves:
+            continue
+        last = max(int(c.steps[-1]) for c in curves)
+        grid = np.unique(np.concatenate([c.steps for c in curves] + [np.linspace(0, last, 100)]))
+        mean, lo, hi = mean_and_band(curves, grid)
+        (line,) = ax.plot(grid, mean, label=f"{entry} ({len(curves)} seeds)")
+        ax.fill_between(grid, lo, hi, color=line.get_color(), alpha=0.2, linewidth=0)
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("evaluation return")
+    ax.set_title(title or comparison.env_id)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp)
+    plt.close(fig)
+    tmp.replace(path)
+    return path

@@ -1,0 +1,167 @@
+"""Plumbing shared by the policies: argument checks, the MLP builder, and sampling with a generator.
+
+The maths of each policy stays in its own module; only what would otherwise be copied lives here.
+
+The MLP initialisation is the orthogonal one of CleanRL's ``layer_init`` and Stable-Baselines3's
+``ortho_init``: hidden layers with gain sqrt(2), the output layer with a small gain (0.01) so that
+the initial policy is close to state-independent (Andrychowicz et al. 2021, "What matters in
+on-policy reinforcement learning?", Sec. 3.2, recommend the small last layer).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import torch
+from gymnasium import spaces
+from torch import nn
+
+_DTYPES = {
+    "float32": torch.float32,
+    "float64": torch.float64,
+    torch.float32: torch.float32,
+    torch.float64: torch.float64,
+}
+
+ACTIVATIONS: dict[str, type[nn.Module]] = {
+    "tanh": nn.Tanh,
+    "relu": nn.ReLU,
+    "elu": nn.ELU,
+    "gelu": nn.GELU,
+    "silu": nn.SiLU,
+    "leaky_relu": nn.LeakyReLU,
+}
+
+
+def resolve_dtype(dtype: Any) -> torch.dtype:
+    """``torch.float32`` / ``torch.float64`` (or their names) as a torch dtype; else ValueError."""
+    try:
+        return _DTYPES[dtype]
+    except (KeyError, TypeError):
+        raise ValueError(
+            f"dtype: expected torch.float32 or torch.float64 (or 'float32', 'float64'), got {dtype!r}"
+        ) from None
+
+
+def require_box_actions(space: spaces.Space, *, policy: str, instead: str) -> None:
+    """Raise ``TypeError`` unless ``space`` is a Box, suggesting the policy to use ``instead``."""
+    if not isinstance(space, spaces.Box):
+        raise TypeError(
+            f"{policy} needs a gymnasium.spaces.Box action space (continuous actions), "
+            f"got {space!r}; for Discrete actions use {instead}"
+        )
+
+
+def require_discrete_actions(space: spaces.Space, *, policy: str, instead: str) -> None:
+    """Raise ``TypeError`` unless ``space`` is Discrete, suggesting the policy to use ``instead``."""
+    if not isinstance(space, spaces.Discrete):
+        raise TypeError(
+            f"{policy} needs a gymnasium.spaces.Discrete action space, got {space!r}; "
+            f"for Box (continuous) actions use {instead}"
+        )
+
+
+def check_hidden_sizes(hidden_sizes: Any) -> tuple[int, ...]:
+    """A sequence of positive ints (empty means a linear map) as a tuple; else ValueError."""
+    ok = isinstance(hidden_sizes, Sequence) and not isinstance(hidden_sizes, str)
+    ok = ok and all(
+        isinstance(h, (int, np.integer)) and not isinstance(h, bool) and h > 0 for h in hidden_sizes
+    )
+    if not ok:
+        raise ValueError(
+            "hidden_sizes: expected a sequence of positive integers such as (64, 64), "
+            f"got {hidden_sizes!r}"
+        )
+    return tuple(int(h) for h in hidden_sizes)
+
+
+def resolve_activation(activation: Any) -> type[nn.Module]:
+    """An activation name (see :data:`ACTIVATIONS`) or an ``nn.Module`` class; else ValueError."""
+    if isinstance(activation, str) and activation in ACTIVATIONS:
+        return ACTIVATIONS[activation]
+    if isinstance(activation, type) and issubclass(activation, nn.Module):
+        return activation
+    raise ValueError(
+        f"activation: expected one of {sorted(ACTIVATIONS)} or an nn.Module class, "
+        f"got {activation!r}"
+    )
+
+
+def initial_log_std(std: Any, act_dim: int, *, dtype: torch.dtype) -> torch.Tensor:
+    """``log(std)`` as a tensor ``[act_dim]`` from a positive scalar or ``act_dim`` values."""
+    try:
+        arr = np.asarray(std, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"std: expected a positive number or {act_dim} of them, got {std!r}") from None
+    if arr.shape not in ((), (act_dim,)):
+        raise ValueError(
+            f"std: expected a positive scalar or an array of shape ({act_dim},), "
+            f"got shape {arr.shape}"
+        )
+    if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
+        raise ValueError(f"std: expected positive finite values, got {std!r}")
+    return torch.log(torch.as_tensor(np.broadcast_to(arr, (act_dim,)).copy(), dtype=dtype))
+
+
+def mlp(
+    in_dim: int,
+    hidden_sizes: tuple[int, ...],
+    out_dim: int,
+    *,
+    activation: type[nn.Module],
+    output_gain: float,
+    dtype: torch.dtype,
+) -> nn.Sequential:
+    """``in_dim -> hidden_sizes -> out_dim`` with orthogonal init (gain sqrt(2), last layer
+    ``output_gain``) and zero biases; no activation after the last layer."""
+    sizes = (in_dim, *hidden_sizes, out_dim)
+    layers: list[nn.Module] = []
+    for i, (n_in, n_out) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
+        layer = nn.Linear(n_in, n_out, dtype=dtype)
+        last = i == len(sizes) - 2
+        nn.init.orthogonal_(layer.weight, gain=output_gain if last else math.sqrt(2.0))
+        nn.init.zeros_(layer.bias)
+        layers.append(layer)
+        if not last:
+            layers.append(activation())
+    return nn.Sequential(*layers)
+
+
+def standard_normal(
+    like: torch.Tensor, generator: torch.Generator | None
+) -> torch.Tensor:
+    """Standard normal noise shaped like ``like`` drawn with ``generator``.
+
+    ``torch.distributions`` samplers take no generator, so the policies draw the noise themselves;
+    ``mean + std * noise`` is also the reparameterised sample (differentiable in mean and std).
+    """
+    return torch.randn(like.shape, generator=generator, dtype=like.dtype, device=like.device)
+
+
+def categorical_sample(logits: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
+    """Indices ``[B]`` drawn from ``softmax(logits [B, n])`` with ``generator``."""
+    probs = torch.softmax(logits, dim=-1)
+    return torch.multinomial(probs, 1, generator=generator).squeeze(-1)
+
+
+def box_bounds(space: spaces.Box, *, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
+    """The flattened bounds ``(low [act_dim], high [act_dim])`` of a Box as tensors."""
+    low = torch.as_tensor(np.asarray(space.low, dtype=np.float64).reshape(-1), dtype=dtype)
+    high = torch.as_tensor(np.asarray(space.high, dtype=np.float64).reshape(-1), dtype=dtype)
+    return low, high
+
+
+def as_matrix(value: Any, shape: tuple[int, ...], *, name: str) -> np.ndarray:
+    """``value`` as a finite float64 array of exactly ``shape``; else ValueError naming ``name``."""
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: expected a numeric array of shape {shape}, got {value!r}") from None
+    if arr.shape != shape:
+        raise ValueError(f"{name}: expected shape {shape}, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name}: expected finite values, got {arr!r}")
+    return arr

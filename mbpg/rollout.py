@@ -1,0 +1,413 @@
+"""Rollouts shared by every learner, planner and expert: :func:`collect`, :func:`evaluate`, :class:`Sampler`.
+
+Experience is gathered from a ``gymnasium.vector.VectorEnv`` in either of gymnasium's autoreset modes:
+SAME_STEP (the step that ends an episode returns the next episode's first observation and the last
+one in ``info["final_obs"]``) or NEXT_STEP (the step after an episode's end is a reset step whose
+action is ignored; gymnasium's fast native CartPole vector env works only this way). Reset steps
+are marked invalid. Arrays in a :class:`Batch` are time-major: ``[T, N, ...]`` for ``T`` vector
+steps over ``N`` environments.
+
+Two ways to ask for experience:
+
+* ``steps=S`` — step-based learners (actor-critic, PPO): ``S`` vector steps' worth of transitions,
+  continuing from where the previous call stopped, so episodes span batches; bootstrap from
+  ``next_obs``.
+* ``episodes=K`` — episode-based learners (REINFORCE, eNAC, PGPE): exactly ``K`` complete episodes,
+  all from a fresh reset. Each environment is given a fixed quota of episodes in advance: taking
+  "the first K episodes to finish" across parallel environments would over-represent short
+  episodes and bias every estimator built on the batch.
+
+Sampled actions are stored as sampled; what is sent to the environment is clipped to a bounded Box
+(the common practice of Stable-Baselines3 and CleanRL), so ``log_prob`` of the stored action stays
+the density that was actually sampled from.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+
+from mbpg.interfaces import Policy, StochasticPolicy
+from mbpg.spaces import check_observation
+
+
+@dataclass(frozen=True)
+class Episodes:
+    """Complete episodes padded to a common length ``L``.
+
+    * ``obs [E, L, *obs_shape]``, ``actions [E, L, *act_shape]``, ``rewards [E, L]``;
+    * ``log_probs [E, L]`` under the collecting policy (NaN where it was not a StochasticPolicy);
+    * ``mask [E, L]`` — True for real steps; padded steps hold zeros;
+    * ``lengths [E]``, ``terminated [E]`` (True if it ended in a terminal state, False if truncated);
+    * ``last_obs [E, *obs_shape]`` — the final observation of each episode.
+    """
+
+    obs: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    log_probs: np.ndarray
+    mask: np.ndarray
+    lengths: np.ndarray
+    terminated: np.ndarray
+    last_obs: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.lengths)
+
+    def returns(self, discount: float = 1.0) -> np.ndarray:
+        """Discounted return of each episode from its first step: ``[E]``."""
+        powers = discount ** np.arange(self.rewards.shape[1])
+        return (self.rewards * powers).sum(axis=1)
+
+
+@dataclass(frozen=True)
+class Batch:
+    """Transitions from a vector environment, time-major.
+
+    * ``obs``, ``next_obs`` — ``[T, N, *obs_shape]``; ``next_obs`` is the true next observation,
+      also at episode ends (the final one, not the reset one), so truncated episodes bootstrap right;
+    * ``actions [T, N, *act_shape]`` as sampled; ``rewards [T, N]`` (float64);
+    * ``terminated``, ``truncated``, ``valid`` — ``[T, N]`` bool; ``valid`` is False for steps an
+      environment took after delivering its quota of episodes (``episodes=`` mode);
+    * ``log_probs [T, N]`` of the actions under the collecting policy (NaN unless StochasticPolicy);
+    * ``episode_returns``, ``episode_lengths`` — ``[E]``, the episodes finished inside the batch;
+    * ``starts_fresh [N]`` — whether env ``n`` began the batch at the start of an episode (in
+      ``steps=`` mode the first segment of a column may be the tail of an earlier batch's episode).
+    """
+
+    obs: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    next_obs: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+    valid: np.ndarray
+    log_probs: np.ndarray
+    episode_returns: np.ndarray
+    episode_lengths: np.ndarray
+    starts_fresh: np.ndarray
+
+    @property
+    def num_steps(self) -> int:
+        """Number of valid transitions."""
+        return int(self.valid.sum())
+
+    @property
+    def num_episodes(self) -> int:
+        return len(self.episode_returns)
+
+    @property
+    def dones(self) -> np.ndarray:
+        """``terminated | truncated``: ``[T, N]``."""
+        return self.terminated | self.truncated
+
+    def flat(self) -> dict[str, np.ndarray]:
+        """The valid transitions as flat arrays ``[M, ...]`` (time-major order within each env column)."""
+        v = self.valid
+        return {
+            "obs": self.obs[v],
+            "actions": self.actions[v],
+            "rewards": self.rewards[v],
+            "next_obs": self.next_obs[v],
+            "terminated": self.terminated[v],
+            "truncated": self.truncated[v],
+            "log_probs": self.log_probs[v],
+        }
+
+    def episodes(self) -> Episodes:
+        """The complete episodes of the batch (those that started and ended inside it), padded."""
+        segments = []  # (env index, first step, last step inclusive)
+        N = self.rewards.shape[1]
+        dones = self.dones & self.valid
+        for n in range(N):
+            valid_steps = np.flatnonzero(self.valid[:, n])
+            start = valid_steps[0] if self.starts_fresh[n] and len(valid_steps) else None
+            for end in np.flatnonzero(dones[:, n]):
+                if start is not None:
+                    segments.append((n, start, end))
+                # The next episode begins at the next valid step (after a NEXT_STEP reset step).
+                later = valid_steps[valid_steps > end]
+                start = later[0] if len(later) else None
+        E = len(segments)
+        L = max((e - s + 1 for _, s, e in segments), default=0)
+        obs = np.zeros((E, L, *self.obs.shape[2:]), dtype=self.obs.dtype)
+        actions = np.zeros((E, L, *self.actions.shape[2:]), dtype=self.actions.dtype)
+        rewards = np.zeros((E, L))
+        log_probs = np.full((E, L), np.nan)
+        mask = np.zeros((E, L), dtype=bool)
+        lengths = np.zeros(E, dtype=np.int64)
+        terminated = np.zeros(E, dtype=bool)
+        last_obs = np.zeros((E, *self.obs.shape[2:]), dtype=self.obs.dtype)
+        for i, (n, s, e) in enumerate(segments):
+            k = e - s + 1
+            obs[i, :k] = self.obs[s : e + 1, n]
+            actions[i, :k] = self.actions[s : e + 1, n]
+            rewards[i, :k] = self.rewards[s : e + 1, n]
+            log_probs[i, :k] = self.log_probs[s : e + 1, n]
+            mask[i, :k] = True
+            lengths[i] = k
+            terminated[i] = self.terminated[e, n]
+            last_obs[i] = self.next_obs[e, n]
+        return Episodes(obs, actions, rewards, log_probs, mask, lengths, terminated, last_obs)
+
+
+def make_vector_env(env: Any, *, num_envs: int = 1, **env_kwargs: Any) -> VectorEnv:
+    """A ``VectorEnv`` (SAME_STEP or NEXT_STEP autoreset) from an id, an ``Env`` or a ``VectorEnv``.
+
+    An id uses the environment's native vector implementation when it registers one
+    (``vector_entry_point``), else a SAME_STEP ``SyncVectorEnv``: on 2 cores a process pool costs more
+    than it gains for these small environments (``AsyncVectorEnv`` of 8 measured several times slower).
+    """
+    if num_envs < 1:
+        raise ValueError(f"num_envs: expected a positive integer, got {num_envs}")
+    if isinstance(env, VectorEnv):
+        if env_kwargs:
+            raise TypeError(f"env_kwargs {sorted(env_kwargs)} cannot be applied to an existing VectorEnv")
+        mode = env.metadata.get("autoreset_mode")
+        if mode not in (AutoresetMode.SAME_STEP, AutoresetMode.NEXT_STEP):
+            raise ValueError(
+                f"env: expected a VectorEnv with autoreset_mode SAME_STEP or NEXT_STEP, got {mode!r}; "
+                "create it with gymnasium.make_vec(..., vector_kwargs={'autoreset_mode': "
+                "gymnasium.vector.AutoresetMode.SAME_STEP}) or pass the environment id instead"
+            )
+        return env
+    if isinstance(env, str):
+        spec = gym.spec(env)
+        if spec.vector_entry_point is not None:
+            return gym.make_vec(env, num_envs=num_envs, vectorization_mode="vector_entry_point", **env_kwargs)
+        fns = [lambda: gym.make(env, **env_kwargs) for _ in range(num_envs)]
+        return gym.vector.SyncVectorEnv(fns, autoreset_mode=AutoresetMode.SAME_STEP)
+    if isinstance(env, gym.Env):
+        if env_kwargs:
+            raise TypeError(f"env_kwargs {sorted(env_kwargs)} cannot be applied to an existing Env")
+        if num_envs == 1:
+            return gym.vector.SyncVectorEnv([lambda: env], autoreset_mode=AutoresetMode.SAME_STEP)
+        if env.spec is None:
+            raise ValueError(
+                f"num_envs={num_envs} needs copies of env, but {env!r} was not made by gymnasium.make "
+                "(it has no spec); pass num_envs=1 or an environment id"
+            )
+        return make_vector_env(env.spec.id, num_envs=num_envs, **dict(env.spec.kwargs))
+    raise TypeError(
+        f"env: expected an environment id, a gymnasium.Env or a VectorEnv, got {type(env).__name__}"
+    )
+
+
+class Sampler:
+    """Gathers experience from a vector environment, keeping the running episodes between calls.
+
+    ``seed`` seeds the environments (env ``i`` with ``seed + i``, gymnasium's convention) and the
+    generator of the policy's action noise, so the same seed gives the same batches.
+    """
+
+    def __init__(self, env: Any, *, num_envs: int = 1, seed: int | None = None, **env_kwargs: Any) -> None:
+        self.env = make_vector_env(env, num_envs=num_envs, **env_kwargs)
+        self.num_envs = self.env.num_envs
+        self.observation_space = self.env.single_observation_space
+        self.action_space = self.env.single_action_space
+        self._seed = seed
+        self.generator = torch.Generator()
+        if seed is not None:
+            self.generator.manual_seed(int(seed))
+        self._obs: np.ndarray | None = None
+        self._last_mode = ""
+        self._running_return = np.zeros(self.num_envs)
+        self._running_length = np.zeros(self.num_envs, dtype=np.int64)
+        self._fresh = np.ones(self.num_envs, dtype=bool)
+        self._next_step_reset = self.env.metadata.get("autoreset_mode") == AutoresetMode.NEXT_STEP
+        self._pending_reset = np.zeros(self.num_envs, dtype=bool)  # NEXT_STEP: next step is a reset
+        self.total_steps = 0
+        self.total_episodes = 0
+
+    def close(self) -> None:
+        self.env.close()
+
+    def reset(self) -> None:
+        """Start new episodes in every environment (the first call uses the seed)."""
+        obs, _ = self.env.reset(seed=self._seed)
+        self._seed = None  # later resets continue the environments' own generators
+        self._obs = self._checked_obs(obs)
+        self._running_return[:] = 0.0
+        self._running_length[:] = 0
+        self._fresh[:] = True
+        self._pending_reset[:] = False
+
+    def _checked_obs(self, obs: np.ndarray) -> np.ndarray:
+        check_observation(self.observation_space, obs, name="observation from the environment")
+        return np.asarray(obs)
+
+    def _actions(self, policy: Policy, obs: np.ndarray, deterministic: bool) -> tuple[np.ndarray, np.ndarray]:
+        if isinstance(policy, StochasticPolicy):
+            with torch.no_grad():
+                x = policy.features(obs)
+                a = policy.mode(x) if deterministic else policy.sample(x, generator=self.generator)
+                logp = policy.log_prob(x, a).double().numpy()
+            return policy._to_numpy_action(a, batched=True), logp
+        return np.asarray(policy.act(obs, deterministic=deterministic)), np.full(self.num_envs, np.nan)
+
+    def sample(
+        self,
+        policy: Policy,
+        *,
+        steps: int | None = None,
+        episodes: int | None = None,
+        deterministic: bool = False,
+    ) -> Batch:
+        """Collect ``steps`` transitions (continuing) or exactly ``episodes`` fresh episodes."""
+        if (steps is None) == (episodes is None):
+            raise ValueError(f"give exactly one of steps or episodes, got steps={steps}, episodes={episodes}")
+        if steps is not None and steps < 1:
+            raise ValueError(f"steps: expected a positive integer, got {steps}")
+        if episodes is not None and episodes < 1:
+            raise ValueError(f"episodes: expected a positive integer, got {episodes}")
+        # Episodes mode starts from fresh resets; so does steps mode after an episodes-mode batch,
+        # whose surplus steps were not counted into the running episodes.
+        if episodes is not None or self._obs is None or self._last_mode == "episodes":
+            self.reset()
+        self._last_mode = "episodes" if episodes is not None else "steps"
+        if episodes is not None:
+            # Fixed per-env quotas (see the module docstring for why).
+            quota = np.full(self.num_envs, episodes // self.num_envs)
+            quota[: episodes % self.num_envs] += 1
+        else:
+            quota = None
+        starts_fresh = self._fresh.copy()
+        done_count = np.zeros(self.num_envs, dtype=np.int64)
+        active = quota > 0 if quota is not None else np.ones(self.num_envs, dtype=bool)
+        low, high = self._clip_bounds()
+
+        cols: dict[str, list[np.ndarray]] = {
+            k: [] for k in ("obs", "act", "rew", "next", "term", "trunc", "valid", "logp")
+        }
+        ep_returns: list[float] = []
+        ep_lengths: list[int] = []
+        t = 0
+        while True:
+            if quota is not None and not active.any():
+                break
+            if steps is not None and t * self.num_envs >= steps:
+                break
+            obs = self._obs
+            action, logp = self._actions(policy, obs, deterministic)
+            env_action = np.clip(action, low, high) if low is not None else action
+            next_obs, reward, terminated, truncated, info = self.env.step(env_action)
+            next_obs = self._checked_obs(next_obs)
+            reward = np.asarray(reward, dtype=np.float64)
+            terminated = np.asarray(terminated, dtype=bool)
+            truncated = np.asarray(truncated, dtype=bool)
+            done = terminated | truncated
+            true_next = next_obs
+            if done.any() and not self._next_step_reset:
+                true_next = next_obs.copy()
+                final = info["final_obs"]
+                for i in np.flatnonzero(done):
+                    true_next[i] = final[i]
+            valid = active & ~self._pending_reset
+            self._pending_reset = done & self._next_step_reset
+            cols["obs"].append(obs)
+            cols["act"].append(action)
+            cols["rew"].append(reward)
+            cols["next"].append(true_next)
+            cols["term"].append(terminated)
+            cols["trunc"].append(truncated)
+            cols["valid"].append(valid)
+            cols["logp"].append(logp)
+
+            self._running_return += np.where(valid, reward, 0.0)
+            self._running_length += valid
+            for i in np.flatnonzero(done & valid):
+                ep_returns.append(float(self._running_return[i]))
+                ep_lengths.append(int(self._running_length[i]))
+            self._running_return[done] = 0.0
+            self._running_length[done] = 0
+            # Whether the next valid step of each env begins an episode (a reset step leaves it).
+            self._fresh = np.where(valid, done, self._fresh)
+            if quota is not None:
+                done_count += done & valid
+                active = done_count < quota
+            self._obs = next_obs
+            t += 1
+
+        batch = Batch(
+            obs=np.stack(cols["obs"]),
+            actions=np.stack(cols["act"]),
+            rewards=np.stack(cols["rew"]),
+            next_obs=np.stack(cols["next"]),
+            terminated=np.stack(cols["term"]),
+            truncated=np.stack(cols["trunc"]),
+            valid=np.stack(cols["valid"]),
+            log_probs=np.stack(cols["logp"]),
+            episode_returns=np.asarray(ep_returns),
+            episode_lengths=np.asarray(ep_lengths, dtype=np.int64),
+            starts_fresh=starts_fresh,
+        )
+        self.total_steps += batch.num_steps
+        self.total_episodes += batch.num_episodes
+        return batch
+
+    def _clip_bounds(self) -> tuple[np.ndarray | None, np.ndarray | None]:
+        space = self.action_space
+        if isinstance(space, spaces.Box) and (np.isfinite(space.low).any() or np.isfinite(space.high).any()):
+            return space.low, space.high
+        return None, None
+
+
+def collect(
+    policy: Policy,
+    env: Any,
+    *,
+    steps: int | None = None,
+    episodes: int | None = None,
+    num_envs: int = 1,
+    seed: int | None = None,
+    deterministic: bool = False,
+) -> Batch:
+    """One batch from a fresh :class:`Sampler` (``steps=`` or ``episodes=``; see the module docstring)."""
+    sampler = Sampler(env, num_envs=num_envs, seed=seed)
+    try:
+        return sampler.sample(policy, steps=steps, episodes=episodes, deterministic=deterministic)
+    finally:
+        if not isinstance(env, (gym.Env, VectorEnv)):
+            sampler.close()
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """Returns ``[E]`` and lengths ``[E]`` of evaluation episodes, with their mean and std."""
+
+    returns: np.ndarray
+    lengths: np.ndarray
+
+    @property
+    def mean(self) -> float:
+        return float(np.mean(self.returns))
+
+    @property
+    def std(self) -> float:
+        return float(np.std(self.returns))
+
+
+def evaluate(
+    policy: Policy,
+    env: Any,
+    *,
+    episodes: int = 10,
+    seed: int | None = None,
+    deterministic: bool = True,
+    num_envs: int | None = None,
+) -> Evaluation:
+    """Undiscounted return of ``episodes`` complete episodes of ``policy`` on ``env``.
+
+    ``deterministic=True`` takes each policy's mode (the mean of a Gaussian); pass False for
+    problems whose optimum is stochastic (rock-paper-scissors, the aliased gridworld).
+    """
+    if num_envs is None:
+        num_envs = min(episodes, 8) if not isinstance(env, (gym.Env, VectorEnv)) else 1
+    batch = collect(policy, env, episodes=episodes, num_envs=num_envs, seed=seed, deterministic=deterministic)
+    return Evaluation(returns=batch.episode_returns, lengths=batch.episode_lengths)
