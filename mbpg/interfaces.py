@@ -87,7 +87,8 @@ class _TorchPolicy(nn.Module):
     def reset(self) -> None:
         """Stateless: nothing to reset."""
 
-    def _to_numpy_action(self, action: torch.Tensor, batched: bool) -> np.ndarray:
+    def to_numpy_action(self, action: torch.Tensor, batched: bool) -> np.ndarray:
+        """Torch actions `[B, ...]` as numpy in the action space's dtype (one if not `batched`)."""
         out = action.detach().cpu().numpy()
         if isinstance(self.action_space, spaces.Discrete):
             out = out.astype(np.int64) + self.action_space.start
@@ -130,7 +131,7 @@ class StochasticPolicy(_TorchPolicy, abc.ABC):
         x, batched = obs_to_tensor(self.observation_space, obs, dtype=self._dtype())
         with torch.no_grad():
             action = self.mode(x) if deterministic else self.sample(x, generator=generator)
-        return self._to_numpy_action(action, batched)
+        return self.to_numpy_action(action, batched)
 
     @abc.abstractmethod
     def sample(self, obs: Any, *, generator: torch.Generator | None = None) -> torch.Tensor:
@@ -148,7 +149,7 @@ class DeterministicPolicy(_TorchPolicy, abc.ABC):
         x, batched = obs_to_tensor(self.observation_space, obs, dtype=self._dtype())
         with torch.no_grad():
             action = self.forward(x)
-        return self._to_numpy_action(action, batched)
+        return self.to_numpy_action(action, batched)
 
 
 @runtime_checkable

@@ -245,10 +245,10 @@ class Sampler:
     def _actions(self, policy: Policy, obs: np.ndarray, deterministic: bool) -> tuple[np.ndarray, np.ndarray]:
         if isinstance(policy, StochasticPolicy):
             with torch.no_grad():
-                x = policy.features(obs)
+                x = torch.as_tensor(obs)  # raw observations, checked on arrival; features() inside
                 a = policy.mode(x) if deterministic else policy.sample(x, generator=self.generator)
                 logp = policy.log_prob(x, a).double().numpy()
-            return policy._to_numpy_action(a, batched=True), logp
+            return policy.to_numpy_action(a, batched=True), logp
         return np.asarray(policy.act(obs, deterministic=deterministic)), np.full(self.num_envs, np.nan)
 
     def sample(

@@ -83,8 +83,9 @@ def obs_to_tensor(
     if isinstance(obs, torch.Tensor):
         if isinstance(space, spaces.Discrete):
             batched = obs.ndim == 1
-            idx = obs.reshape(-1).long()
-            return torch.nn.functional.one_hot(idx, space.n).to(dtype), batched
+            idx = obs.reshape(-1, 1).long()
+            # A comparison rather than one_hot, which torch.func.vmap (per-sample scores) refuses.
+            return (idx == torch.arange(space.n)).to(dtype), batched
         batched = obs.ndim == len(space.shape) + 1
         return obs.reshape(-1, flat_dim(space)).to(dtype), batched
     arr, batched = check_observation(space, obs)

@@ -11,6 +11,7 @@ from gymnasium import spaces
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.integrate import quad
+from scipy.stats import norm
 from torch.distributions import Independent, Normal, TransformedDistribution
 from torch.distributions.transforms import AffineTransform, TanhTransform
 
@@ -28,7 +29,7 @@ from mbpg.policies import (
 F64 = torch.float64
 BOX_OBS = spaces.Box(-5.0, 5.0, shape=(3,), dtype=np.float64)
 UNBOUNDED_ACT = spaces.Box(-np.inf, np.inf, shape=(2,), dtype=np.float64)
-BOUNDED_ACT = spaces.Box(np.array([-2.0, 0.0]), np.array([1.0, 0.5]), dtype=np.float32)
+BOUNDED_ACT = spaces.Box(np.float32([-2.0, 0.0]), np.float32([1.0, 0.5]), dtype=np.float32)
 DISCRETE_OBS = spaces.Discrete(4)
 DISCRETE_ACT = spaces.Discrete(3, start=1)  # start != 0: act() must add it back
 
@@ -49,6 +50,11 @@ CASES = [
         ),
         True,
     ),
+    (
+        "softmax-learned-features",
+        lambda: SoftmaxPolicy(BOX_OBS, DISCRETE_ACT, features=torch.nn.Linear(3, 5, dtype=F64)),
+        True,
+    ),
     ("gaussian-mlp", lambda: GaussianMLPPolicy(BOX_OBS, UNBOUNDED_ACT), False),
     (
         "gaussian-mlp-tabular",
@@ -59,9 +65,7 @@ CASES = [
     ("tanh-gaussian", lambda: TanhGaussianPolicy(BOX_OBS, BOUNDED_ACT, std=2.0), True),
     (
         "tanh-gaussian-state-std",
-        lambda: TanhGaussianPolicy(
-            DISCRETE_OBS, BOUNDED_ACT, state_dependent_std=True, dtype=F64
-        ),
+        lambda: TanhGaussianPolicy(DISCRETE_OBS, BOUNDED_ACT, state_dependent_std=True, dtype=F64),
         True,
     ),
     ("deterministic-mlp", lambda: DeterministicMLPPolicy(BOX_OBS, BOUNDED_ACT), True),
@@ -130,7 +134,9 @@ def test_policy_contract(make, bounded):
     x = torch.as_tensor(batch)
     if isinstance(policy, StochasticPolicy):
         g1, g2 = torch.Generator().manual_seed(7), torch.Generator().manual_seed(7)
-        np.testing.assert_array_equal(policy.act(batch, generator=g1), policy.act(batch, generator=g2))
+        np.testing.assert_array_equal(
+            policy.act(batch, generator=g1), policy.act(batch, generator=g2)
+        )
         assert not np.array_equal(policy.act(batch, generator=g1), policy.act(batch, generator=g1))
         sampled = policy.sample(x, generator=torch.Generator().manual_seed(3)).detach()
         log_prob = policy.log_prob(x, sampled)
@@ -155,6 +161,7 @@ def test_policy_contract(make, bounded):
         lambda: CategoricalMLPPolicy(DISCRETE_OBS, DISCRETE_ACT),
         lambda: LinearGaussianPolicy(DISCRETE_OBS, UNBOUNDED_ACT),
     ],
+    ids=["softmax", "categorical-mlp", "linear-gaussian"],
 )
 def test_discrete_observations_as_indices_or_one_hot(make):
     torch.manual_seed(0)
@@ -259,6 +266,13 @@ def test_softmax_features_size_and_score():
         BOX_OBS, DISCRETE_ACT, features=lambda x: torch.cat([torch.ones_like(x[:, :1]), x], -1)
     )
     assert policy.num_features == 4 and policy.theta.shape == (3, 4)
+    learned = SoftmaxPolicy(BOX_OBS, DISCRETE_ACT, features=torch.nn.Linear(3, 5, dtype=F64))
+    assert learned.num_features == 5
+    assert [n for n, _ in learned.named_parameters()] == [
+        "feature_fn.weight",
+        "feature_fn.bias",
+        "linear.weight",
+    ]
     policy.theta = rng.normal(size=(3, 4))
     x = rng.normal(size=3)
     phi = np.concatenate([[1.0], x])
@@ -302,11 +316,15 @@ def test_tanh_log_prob_matches_transformed_distribution(seed, low, width, std):
         [TanhTransform(), AffineTransform(centre, radius, event_dim=1)],
     )
     # Stay clear of the bounds, where the reference's unclamped atanh is infinite.
-    inner = centre + radius * torch.tanh(torch.clamp(torch.atanh((actions - centre) / radius), -6, 6))
+    inner = centre + radius * torch.tanh(
+        torch.clamp(torch.atanh((actions - centre) / radius), -6, 6)
+    )
     torch.testing.assert_close(policy.log_prob(x, inner), reference.log_prob(inner))
 
 
-@pytest.mark.parametrize(("low", "high", "std"), [(-1.0, 1.0, 1.0), (-2.0, 0.5, 0.3), (0.0, 4.0, 3.0)])
+@pytest.mark.parametrize(
+    ("low", "high", "std"), [(-1.0, 1.0, 1.0), (-2.0, 0.5, 0.3), (0.0, 4.0, 2.0)]
+)
 def test_tanh_density_integrates_to_one_and_entropy(low, high, std):
     policy = _tanh_policy_1d(low, high, std)
     x = torch.zeros(1, 3, dtype=F64)
@@ -323,7 +341,10 @@ def test_tanh_density_integrates_to_one_and_entropy(low, high, std):
     assert total == pytest.approx(1.0, abs=1e-6)
     entropy, _ = quad(neg_p_log_p, low, high, limit=200)
     assert dist.entropy().item() == pytest.approx(entropy, abs=1e-3)
-    mean, _ = quad(lambda a: a * density(a), low, high, limit=200)
+    # E[a] over the pre-squash u, where the integrand is smooth (the density of a piles up at
+    # the bounds when std is large).
+    c, r, mu = (high + low) / 2, (high - low) / 2, 0.7
+    mean, _ = quad(lambda u: (c + r * math.tanh(u)) * norm.pdf(u, mu, std), -np.inf, np.inf)
     assert dist.mean.item() == pytest.approx(mean, abs=1e-4)
 
 

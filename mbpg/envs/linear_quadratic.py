@@ -33,9 +33,9 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
-from gymnasium.utils import seeding
 
 from mbpg import lq
 from mbpg.models.cartpole import NAC_ACTION_COST, NAC_STATE_COST, CartPoleModel
@@ -113,7 +113,11 @@ def make_problem(**kwargs: Any) -> LQProblem:
     values. ``noise_std`` (isotropic standard deviation) and ``noise_cov`` are alternatives.
     """
     reject_unknown(kwargs, _ARGUMENTS, where="LinearQuadraticEnv")
-    given = {k: v for k, v in kwargs.items() if v is not _UNSET}
+    # None means "not given" except for action_bound, where None is a value (unbounded).
+    given = {
+        k: v for k, v in kwargs.items()
+        if v is not _UNSET and (v is not None or k == "action_bound")
+    }
     preset = given.pop("preset", None)
     if preset is None and "A" not in given:
         preset = "scalar"
@@ -135,7 +139,7 @@ def make_problem(**kwargs: Any) -> LQProblem:
         noise_std = float(noise_std)
         if not np.isfinite(noise_std) or noise_std < 0:
             raise ValueError(f"noise_std: expected a non-negative number, got {noise_std}")
-    values.update({k: v for k, v in given.items() if v is not None or k == "action_bound"})
+    values.update(given)
     A, B, Q, R = lq.check_system(values["A"], values["B"], values["Q"], values["R"])
     n = A.shape[0]
     if noise_std is not None:
@@ -281,7 +285,8 @@ class LinearQuadraticEnv(_LQClosedForms, gym.Env):
         u = check_action(self.action_space, action).astype(np.float64)
         x = self._state
         reward = -float(x @ p.Q @ x + u @ p.R @ u)
-        next_state = p.A @ x + p.B @ u
+        with np.errstate(over="ignore", invalid="ignore"):  # overflow is reported just below
+            next_state = p.A @ x + p.B @ u
         if self._noisy:
             next_state += self._noise_root @ self.np_random.standard_normal(p.state_dim)
         if not np.all(np.isfinite(next_state)) or not np.isfinite(reward):

@@ -77,7 +77,9 @@ class ModelEnv(gym.Env):
         reject_unknown(options, (), where="ModelEnv")
         for attribute in ("state_dim", "action_dim", "step"):
             if not hasattr(model, attribute):
-                raise TypeError(f"model: expected a DynamicsModel with `{attribute}`, got {model!r}")
+                raise TypeError(
+                    f"model: expected a DynamicsModel with `{attribute}`, got {model!r}"
+                )
         self.model = model
         n, m = int(model.state_dim), int(model.action_dim)
         if reward_fn is None:
@@ -128,7 +130,8 @@ class ModelEnv(gym.Env):
         state = np.asarray(self.start_fn(self.np_random), dtype=np.float64)
         if state.shape != (self.model.state_dim,) or not np.all(np.isfinite(state)):
             raise ValueError(
-                f"start_fn: expected a finite state of shape ({self.model.state_dim},), got {state!r}"
+                f"start_fn: expected a finite state of shape ({self.model.state_dim},), "
+                f"got {state!r}"
             )
         self._state, self._t = state, 0
         return self._obs(state), {"state": state.copy()}
@@ -146,7 +149,10 @@ class ModelEnv(gym.Env):
                 f"ModelEnv: the model diverged at step {self._t}: from state {state!r} with action "
                 f"{u!r} it gave next_state {next_state!r} and reward {reward!r}"
             )
-        terminated = bool(self.termination_fn(state, u, next_state)) if self.termination_fn else False
+        terminated = (
+            False if self.termination_fn is None
+            else bool(self.termination_fn(state, u, next_state))
+        )
         self._state = next_state
         self._t += 1
         truncated = self._t >= self.horizon and not terminated

@@ -42,12 +42,13 @@ def resolve_dtype(dtype: Any) -> torch.dtype:
         return _DTYPES[dtype]
     except (KeyError, TypeError):
         raise ValueError(
-            f"dtype: expected torch.float32 or torch.float64 (or 'float32', 'float64'), got {dtype!r}"
+            "dtype: expected torch.float32 or torch.float64 (or 'float32', 'float64'), "
+            f"got {dtype!r}"
         ) from None
 
 
 def require_box_actions(space: spaces.Space, *, policy: str, instead: str) -> None:
-    """Raise ``TypeError`` unless ``space`` is a Box, suggesting the policy to use ``instead``."""
+    """Raise ``TypeError`` unless ``space`` is a Box, suggesting the policy ``instead``."""
     if not isinstance(space, spaces.Box):
         raise TypeError(
             f"{policy} needs a gymnasium.spaces.Box action space (continuous actions), "
@@ -56,7 +57,7 @@ def require_box_actions(space: spaces.Space, *, policy: str, instead: str) -> No
 
 
 def require_discrete_actions(space: spaces.Space, *, policy: str, instead: str) -> None:
-    """Raise ``TypeError`` unless ``space`` is Discrete, suggesting the policy to use ``instead``."""
+    """Raise ``TypeError`` unless ``space`` is Discrete, suggesting the policy ``instead``."""
     if not isinstance(space, spaces.Discrete):
         raise TypeError(
             f"{policy} needs a gymnasium.spaces.Discrete action space, got {space!r}; "
@@ -95,7 +96,9 @@ def initial_log_std(std: Any, act_dim: int, *, dtype: torch.dtype) -> torch.Tens
     try:
         arr = np.asarray(std, dtype=np.float64)
     except (TypeError, ValueError):
-        raise ValueError(f"std: expected a positive number or {act_dim} of them, got {std!r}") from None
+        raise ValueError(
+            f"std: expected a positive number or {act_dim} of them, got {std!r}"
+        ) from None
     if arr.shape not in ((), (act_dim,)):
         raise ValueError(
             f"std: expected a positive scalar or an array of shape ({act_dim},), "
@@ -130,9 +133,7 @@ def mlp(
     return nn.Sequential(*layers)
 
 
-def standard_normal(
-    like: torch.Tensor, generator: torch.Generator | None
-) -> torch.Tensor:
+def standard_normal(like: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
     """Standard normal noise shaped like ``like`` drawn with ``generator``.
 
     ``torch.distributions`` samplers take no generator, so the policies draw the noise themselves;
@@ -159,7 +160,9 @@ def as_matrix(value: Any, shape: tuple[int, ...], *, name: str) -> np.ndarray:
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
-        raise ValueError(f"{name}: expected a numeric array of shape {shape}, got {value!r}") from None
+        raise ValueError(
+            f"{name}: expected a numeric array of shape {shape}, got {value!r}"
+        ) from None
     if arr.shape != shape:
         raise ValueError(f"{name}: expected shape {shape}, got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):

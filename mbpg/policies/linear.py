@@ -76,9 +76,7 @@ class LinearGaussianPolicy(StochasticPolicy):
         dtype: Any = torch.float64,
     ) -> None:
         super().__init__(observation_space, action_space)
-        require_box_actions(
-            action_space, policy="LinearGaussianPolicy", instead="SoftmaxPolicy"
-        )
+        require_box_actions(action_space, policy="LinearGaussianPolicy", instead="SoftmaxPolicy")
         dtype = resolve_dtype(dtype)
         self.act_dim = flat_dim(action_space)
         self.linear = nn.Linear(self.obs_dim, self.act_dim, bias=bias, dtype=dtype)
@@ -123,7 +121,10 @@ class LinearGaussianPolicy(StochasticPolicy):
         return self._mean_std(obs)[0]
 
     def sample(self, obs: Any, *, generator: torch.Generator | None = None) -> torch.Tensor:
-        """Reparameterised sample ``W phi(s) + sigma * eps``, ``eps ~ N(0, I)``: ``[B, act_dim]``."""
+        """Reparameterised sample ``W phi(s) + sigma * eps``, ``eps ~ N(0, I)``: ``[B, act_dim]``.
+
+        ``generator`` makes it reproducible (torch's global generator when None).
+        """
         mean, std = self._mean_std(obs)
         return mean + std * standard_normal(mean, generator)
 
@@ -140,8 +141,9 @@ class SoftmaxPolicy(StochasticPolicy):
         action_space: Discrete (``n_actions = n``; distribution indices are ``0..n-1``, ``act``
             adds ``action_space.start``).
         features: optional callable mapping the tensor ``phi(s) [B, obs_dim]`` to features
-            ``[B, F]`` (torch ops, so gradients of its own parameters, if any, are not tracked by
-            this module). ``F`` is read once at construction by calling it on one valid
+            ``[B, F]`` with torch ops. A plain function is a fixed feature map; an ``nn.Module``
+            becomes a submodule, so its parameters are learned with ``theta`` (and come first in
+            ``parameters()``). ``F`` is read once at construction by calling it on one valid
             observation. Default: the identity, ``F = obs_dim``.
         bias: add a learnable per-action bias ``b [n_actions]``.
         dtype: ``torch.float64`` (default) or ``torch.float32``.
@@ -261,9 +263,7 @@ class LinearFeedbackPolicy(DeterministicPolicy):
         dtype: Any = torch.float64,
     ) -> None:
         super().__init__(observation_space, action_space)
-        require_box_actions(
-            action_space, policy="LinearFeedbackPolicy", instead="SoftmaxPolicy"
-        )
+        require_box_actions(action_space, policy="LinearFeedbackPolicy", instead="SoftmaxPolicy")
         if not isinstance(observation_space, spaces.Box):
             raise TypeError(
                 "LinearFeedbackPolicy needs a gymnasium.spaces.Box observation space (the state "

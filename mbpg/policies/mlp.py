@@ -177,7 +177,8 @@ class DeterministicMLPPolicy(DeterministicPolicy):
         activation: default ``"relu"`` as in DDPG / TD3; see :class:`GaussianMLPPolicy`.
         dtype: ``torch.float32`` (default) or ``torch.float64``.
 
-    The small last layer starts the policy near the centre of the box (near 0 if unbounded).
+    The small last layer starts the policy near the centre of the box (near 0 if unbounded). A
+    half-bounded dimension (one bound infinite) is linear, clamped at its finite bound.
     """
 
     def __init__(

@@ -1,0 +1,124 @@
+"""The ``mbpg`` command line: ``mbpg envs``, ``mbpg compare ...``, ``mbpg demo``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+
+def _parse_value(text: str) -> Any:
+    """``key=value`` values: JSON where it parses (numbers, lists, true/false), else a string."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def _env_kwargs(pairs: Sequence[str]) -> dict[str, Any]:
+    out = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key:
+            raise SystemExit(f"--env-kwarg: expected KEY=VALUE, got {pair!r}")
+        out[key] = _parse_value(value)
+    return out
+
+
+def _print_table(rows: list[dict[str, Any]]) -> None:
+    if not rows:
+        return
+    cols = list(rows[0])
+    cells = [[f"{r[c]:.4g}" if isinstance(r[c], float) else str(r[c]) for c in cols] for r in rows]
+    widths = [max(len(c), *(len(row[i]) for row in cells)) for i, c in enumerate(cols)]
+    print("  ".join(c.ljust(w) for c, w in zip(cols, widths, strict=True)))
+    for row in cells:
+        print("  ".join(v.ljust(w) for v, w in zip(row, widths, strict=True)))
+
+
+def cmd_envs(args: argparse.Namespace) -> int:
+    from mbpg import envs
+
+    for env_id in envs.registered_ids():
+        print(f"{env_id:32s} {envs.describe(env_id)}")
+    return 0
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from mbpg import zoo
+    from mbpg.experiment import compare
+
+    entries = {name: zoo.get(name) for name in args.entries}
+    out = Path(args.out) if args.out else Path("runs") / f"{time.strftime('%Y%m%d-%H%M%S')}-compare"
+    comparison = compare(
+        entries,
+        args.env,
+        seeds=args.seeds,
+        budget=args.budget,
+        eval_every=args.eval_every,
+        eval_episodes=args.eval_episodes,
+        env_kwargs=_env_kwargs(args.env_kwarg),
+        runner=args.runner,
+        workers=args.workers,
+        out_dir=out,
+        progress=not args.quiet,
+    )
+    _print_table(comparison.summary())
+    print(f"wrote {out / 'curves.csv'} and {out / 'curves.png'}")
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from mbpg.demo import run_demo
+
+    out = Path(args.out)
+    comparison = run_demo(out, budget=args.budget, seeds=args.seeds, runner=args.runner, progress=not args.quiet)
+    _print_table(comparison.summary())
+    print(f"wrote {out / 'curves.csv'} and {out / 'curves.png'}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from mbpg.experiment import RUNNERS
+
+    parser = argparse.ArgumentParser(prog="mbpg", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("envs", help="list the registered mbpg/ environments")
+    p.set_defaults(fn=cmd_envs)
+
+    p = sub.add_parser("compare", help="run a comparison and write CSV, JSON and PNG")
+    p.add_argument("--env", required=True, help="gymnasium id, e.g. mbpg/LinearQuadratic-v0")
+    p.add_argument("--entries", nargs="+", required=True, help="entry names (see mbpg.zoo.ENTRIES)")
+    p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    p.add_argument("--budget", type=int, required=True, help="environment steps per learner")
+    p.add_argument("--eval-every", type=int, default=None)
+    p.add_argument("--eval-episodes", type=int, default=10)
+    p.add_argument("--env-kwarg", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--runner", choices=RUNNERS, default="serial")
+    p.add_argument("--workers", type=int, default=None)
+    p.add_argument("--out", default=None, help="run folder (default runs/<time>-compare)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(fn=cmd_compare)
+
+    p = sub.add_parser("demo", help="the main job: a small comparison, curves and plot in --out")
+    p.add_argument("--out", default="runs/demo")
+    p.add_argument("--budget", type=int, default=None, help="environment steps per learner")
+    p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    p.add_argument("--runner", choices=RUNNERS, default="process")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(fn=cmd_demo)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return args.fn(args)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
