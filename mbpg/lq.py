@@ -126,7 +126,7 @@ def spectral_radius(matrix: Any) -> float:
 
 
 def lyapunov_value(A_cl: Any, M: Any, *, discount: float = 1.0) -> np.ndarray:
-    """Value matrix ``P [n, n]`` of the closed loop ``x_{t+1} = A_cl x_t`` under the cost ``x' M x``.
+    """Value matrix ``P [n, n]`` of the closed loop ``x_{t+1} = A_cl x_t`` under cost ``x' M x``.
 
     Solves ``P = M + gamma A_cl' P A_cl`` (so ``sum_t gamma^t x_t' M x_t = x_0' P x_0``) with
     ``scipy.linalg.solve_discrete_lyapunov``. Raises ``ValueError`` when

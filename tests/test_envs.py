@@ -62,10 +62,12 @@ def _trajectory(env: gym.Env, seed: int, steps: int = 30) -> list:
 
 
 def _same(a, b) -> bool:
-    return all(
-        np.array_equal(x[0], y[0]) and x[1:] == y[1:] if isinstance(x, tuple) else np.array_equal(x, y)
-        for x, y in zip(a, b, strict=True)
-    )
+    def equal(x, y):
+        if isinstance(x, tuple):
+            return np.array_equal(x[0], y[0]) and x[1:] == y[1:]
+        return np.array_equal(x, y)
+
+    return all(equal(x, y) for x, y in zip(a, b, strict=True))
 
 
 @pytest.mark.parametrize("env_id", IDS)
@@ -78,7 +80,7 @@ def test_same_seed_same_trajectory(env_id):
 
 
 BAD_ACTIONS = {
-    "mbpg/LinearQuadratic-v0": [np.zeros(2), np.array([np.nan]), np.array([np.inf]), 0.5],
+    "mbpg/LinearQuadratic-v0": [np.zeros(2), np.array([np.nan]), np.array([21.0]), 0.5],
     "mbpg/TwoState-v0": [2, -1, 0.5, np.array([0])],
     "mbpg/AliasedGridworld-v0": [4, -1, 1.0],
     "mbpg/RockPaperScissors-v0": [3, -1, 1.5],
@@ -150,8 +152,11 @@ def test_lq_presets():
     p = scalar.problem
     assert (p.A, p.B, p.Q, p.R) == ([[0.9]], [[1.0]], [[1.0]], [[1.0]])
     assert p.noise_cov[0, 0] == pytest.approx(0.01)
-    assert (p.horizon, p.discount, p.action_bound) == (50, 0.95, None)
-    assert np.isinf(scalar.action_space.high).all()
+    assert (p.horizon, p.discount, p.action_bound) == (50, 0.95, 20.0)
+    assert scalar.action_space.high.tolist() == [20.0]
+    unbounded = gym.make("mbpg/LinearQuadratic-v0", action_bound=None).unwrapped
+    assert np.isinf(unbounded.action_space.high).all()
+    assert np.isinf(unbounded.action_space.low).all()
     cart = gym.make("mbpg/LinearQuadratic-v0", preset="cartpole").unwrapped
     np.testing.assert_array_equal(cart.problem.Q, np.diag([1.25, 1.0, 12.0, 0.25]))
     assert cart.problem.R.tolist() == [[0.01]]
@@ -433,10 +438,11 @@ def test_cartpole_step_known_answer():
 def test_cartpole_termination_and_failure_penalty():
     env = NACCartPoleEnv(start_std=np.zeros(4), horizon=600)
     env.reset(seed=0)
-    for t in range(1, 600):
+    t = 0
+    terminated = False
+    while not terminated:
         obs, reward, terminated, truncated, info = env.step(np.array([30.0]))
-        if terminated:
-            break
+        t += 1
     assert terminated and not truncated and abs(obs[2]) > np.pi / 6
     expected = (600 - t) * float(obs @ env.model.Q @ obs)
     assert info["failure_penalty"] == pytest.approx(expected)

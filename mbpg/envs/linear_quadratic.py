@@ -12,9 +12,10 @@ wrap :mod:`mbpg.lq`).
 Presets (:func:`linear_quadratic_preset`):
 
 * ``"scalar"`` — ``A = 0.9, B = 1, Q = 1, R = 1``, process-noise std 0.1, ``x_0 ~ N(0, 1)``,
-  horizon 50, discount 0.95, unbounded action. Open-loop stable, so the zero gain (where many
-  learners start) has a finite cost, yet the optimal gain ``K ~ 0.50`` is far from zero; the
-  finite-cost gains form the interval ``|0.9 - K| < 1 / sqrt(0.95)``.
+  horizon 50, discount 0.95, action bound 20 (finite so that clients such as Stable-Baselines3
+  accept the space; ``action_bound=None`` gives an unbounded Box). Open-loop stable, so the zero
+  gain (where many learners start) has a finite cost, yet the optimal gain ``K ~ 0.50`` is far
+  from zero; the finite-cost gains form the interval ``|0.9 - K| < 1 / sqrt(0.95)``.
 * ``"cartpole"`` — the linearisation of :class:`mbpg.envs.NACCartPoleEnv` at the upright rest
   (Peters & Schaal 2008, Sec. 4.2): point-mass pole ``m = 0.15 kg``, rod ``l = 0.75 m``, cart
   ``m_c = 1 kg``, ``g = 9.81``, 60 Hz, ``Q = diag(1.25, 1, 12, 0.25)``, ``R = 0.01``. Both use
@@ -47,6 +48,9 @@ PRESETS = ("scalar", "cartpole")
 CARTPOLE_START_STD = np.array([0.1, 0.1, 0.05, 0.05])
 CARTPOLE_FORCE_BOUND = 30.0
 CARTPOLE_HORIZON = 600
+# Finite because Stable-Baselines3 (and other clients) refuse unbounded Box actions; wide enough
+# that a sensible linear policy (|K x| ~ 1 for x ~ N(0, 1)) never meets it.
+SCALAR_ACTION_BOUND = 20.0
 
 
 def linear_quadratic_preset(name: str) -> dict[str, Any]:
@@ -55,7 +59,7 @@ def linear_quadratic_preset(name: str) -> dict[str, Any]:
         return dict(
             A=np.array([[0.9]]), B=np.array([[1.0]]), Q=np.array([[1.0]]), R=np.array([[1.0]]),
             noise_cov=np.array([[0.01]]), horizon=50, discount=0.95,
-            init_mean=np.zeros(1), init_cov=np.array([[1.0]]), action_bound=None,
+            init_mean=np.zeros(1), init_cov=np.array([[1.0]]), action_bound=SCALAR_ACTION_BOUND,
         )
     if name == "cartpole":
         A, B = CartPoleModel().upright_linearization()
@@ -155,7 +159,9 @@ def make_problem(**kwargs: Any) -> LQProblem:
     if bound is not None:
         bound = float(bound)
         if not np.isfinite(bound) or bound <= 0:
-            raise ValueError(f"action_bound: expected a positive finite number or None, got {bound}")
+            raise ValueError(
+                f"action_bound: expected a positive finite number or None, got {bound}"
+            )
     return LQProblem(A, B, Q, R, noise_cov, int(horizon), discount, init_mean, init_cov, bound)
 
 
@@ -188,7 +194,7 @@ class _LQClosedForms:
         return LinearModel(p.A, p.B, Q=p.Q, R=p.R, noise_cov=p.noise_cov)
 
     def riccati(self) -> tuple[np.ndarray, np.ndarray]:
-        """``(K [m, n], P [n, n])`` of the discounted infinite-horizon LQR (:func:`mbpg.lq.dlqr`)."""
+        """``(K [m, n], P [n, n])`` of the discounted infinite-horizon LQR (:func:`lq.dlqr`)."""
         p = self.problem
         return lq.dlqr(p.A, p.B, p.Q, p.R, discount=p.discount)
 
@@ -354,7 +360,8 @@ class LinearQuadraticVectorEnv(_LQClosedForms, VectorEnv):
 
     def _starts(self, count: int) -> np.ndarray:
         p = self.problem
-        return p.init_mean + self.np_random.standard_normal((count, p.state_dim)) @ self._init_root_T
+        noise = self.np_random.standard_normal((count, p.state_dim))
+        return p.init_mean + noise @ self._init_root_T
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         if seed is not None:

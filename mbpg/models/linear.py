@@ -28,7 +28,9 @@ def as_batch(value: Any, dim: int, *, name: str) -> tuple[Any, bool]:
         return arr.reshape(1, dim), False
     if arr.ndim == 2 and arr.shape[1] == dim:
         return arr, True
-    raise ValueError(f"{name}: expected shape [{dim}] or [batch, {dim}], got shape {tuple(arr.shape)}")
+    raise ValueError(
+        f"{name}: expected shape [{dim}] or [batch, {dim}], got shape {tuple(arr.shape)}"
+    )
 
 
 def check_pair(state: Any, action: Any, state_dim: int, action_dim: int) -> tuple[Any, Any, bool]:
@@ -83,9 +85,9 @@ class LinearModel:
             _, _, self.Q, self.R = lq.check_system(A, B, Q, R)
             # Bound only when the costs exist, so capabilities(model) reports `reward` truthfully.
             self.reward = self._quadratic_reward
-        self.noise_cov = (
-            None if noise_cov is None else lq._optional_cov(noise_cov, self.state_dim, name="noise_cov")
-        )
+        self.noise_cov = None
+        if noise_cov is not None:
+            self.noise_cov = lq._optional_cov(noise_cov, self.state_dim, name="noise_cov")
 
     def __repr__(self) -> str:
         return f"LinearModel(state_dim={self.state_dim}, action_dim={self.action_dim})"
@@ -124,7 +126,7 @@ class LinearModel:
         return self.A.copy(), self.B.copy()
 
     def casadi_step(self, x: Any, u: Any) -> Any:
-        """Symbolic next state ``A x + B u`` for casadi column vectors ``x [n, 1]``, ``u [m, 1]``."""
+        """Symbolic next state ``A x + B u`` for casadi columns ``x [n, 1]``, ``u [m, 1]``."""
         import casadi
 
         return casadi.mtimes(casadi.DM(self.A), x) + casadi.mtimes(casadi.DM(self.B), u)

@@ -1,0 +1,117 @@
+"""compare(): identical curves from both runners, planners as flat lines, failures kept, files written."""
+
+import functools
+import json
+
+import numpy as np
+import pytest
+
+import mbpg
+from mbpg import zoo
+from mbpg.experiment import Comparison, JobsFailed, compare
+from mbpg.learners import GPOMDP, LikelihoodRatioConfig
+from mbpg.policies import LinearGaussianPolicy
+
+ENV = "mbpg/LinearQuadratic-v0"
+
+
+def small_gpomdp(env, seed):
+    cfg = LikelihoodRatioConfig(learning_rate=0.05, optimizer="adam", batch_episodes=8, discount=0.95, seed=seed)
+    return GPOMDP(LinearGaussianPolicy(env.observation_space, env.action_space), cfg)
+
+
+def failing(env, seed, *, fail_seed):
+    if seed == fail_seed:
+        raise RuntimeError(f"boom on seed {seed}")
+    return small_gpomdp(env, seed)
+
+
+def run(runner, **kw):
+    return compare(
+        {"gpomdp": small_gpomdp, "lqr": zoo.lqr_optimal},
+        ENV,
+        seeds=(0, 1),
+        budget=1200,
+        eval_every=400,
+        eval_episodes=4,
+        runner=runner,
+        progress=False,
+        **kw,
+    )
+
+
+def same_results(a, b):
+    return all(
+        np.array_equal(getattr(a, c), getattr(b, c)) for c in ("steps", "episodes", "return_mean", "return_std")
+    )
+
+
+def test_same_seed_identical_curves_from_serial_and_process_runners():
+    serial = run("serial")
+    again = run("serial")
+    process = run("process", workers=2)
+    for entry in ("gpomdp", "lqr"):
+        for seed in (0, 1):
+            assert same_results(serial.curves[entry][seed], again.curves[entry][seed])
+            assert same_results(serial.curves[entry][seed], process.curves[entry][seed])
+    # Different seeds differ (the test could not pass by ignoring seeds).
+    assert not same_results(serial.curves["gpomdp"][0], serial.curves["gpomdp"][1])
+
+
+def test_curves_have_evaluation_points_and_planners_are_flat(tmp_path):
+    comp = run("serial", out_dir=tmp_path)
+    c = comp.curves["gpomdp"][0]
+    assert c.steps[0] == 0 and c.steps[-1] >= 1200
+    assert len(c) >= 4  # start, every 400 steps, end
+    assert np.all(np.diff(c.steps) > 0) and np.all(np.diff(c.wall_time) >= 0)
+    flat = comp.curves["lqr"][0]
+    np.testing.assert_array_equal(flat.steps, [0, 1200])
+    assert flat.return_mean[0] == flat.return_mean[1]
+    # The learner starts at gain 0 and ends closer to the optimum than it began.
+    assert c.return_mean[-1] > c.return_mean[0]
+    # Files: CSV (readable back), JSON summary, PNG.
+    assert (tmp_path / "curves.png").stat().st_size > 1000
+    back = Comparison.load_csv(tmp_path / "curves.csv")
+    assert same_results(back.curves["gpomdp"][1], comp.curves["gpomdp"][1])
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert [e["entry"] for e in summary["entries"]] == ["gpomdp", "lqr"]
+
+
+def test_a_failing_job_is_reported_and_the_others_are_kept(tmp_path):
+    with pytest.raises(JobsFailed) as info:
+        compare(
+            {"ok": small_gpomdp, "bad": functools.partial(failing, fail_seed=1)},
+            ENV,
+            seeds=(0, 1),
+            budget=400,
+            eval_episodes=2,
+            progress=False,
+            out_dir=tmp_path,
+        )
+    err = info.value
+    assert len(err.failures) == 1
+    f = err.failures[0]
+    assert (f.entry, f.seed, f.error_type) == ("bad", 1, "RuntimeError") and "boom" in f.message
+    assert set(err.comparison.curves["ok"]) == {0, 1} and set(err.comparison.curves["bad"]) == {0}
+    assert (tmp_path / "curves.csv").exists()
+
+
+def test_bad_arguments_raise_naming_them():
+    with pytest.raises(ValueError, match="runner"):
+        compare({"a": small_gpomdp}, ENV, budget=10, runner="cluster")
+    with pytest.raises(ValueError, match="budget"):
+        compare({"a": small_gpomdp}, ENV, budget=0)
+    with pytest.raises(ValueError, match="seeds"):
+        compare({"a": small_gpomdp}, ENV, budget=10, seeds=(1, 1))
+    with pytest.raises(ValueError, match="entries"):
+        compare({}, ENV, budget=10)
+    with pytest.raises(TypeError, match="picklable"):
+        compare({"a": lambda env, seed: small_gpomdp(env, seed)}, ENV, budget=10, runner="process")
+    with pytest.raises(ValueError, match="entry: expected one of"):
+        zoo.get("no-such-learner")
+
+
+def test_public_api_is_reachable_from_the_package():
+    for name in ("Policy", "StochasticPolicy", "DeterministicPolicy", "DynamicsModel", "Learner", "Planner",
+                 "Curve", "TrainResult", "PlanResult", "collect", "evaluate", "compare"):
+        assert hasattr(mbpg, name), name
