@@ -1,0 +1,120 @@
+"""One parametrised contract test per interface: every Policy, DynamicsModel and Learner goes through it.
+
+Add each new implementation to the lists below (dm_env's EnvironmentTestMixin and gymnasium's
+check_env play the same part for environments; see test_envs.py for those).
+"""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from gymnasium import spaces
+
+import mbpg
+from mbpg import zoo
+from mbpg.interfaces import capabilities
+from mbpg.learners import GPOMDP, LikelihoodRatioConfig, Reinforce
+from mbpg.models import CartPoleModel, LinearModel
+from mbpg.policies import (
+    CategoricalMLPPolicy,
+    DeterministicMLPPolicy,
+    GaussianMLPPolicy,
+    LinearFeedbackPolicy,
+    LinearGaussianPolicy,
+    SoftmaxPolicy,
+    TanhGaussianPolicy,
+)
+
+BOX_OBS = spaces.Box(-np.inf, np.inf, (3,), np.float64)
+BOX_ACT = spaces.Box(-2.0, 2.0, (2,), np.float64)
+DISC_ACT = spaces.Discrete(3)
+
+POLICIES = {
+    "linear-gaussian": lambda: LinearGaussianPolicy(BOX_OBS, BOX_ACT),
+    "softmax": lambda: SoftmaxPolicy(BOX_OBS, DISC_ACT),
+    "softmax-tabular": lambda: SoftmaxPolicy(spaces.Discrete(4), DISC_ACT),
+    "gaussian-mlp": lambda: GaussianMLPPolicy(BOX_OBS, BOX_ACT),
+    "categorical-mlp": lambda: CategoricalMLPPolicy(BOX_OBS, DISC_ACT),
+    "tanh-gaussian": lambda: TanhGaussianPolicy(BOX_OBS, BOX_ACT),
+    "deterministic-mlp": lambda: DeterministicMLPPolicy(BOX_OBS, BOX_ACT),
+    "linear-feedback": lambda: LinearFeedbackPolicy(BOX_OBS, BOX_ACT, feedback_gain=np.ones((2, 3))),
+    "random": lambda: zoo.RandomPolicy(BOX_OBS, BOX_ACT, seed=0),
+}
+
+
+@pytest.mark.parametrize("name", sorted(POLICIES))
+def test_policy_contract(name):
+    policy = POLICIES[name]()
+    assert isinstance(policy, mbpg.Policy)
+    obs_space = policy.observation_space
+    one = obs_space.sample() if isinstance(obs_space, spaces.Discrete) else np.zeros(obs_space.shape) + 0.3
+    batch = np.stack([one] * 5)
+    a1 = policy.act(one)
+    ab = policy.act(batch)
+    act_shape = () if isinstance(policy.action_space, spaces.Discrete) else policy.action_space.shape
+    assert np.shape(a1) == act_shape
+    assert ab.shape == (5, *act_shape)
+    det = policy.act(batch, deterministic=True)
+    if not isinstance(policy, zoo.RandomPolicy):
+        # float32 networks may differ in the last bit between batch sizes (BLAS blocking)
+        np.testing.assert_allclose(det, np.stack([policy.act(one, deterministic=True)] * 5), rtol=1e-5, atol=1e-7)
+    policy.reset()  # a no-op or a real reset, but always callable
+    if isinstance(policy, mbpg.StochasticPolicy):
+        lp = policy.log_prob(torch.as_tensor(batch), torch.as_tensor(ab))
+        assert lp.shape == (5,) and torch.isfinite(lp).all()
+
+
+MODELS = {
+    "linear": lambda: LinearModel(np.array([[1.0, 0.1], [0.0, 1.0]]), np.array([[0.0], [0.1]])),
+    "cartpole": lambda: CartPoleModel(),
+}
+
+
+@pytest.mark.parametrize("name", sorted(MODELS))
+def test_dynamics_model_contract(name):
+    model = MODELS[name]()
+    assert isinstance(model, mbpg.DynamicsModel)
+    caps = capabilities(model)
+    assert "linearize" in caps and "torch_step" in caps and "casadi_step" in caps
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(4, model.state_dim)) * 0.1
+    u = rng.normal(size=(4, model.action_dim))
+    nxt = model.step(x, u)
+    assert isinstance(nxt, np.ndarray) and nxt.shape == x.shape
+    # numpy and torch agree, batch and single agree
+    nxt_t = model.torch_step(torch.as_tensor(x), torch.as_tensor(u))
+    np.testing.assert_allclose(nxt_t.numpy(), nxt, atol=1e-12)
+    np.testing.assert_allclose(model.step(x[0], u[0]), nxt[0], atol=1e-12)
+    A, B = model.linearize(x[0], u[0])
+    assert A.shape == (model.state_dim, model.state_dim) and B.shape == (model.state_dim, model.action_dim)
+
+
+def _gpomdp(env):
+    return GPOMDP(LinearGaussianPolicy(env.observation_space, env.action_space),
+                  LikelihoodRatioConfig(batch_episodes=4, num_envs=2))
+
+
+def _reinforce(env):
+    return Reinforce(LinearGaussianPolicy(env.observation_space, env.action_space),
+                     LikelihoodRatioConfig(batch_episodes=4, num_envs=2))
+
+
+LEARNERS = {"gpomdp": _gpomdp, "reinforce": _reinforce}
+
+
+@pytest.mark.parametrize("name", sorted(LEARNERS))
+def test_learner_contract(name, tmp_path):
+    env = gym.make("mbpg/LinearQuadratic-v0")
+    learner = LEARNERS[name](env)
+    assert isinstance(learner, mbpg.Learner)
+    assert isinstance(learner.policy, mbpg.Policy)
+    calls = []
+    result = learner.learn(env, total_steps=200, progress=False, callback=lambda lr, m: calls.append(m))
+    assert isinstance(result, mbpg.TrainResult) and result.total_steps >= 200
+    assert calls and isinstance(calls[0], mbpg.UpdateMetrics)
+    learner.save(tmp_path / "ck.pt")
+    other = LEARNERS[name](env)
+    other.load(tmp_path / "ck.pt")
+    for p, q in zip(learner.policy.parameters(), other.policy.parameters(), strict=True):
+        assert torch.equal(p, q)
+    assert isinstance(learner.policy.act(env.observation_space.sample()), np.ndarray)
