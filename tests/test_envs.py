@@ -98,9 +98,11 @@ def test_bad_actions_raise_naming_the_action(env_id):
 
 
 @pytest.mark.parametrize("env_id", IDS)
-def test_unknown_kwargs_raise_type_error(env_id):
+def test_unknown_kwargs_and_reset_options_raise_type_error(env_id):
     with pytest.raises(TypeError, match="bogus"):
         gym.make(env_id, bogus=1)
+    with pytest.raises(TypeError, match="bogus"):
+        gym.make(env_id).unwrapped.reset(seed=0, options={"bogus": 1})
 
 
 @pytest.mark.parametrize(

@@ -171,7 +171,7 @@ def _assert_within_standard_errors(samples, exact, k=4.0):
 
 def test_riccati_cost_matches_rollouts_of_the_optimal_controller():
     # Long horizon so gamma^H (0.95^300 ~ 2e-7) is negligible: the infinite-horizon closed form.
-    env = LinearQuadraticVectorEnv(4096, preset="scalar", horizon=300)
+    env = LinearQuadraticVectorEnv(16384, preset="scalar", horizon=300)
     K = env.optimal_gain()
     costs = _rollout_costs(env, K, 0.0, 300, seed=0)
     _assert_within_standard_errors(costs, env.optimal_cost())

@@ -32,7 +32,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from mbpg.spaces import check_action
+from mbpg.spaces import check_action, reject_unknown
 
 NORTH, EAST, SOUTH, WEST = 0, 1, 2, 3
 N_STATES = 8
@@ -93,6 +93,7 @@ class AliasedGridworldEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
+        reject_unknown(options or {}, (), where="AliasedGridworldEnv.reset options")
         self._state = int(self.np_random.choice(N_STATES, p=self.start_distribution))
         self._t = 0
         return self.features[self._state].copy(), {"true_state": self._state}

@@ -27,7 +27,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from mbpg.spaces import check_action
+from mbpg.spaces import check_action, reject_unknown
 
 ROCK, PAPER, SCISSORS, NONE = 0, 1, 2, 3
 FIXED_OPPONENTS = {"uniform": (1 / 3, 1 / 3, 1 / 3), "biased": (0.5, 0.3, 0.2)}
@@ -104,6 +104,7 @@ class RockPaperScissorsEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
+        reject_unknown(options or {}, (), where="RockPaperScissorsEnv.reset options")
         self._last_agent = self._last_opponent = NONE
         self._t = 0
         return NONE, {}

@@ -28,7 +28,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from mbpg.spaces import check_action
+from mbpg.spaces import check_action, reject_unknown
 
 STAY, SWITCH = 0, 1
 VARIANTS = ("discounted", "average")
@@ -114,6 +114,7 @@ class TwoStateEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
+        reject_unknown(options or {}, (), where="TwoStateEnv.reset options")
         self._state = int(self.np_random.choice(2, p=self.start_distribution))
         self._t = 0
         return self._state, {}
