@@ -57,12 +57,16 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     try:
         outer = torch.load(path, weights_only=True, map_location="cpu")
     except Exception as exc:
-        raise CheckpointError(f"{path}: not a readable checkpoint (truncated or foreign file): {exc}") from exc
+        raise CheckpointError(
+            f"{path}: not a readable checkpoint (truncated or foreign file): {exc}"
+        ) from exc
     if not isinstance(outer, dict) or outer.get("format") != FORMAT:
         found = outer.get("format") if isinstance(outer, dict) else type(outer).__name__
         raise CheckpointError(f"{path}: expected format {FORMAT!r}, got {found!r}")
     payload = outer["payload"].numpy().tobytes()
     digest = hashlib.sha256(payload).hexdigest()
     if digest != outer.get("sha256"):
-        raise CheckpointError(f"{path}: checksum mismatch (file corrupted): stored {outer.get('sha256')}, computed {digest}")
+        raise CheckpointError(
+            f"{path}: checksum mismatch (file corrupted): stored {outer.get('sha256')}, computed {digest}"
+        )
     return torch.load(io.BytesIO(payload), weights_only=True, map_location="cpu")

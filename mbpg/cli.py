@@ -76,7 +76,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from mbpg.demo import run_demo
 
     out = Path(args.out)
-    comparison = run_demo(out, budget=args.budget, seeds=args.seeds, runner=args.runner, progress=not args.quiet)
+    comparison = run_demo(
+        out, budget=args.budget, seeds=args.seeds, runner=args.runner, progress=not args.quiet
+    )
     _print_table(comparison.summary())
     print(f"wrote {out / 'curves.csv'} and {out / 'curves.png'}")
     return 0

@@ -12,16 +12,39 @@ from mbpg.cli import main
 def test_envs_lists_every_registered_id(capsys):
     assert main(["envs"]) == 0
     out = capsys.readouterr().out
-    for env_id in ("mbpg/LinearQuadratic-v0", "mbpg/TwoState-v0", "mbpg/AliasedGridworld-v0",
-                   "mbpg/RockPaperScissors-v0", "mbpg/NACCartPole-v0"):
+    for env_id in (
+        "mbpg/LinearQuadratic-v0",
+        "mbpg/TwoState-v0",
+        "mbpg/AliasedGridworld-v0",
+        "mbpg/RockPaperScissors-v0",
+        "mbpg/NACCartPole-v0",
+    ):
         assert env_id in out
 
 
 def test_compare_writes_csv_and_png(tmp_path, capsys):
     out = tmp_path / "run"
-    code = main(["compare", "--env", "mbpg/LinearQuadratic-v0", "--entries", "gpomdp", "lqr", "--seeds", "0",
-                 "--budget", "400", "--eval-episodes", "2", "--env-kwarg", "preset=scalar", "--out", str(out),
-                 "--quiet"])
+    code = main(
+        [
+            "compare",
+            "--env",
+            "mbpg/LinearQuadratic-v0",
+            "--entries",
+            "gpomdp",
+            "lqr",
+            "--seeds",
+            "0",
+            "--budget",
+            "400",
+            "--eval-episodes",
+            "2",
+            "--env-kwarg",
+            "preset=scalar",
+            "--out",
+            str(out),
+            "--quiet",
+        ]
+    )
     assert code == 0
     rows = list(csv.DictReader(open(out / "curves.csv")))
     assert {r["entry"] for r in rows} == {"gpomdp", "lqr"}
@@ -31,18 +54,47 @@ def test_compare_writes_csv_and_png(tmp_path, capsys):
 
 def test_unknown_entry_and_bad_env_kwarg_are_refused():
     with pytest.raises(ValueError, match="entry: expected one of"):
-        main(["compare", "--env", "mbpg/LinearQuadratic-v0", "--entries", "nope", "--budget", "10", "--quiet"])
+        main(
+            ["compare", "--env", "mbpg/LinearQuadratic-v0", "--entries", "nope", "--budget", "10", "--quiet"]
+        )
     with pytest.raises(SystemExit, match="KEY=VALUE"):
-        main(["compare", "--env", "mbpg/LinearQuadratic-v0", "--entries", "lqr", "--budget", "10",
-              "--env-kwarg", "preset", "--quiet"])
+        main(
+            [
+                "compare",
+                "--env",
+                "mbpg/LinearQuadratic-v0",
+                "--entries",
+                "lqr",
+                "--budget",
+                "10",
+                "--env-kwarg",
+                "preset",
+                "--quiet",
+            ]
+        )
 
 
 def test_demo_runs_end_to_end_as_a_console_script(tmp_path):
     out = tmp_path / "demo"
     proc = subprocess.run(
-        [sys.executable, "-m", "mbpg.cli", "demo", "--out", str(out), "--budget", "600", "--seeds", "0",
-         "--runner", "serial", "--quiet"],
-        capture_output=True, text=True, timeout=300,
+        [
+            sys.executable,
+            "-m",
+            "mbpg.cli",
+            "demo",
+            "--out",
+            str(out),
+            "--budget",
+            "600",
+            "--seeds",
+            "0",
+            "--runner",
+            "serial",
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert proc.returncode == 0, proc.stderr
     assert (out / "curves.csv").exists() and (out / "curves.png").exists() and (out / "summary.json").exists()

@@ -57,7 +57,9 @@ def test_policy_contract(name):
     det = policy.act(batch, deterministic=True)
     if not isinstance(policy, zoo.RandomPolicy):
         # float32 networks may differ in the last bit between batch sizes (BLAS blocking)
-        np.testing.assert_allclose(det, np.stack([policy.act(one, deterministic=True)] * 5), rtol=1e-5, atol=1e-7)
+        np.testing.assert_allclose(
+            det, np.stack([policy.act(one, deterministic=True)] * 5), rtol=1e-5, atol=1e-7
+        )
     policy.reset()  # a no-op or a real reset, but always callable
     if isinstance(policy, mbpg.StochasticPolicy):
         lp = policy.log_prob(torch.as_tensor(batch), torch.as_tensor(ab))
@@ -90,13 +92,17 @@ def test_dynamics_model_contract(name):
 
 
 def _gpomdp(env):
-    return GPOMDP(LinearGaussianPolicy(env.observation_space, env.action_space),
-                  LikelihoodRatioConfig(batch_episodes=4, num_envs=2))
+    return GPOMDP(
+        LinearGaussianPolicy(env.observation_space, env.action_space),
+        LikelihoodRatioConfig(batch_episodes=4, num_envs=2),
+    )
 
 
 def _reinforce(env):
-    return Reinforce(LinearGaussianPolicy(env.observation_space, env.action_space),
-                     LikelihoodRatioConfig(batch_episodes=4, num_envs=2))
+    return Reinforce(
+        LinearGaussianPolicy(env.observation_space, env.action_space),
+        LikelihoodRatioConfig(batch_episodes=4, num_envs=2),
+    )
 
 
 LEARNERS = {"gpomdp": _gpomdp, "reinforce": _reinforce}

@@ -92,11 +92,25 @@ def test_shape_and_range_errors_name_the_argument():
     with pytest.raises(ValueError, match="discount"):
         est.reward_to_go(np.zeros(3), np.zeros(3, bool), 1.5)
     with pytest.raises(ValueError, match="gae_lambda"):
-        est.gae(np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2, bool), np.zeros(2, bool),
-                discount=0.9, gae_lambda=-0.1)
+        est.gae(
+            np.zeros(2),
+            np.zeros(2),
+            np.zeros(2),
+            np.zeros(2, bool),
+            np.zeros(2, bool),
+            discount=0.9,
+            gae_lambda=-0.1,
+        )
     with pytest.raises(ValueError, match="next_values"):
-        est.gae(np.zeros(2), np.zeros(2), np.zeros(3), np.zeros(2, bool), np.zeros(2, bool),
-                discount=0.9, gae_lambda=0.9)
+        est.gae(
+            np.zeros(2),
+            np.zeros(2),
+            np.zeros(3),
+            np.zeros(2, bool),
+            np.zeros(2, bool),
+            discount=0.9,
+            gae_lambda=0.9,
+        )
 
 
 def test_time_baseline_averages_over_alive_episodes():
@@ -119,9 +133,13 @@ def test_optimal_baseline_minimises_variance_componentwise():
     ret = 3.0 + (g**2) @ np.array([1.0, -0.5, 2.0]) + rng.normal(size=4000)
     b = est.optimal_baseline(g, ret)
     for h in range(3):
-        var = lambda c: np.var(g[:, h] * (ret - c))  # noqa: E731
-        assert var(b[h]) <= var(b[h] + 0.1) and var(b[h]) <= var(b[h] - 0.1)
-        assert var(b[h]) <= var(est.average_baseline(ret))
+        # The estimator's mean does not depend on b, so its variance is minimised where its second
+        # moment E[g_h^2 (R - b)^2] is: exactly at b_h on these samples.
+        def second_moment(c, h=h):
+            return np.mean((g[:, h] * (ret - c)) ** 2)
+
+        assert second_moment(b[h]) <= min(second_moment(b[h] + 1e-3), second_moment(b[h] - 1e-3))
+        assert second_moment(b[h]) <= second_moment(est.average_baseline(ret))
 
 
 def test_optimal_time_baseline_by_hand():

@@ -16,7 +16,9 @@ ENV = "mbpg/LinearQuadratic-v0"
 
 
 def small_gpomdp(env, seed):
-    cfg = LikelihoodRatioConfig(learning_rate=0.05, optimizer="adam", batch_episodes=8, discount=0.95, seed=seed)
+    cfg = LikelihoodRatioConfig(
+        learning_rate=0.05, optimizer="adam", batch_episodes=8, discount=0.95, seed=seed
+    )
     return GPOMDP(LinearGaussianPolicy(env.observation_space, env.action_space), cfg)
 
 
@@ -42,7 +44,8 @@ def run(runner, **kw):
 
 def same_results(a, b):
     return all(
-        np.array_equal(getattr(a, c), getattr(b, c)) for c in ("steps", "episodes", "return_mean", "return_std")
+        np.array_equal(getattr(a, c), getattr(b, c))
+        for c in ("steps", "episodes", "return_mean", "return_std")
     )
 
 
@@ -112,6 +115,18 @@ def test_bad_arguments_raise_naming_them():
 
 
 def test_public_api_is_reachable_from_the_package():
-    for name in ("Policy", "StochasticPolicy", "DeterministicPolicy", "DynamicsModel", "Learner", "Planner",
-                 "Curve", "TrainResult", "PlanResult", "collect", "evaluate", "compare"):
+    for name in (
+        "Policy",
+        "StochasticPolicy",
+        "DeterministicPolicy",
+        "DynamicsModel",
+        "Learner",
+        "Planner",
+        "Curve",
+        "TrainResult",
+        "PlanResult",
+        "collect",
+        "evaluate",
+        "compare",
+    ):
         assert hasattr(mbpg, name), name

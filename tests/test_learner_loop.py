@@ -23,8 +23,14 @@ def make(seed=0, cls=GPOMDP, **kw):
 
 @pytest.mark.parametrize(
     "field, value",
-    [("learning_rate", 0.0), ("batch_episodes", 0), ("discount", 1.5), ("num_envs", -1), ("optimizer", "lbfgs"),
-     ("max_grad_norm", -1.0)],
+    [
+        ("learning_rate", 0.0),
+        ("batch_episodes", 0),
+        ("discount", 1.5),
+        ("num_envs", -1),
+        ("optimizer", "lbfgs"),
+        ("max_grad_norm", -1.0),
+    ],
 )
 def test_nonsensical_config_raises_naming_the_field(field, value):
     with pytest.raises(ValueError, match=field):
@@ -64,7 +70,9 @@ def test_learn_reports_steps_episodes_and_a_training_curve():
     assert len(res.curve) == len(res.updates)
     assert res.updates[-1].steps == res.total_steps
     stops = []
-    res2 = learner.learn(env, total_steps=10_000, progress=False, callback=lambda l, m: stops.append(m) or False)
+    res2 = learner.learn(
+        env, total_steps=10_000, progress=False, callback=lambda l, m: stops.append(m) or False
+    )
     assert res2.stopped_early and len(stops) == 1
 
 
@@ -98,9 +106,7 @@ def test_checkpoint_round_trip_and_corruption_is_detected(tmp_path):
 def test_a_non_finite_gradient_is_refused_and_parameters_stay(monkeypatch):
     learner, env = make(optimizer="sgd")
     before = torch.nn.utils.parameters_to_vector(learner.policy.parameters()).clone()
-    monkeypatch.setattr(
-        learner, "gradient", lambda batch: (torch.full_like(before, float("nan")), {})
-    )
+    monkeypatch.setattr(learner, "gradient", lambda batch: (torch.full_like(before, float("nan")), {}))
     with pytest.raises(NonFiniteUpdateError, match="GPOMDP: non-finite gradient at iteration 0"):
         learner.learn(env, total_steps=100, progress=False)
     after = torch.nn.utils.parameters_to_vector(learner.policy.parameters())

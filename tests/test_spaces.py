@@ -11,7 +11,9 @@ BOX = spaces.Box(-1.0, 1.0, (2,), np.float64)
 
 
 def test_observation_shape_and_nan_errors_name_expected_and_actual():
-    with pytest.raises(ValueError, match=r"obs: expected shape \(2,\) or \[batch, \*\(2,\)\], got shape \(3,\)"):
+    with pytest.raises(
+        ValueError, match=r"obs: expected shape \(2,\) or \[batch, \*\(2,\)\], got shape \(3,\)"
+    ):
         check_observation(BOX, np.zeros(3))
     with pytest.raises(ValueError, match="obs: expected finite values"):
         check_observation(BOX, np.array([0.0, np.nan]))
@@ -33,7 +35,9 @@ def test_action_errors_name_the_space():
 
 
 def test_unsupported_spaces_are_refused_naming_what_is_supported():
-    with pytest.raises(TypeError, match="observation_space: expected gymnasium.spaces.Box or gymnasium.spaces.Discrete"):
+    with pytest.raises(
+        TypeError, match="observation_space: expected gymnasium.spaces.Box or gymnasium.spaces.Discrete"
+    ):
         SoftmaxPolicy(spaces.MultiBinary(3), spaces.Discrete(2))
     with pytest.raises(TypeError, match="action_space"):
         GaussianMLPPolicy(BOX, spaces.MultiDiscrete([2, 2]))

@@ -119,7 +119,9 @@ class BatchLearner(abc.ABC):
         for what in ("observation_space", "action_space"):
             mine, theirs = getattr(pol, what, None), getattr(sampler, what)
             if mine is not None and mine != theirs:
-                raise ValueError(f"{self.name}: the policy's {what} {mine} does not match the environment's {theirs}")
+                raise ValueError(
+                    f"{self.name}: the policy's {what} {mine} does not match the environment's {theirs}"
+                )
 
     def learn(
         self,
@@ -197,7 +199,7 @@ class BatchLearner(abc.ABC):
         """Algorithm state beyond the policy (optimisers, search distributions); override to add."""
         return {}
 
-    def load_extra_state(self, state: dict[str, Any]) -> None:
+    def load_extra_state(self, state: dict[str, Any]) -> None:  # noqa: B027 (a hook; default: nothing)
         """Restore what :meth:`extra_state` returned."""
 
     def save(self, path: str | Path) -> Path:

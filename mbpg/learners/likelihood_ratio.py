@@ -91,10 +91,14 @@ class _LikelihoodRatio(BatchLearner):
         config = config or LikelihoodRatioConfig()
         _require_stochastic(policy, self.name)
         if config.baseline not in self.baselines:
-            raise ValueError(f"{self.name}: baseline expected one of {self.baselines}, got {config.baseline!r}")
+            raise ValueError(
+                f"{self.name}: baseline expected one of {self.baselines}, got {config.baseline!r}"
+            )
         super().__init__(policy, config)
         self.optimizer = (
-            torch.optim.Adam(policy.parameters(), lr=config.learning_rate) if config.optimizer == "adam" else None
+            torch.optim.Adam(policy.parameters(), lr=config.learning_rate)
+            if config.optimizer == "adam"
+            else None
         )
 
     def gradient(self, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:

@@ -22,8 +22,13 @@ def _log_prob_sum(policy: StochasticPolicy) -> Any:
     names = [n for n, _ in policy.named_parameters()]
 
     def f(params: tuple[torch.Tensor, ...], obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        return functional_call(policy, dict(zip(names, params, strict=True)), (obs[None], action[None]),
-                               kwargs=None, strict=False)
+        return functional_call(
+            policy,
+            dict(zip(names, params, strict=True)),
+            (obs[None], action[None]),
+            kwargs=None,
+            strict=False,
+        )
 
     return names, f
 
