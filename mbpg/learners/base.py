@@ -86,6 +86,7 @@ class BatchLearner(abc.ABC):
         self.iteration = 0
         self.total_steps = 0
         self.total_episodes = 0
+        self.target_steps = 0  # where the current learn() call stops (for schedules)
         self._sampler: Sampler | None = None
         self._sampler_env: Any = None
 
@@ -142,7 +143,7 @@ class BatchLearner(abc.ABC):
         from tqdm.auto import tqdm
 
         sampler = self._sampler_for(env)
-        target = self.total_steps + total_steps
+        target = self.target_steps = self.total_steps + total_steps
         start = time.perf_counter()
         points: list[dict[str, float]] = []
         updates: list[UpdateMetrics] = []

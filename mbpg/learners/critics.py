@@ -1,0 +1,80 @@
+"""Critics shared by the actor-critic learners: a state-value network and an action-value network.
+
+Built with the same orthogonal initialisation as the policies (hidden gain sqrt(2); output gain 1
+for values, as CleanRL and Stable-Baselines3 do for their critics).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from gymnasium import spaces
+from torch import nn
+
+from mbpg.policies._common import ACTIVATIONS, check_hidden_sizes, mlp, resolve_dtype
+from mbpg.spaces import flat_dim, obs_to_tensor
+
+
+def _activation(name: str) -> type[nn.Module]:
+    if name not in ACTIVATIONS:
+        raise ValueError(f"activation: expected one of {sorted(ACTIVATIONS)}, got {name!r}")
+    return ACTIVATIONS[name]
+
+
+class ValueNetwork(nn.Module):
+    """``V(s)``: observations (numpy or torch, ``[B, ...]``) -> values ``[B]``."""
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        *,
+        hidden_sizes: Any = (64, 64),
+        activation: str = "tanh",
+        dtype: Any = torch.float32,
+    ) -> None:
+        super().__init__()
+        self.observation_space = observation_space
+        self.net = mlp(
+            flat_dim(observation_space),
+            check_hidden_sizes(hidden_sizes),
+            1,
+            activation=_activation(activation),
+            output_gain=1.0,
+            dtype=resolve_dtype(dtype),
+        )
+
+    def forward(self, obs: Any) -> torch.Tensor:
+        dtype = self.net[0].weight.dtype
+        return self.net(obs_to_tensor(self.observation_space, obs, dtype=dtype)[0]).squeeze(-1)
+
+
+class QNetwork(nn.Module):
+    """``Q(s, a)`` for Box actions: ``obs [B, ...]``, ``actions [B, act_dim]`` -> ``[B]``."""
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        *,
+        hidden_sizes: Any = (256, 256),
+        activation: str = "relu",
+        dtype: Any = torch.float32,
+    ) -> None:
+        super().__init__()
+        if not isinstance(action_space, spaces.Box):
+            raise TypeError(f"action_space: a Q-network on (s, a) needs a Box action space, got {action_space!r}")
+        self.observation_space = observation_space
+        self.net = mlp(
+            flat_dim(observation_space) + flat_dim(action_space),
+            check_hidden_sizes(hidden_sizes),
+            1,
+            activation=_activation(activation),
+            output_gain=1.0,
+            dtype=resolve_dtype(dtype),
+        )
+
+    def forward(self, obs: Any, actions: torch.Tensor) -> torch.Tensor:
+        dtype = self.net[0].weight.dtype
+        x = obs_to_tensor(self.observation_space, obs, dtype=dtype)[0]
+        return self.net(torch.cat([x, actions.to(dtype).reshape(len(x), -1)], dim=-1)).squeeze(-1)
