@@ -82,7 +82,16 @@ class _TorchPolicy(nn.Module):
         return obs_to_tensor(self.observation_space, obs, dtype=self._dtype())[0]
 
     def _dtype(self) -> torch.dtype:
-        return next(self.parameters(), torch.empty(0)).dtype
+        # Cached: walking the parameters on every call cost more than the forward pass of a small
+        # policy in a rollout step. ``_apply`` (behind .to(), .double(), ...) clears the cache.
+        dtype = self.__dict__.get("_param_dtype")
+        if dtype is None:
+            dtype = self.__dict__["_param_dtype"] = next(self.parameters(), torch.empty(0)).dtype
+        return dtype
+
+    def _apply(self, fn: Any, recurse: bool = True) -> Any:
+        self.__dict__.pop("_param_dtype", None)
+        return super()._apply(fn, recurse)
 
     def reset(self) -> None:
         """Stateless: nothing to reset."""
@@ -136,6 +145,14 @@ class StochasticPolicy(_TorchPolicy, abc.ABC):
     @abc.abstractmethod
     def sample(self, obs: Any, *, generator: torch.Generator | None = None) -> torch.Tensor:
         """Draw actions for a batch of observations with ``generator``: ``[B, ...]``."""
+
+    def sample_and_log_prob(
+        self, obs: Any, *, generator: torch.Generator | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(actions, log_prob [B])``: what a rollout needs per step. Policies override this to
+        share one forward pass; the default takes two."""
+        actions = self.sample(obs, generator=generator)
+        return actions, self.log_prob(obs, actions)
 
 
 class DeterministicPolicy(_TorchPolicy, abc.ABC):

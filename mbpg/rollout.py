@@ -157,12 +157,54 @@ class Batch:
         return Episodes(obs, actions, rewards, log_probs, mask, lengths, terminated, last_obs)
 
 
+class SingleEnvVector(VectorEnv):
+    """One ``gymnasium.Env`` as a SAME_STEP vector of one, without ``SyncVectorEnv``'s per-step cost.
+
+    Measured on CartPole-v1 (2 cores, loaded): about 30 us a step against 80 us through a
+    ``SyncVectorEnv`` of one and 140 us through gymnasium's native vector CartPole of one.
+    """
+
+    def __init__(self, env: gym.Env) -> None:
+        self.env = env
+        self.num_envs = 1
+        self.single_observation_space = env.observation_space
+        self.single_action_space = env.action_space
+        self.observation_space = gym.vector.utils.batch_space(env.observation_space, 1)
+        self.action_space = gym.vector.utils.batch_space(env.action_space, 1)
+        self.metadata = {**getattr(env, "metadata", {}), "autoreset_mode": AutoresetMode.SAME_STEP}
+        self.spec = env.spec
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
+        obs, info = self.env.reset(seed=seed, options=options)
+        return np.asarray(obs)[None], info
+
+    def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
+        obs, reward, terminated, truncated, info = self.env.step(np.asarray(actions)[0])
+        info = dict(info)
+        if terminated or truncated:
+            final = np.empty(1, dtype=object)
+            final[0] = obs
+            info["final_obs"], info["_final_obs"] = final, np.ones(1, dtype=bool)
+            obs, _ = self.env.reset()
+        return (
+            np.asarray(obs)[None],
+            np.array([reward], dtype=np.float64),
+            np.array([terminated]),
+            np.array([truncated]),
+            info,
+        )
+
+    def close(self, **kwargs: Any) -> None:
+        self.env.close()
+
+
 def make_vector_env(env: Any, *, num_envs: int = 1, **env_kwargs: Any) -> VectorEnv:
     """A ``VectorEnv`` (SAME_STEP or NEXT_STEP autoreset) from an id, an ``Env`` or a ``VectorEnv``.
 
-    An id uses the environment's native vector implementation when it registers one
-    (``vector_entry_point``), else a SAME_STEP ``SyncVectorEnv``: on 2 cores a process pool costs more
-    than it gains for these small environments (``AsyncVectorEnv`` of 8 measured several times slower).
+    One environment is stepped directly (:class:`SingleEnvVector`). Several from an id use the
+    environment's native vector implementation when it registers one (``vector_entry_point``), else a
+    SAME_STEP ``SyncVectorEnv``: on 2 cores a process pool costs more than it gains for these small
+    environments (``AsyncVectorEnv`` of 8 measured several times slower).
     """
     if num_envs < 1:
         raise ValueError(f"num_envs: expected a positive integer, got {num_envs}")
@@ -179,6 +221,8 @@ def make_vector_env(env: Any, *, num_envs: int = 1, **env_kwargs: Any) -> Vector
         return env
     if isinstance(env, str):
         spec = gym.spec(env)
+        if num_envs == 1:
+            return SingleEnvVector(gym.make(env, **env_kwargs))
         if spec.vector_entry_point is not None:
             return gym.make_vec(env, num_envs=num_envs, vectorization_mode="vector_entry_point", **env_kwargs)
         fns = [lambda: gym.make(env, **env_kwargs) for _ in range(num_envs)]
@@ -187,7 +231,7 @@ def make_vector_env(env: Any, *, num_envs: int = 1, **env_kwargs: Any) -> Vector
         if env_kwargs:
             raise TypeError(f"env_kwargs {sorted(env_kwargs)} cannot be applied to an existing Env")
         if num_envs == 1:
-            return gym.vector.SyncVectorEnv([lambda: env], autoreset_mode=AutoresetMode.SAME_STEP)
+            return SingleEnvVector(env)
         if env.spec is None:
             raise ValueError(
                 f"num_envs={num_envs} needs copies of env, but {env!r} was not made by gymnasium.make "
@@ -246,9 +290,12 @@ class Sampler:
         if isinstance(policy, StochasticPolicy):
             with torch.no_grad():
                 x = torch.as_tensor(obs)  # raw observations, checked on arrival; features() inside
-                a = policy.mode(x) if deterministic else policy.sample(x, generator=self.generator)
-                logp = policy.log_prob(x, a).double().numpy()
-            return policy.to_numpy_action(a, batched=True), logp
+                if deterministic:
+                    a = policy.mode(x)
+                    logp = policy.log_prob(x, a)
+                else:
+                    a, logp = policy.sample_and_log_prob(x, generator=self.generator)
+            return policy.to_numpy_action(a, batched=True), logp.double().numpy()
         return np.asarray(policy.act(obs, deterministic=deterministic)), np.full(self.num_envs, np.nan)
 
     def sample(

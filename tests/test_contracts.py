@@ -62,8 +62,14 @@ def test_policy_contract(name):
         )
     policy.reset()  # a no-op or a real reset, but always callable
     if isinstance(policy, mbpg.StochasticPolicy):
-        lp = policy.log_prob(torch.as_tensor(batch), torch.as_tensor(ab))
+        x = torch.as_tensor(batch)
+        lp = policy.log_prob(x, torch.as_tensor(ab))
         assert lp.shape == (5,) and torch.isfinite(lp).all()
+        # The one-pass sample_and_log_prob draws what sample draws, with the density log_prob gives.
+        a = policy.sample(x, generator=torch.Generator().manual_seed(7))
+        a2, lp2 = policy.sample_and_log_prob(x, generator=torch.Generator().manual_seed(7))
+        torch.testing.assert_close(a2, a)
+        torch.testing.assert_close(lp2, policy.log_prob(x, a2))
 
 
 MODELS = {

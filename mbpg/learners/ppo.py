@@ -101,7 +101,10 @@ class PPO(BatchLearner):
         dtype = next(policy.parameters()).dtype
         self.critic = ValueNetwork(policy.observation_space, hidden_sizes=config.value_hidden_sizes, dtype=dtype)
         self.optimizer = torch.optim.Adam(
-            list(policy.parameters()) + list(self.critic.parameters()), lr=config.learning_rate, eps=1e-5
+            list(policy.parameters()) + list(self.critic.parameters()),
+            lr=config.learning_rate,
+            eps=1e-5,
+            foreach=True,  # one multi-tensor kernel per step instead of a Python loop over tensors
         )
         self.generator = torch.Generator().manual_seed(config.seed)
 
@@ -182,7 +185,7 @@ class PPO(BatchLearner):
                         raise NonFiniteUpdateError(f"{self.name}: non-finite loss at iteration {self.iteration}")
                     self.optimizer.zero_grad()
                     loss.backward()
-                    torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm, error_if_nonfinite=True)
+                    torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm, error_if_nonfinite=True, foreach=True)
                     self.optimizer.step()
                     with torch.no_grad():
                         stats["pg"].append(float(pg_loss))

@@ -18,6 +18,7 @@ import numpy as np
 import torch
 from gymnasium import spaces
 from torch import nn
+from torch.distributions import Categorical, Independent, Normal
 
 _DTYPES = {
     "float32": torch.float32,
@@ -143,9 +144,43 @@ def standard_normal(like: torch.Tensor, generator: torch.Generator | None) -> to
 
 
 def categorical_sample(logits: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
-    """Indices ``[B]`` drawn from ``softmax(logits [B, n])`` with ``generator``."""
-    probs = torch.softmax(logits, dim=-1)
-    return torch.multinomial(probs, 1, generator=generator).squeeze(-1)
+    """Indices ``[B]`` drawn from ``softmax(logits [B, n])`` with ``generator``.
+
+    Inverse-CDF sampling with one uniform per row: half the cost of ``torch.multinomial`` for the
+    small batches of a rollout step.
+    """
+    cdf = torch.softmax(logits, dim=-1).cumsum(-1)
+    u = torch.rand((*cdf.shape[:-1], 1), generator=generator, dtype=cdf.dtype, device=cdf.device)
+    # Rounding can leave cdf[-1] just below 1; clamp so u above it still picks the last index.
+    return (cdf < u).sum(-1).clamp_max(cdf.shape[-1] - 1)
+
+
+# Argument validation in torch.distributions costs more than the arithmetic for the small batches
+# of a rollout step; the policies check their inputs themselves, so it is switched off.
+def gaussian(mean: torch.Tensor, std: torch.Tensor) -> Independent:
+    """``N(mean, diag(std^2))`` over the last axis (``log_prob -> [B]``)."""
+    return Independent(Normal(mean, std, validate_args=False), 1, validate_args=False)
+
+
+def categorical(logits: torch.Tensor) -> Categorical:
+    """``Categorical`` over indices of the last axis of ``logits``."""
+    return Categorical(logits=logits, validate_args=False)
+
+
+def gaussian_sample_and_log_prob(
+    mean: torch.Tensor, std: torch.Tensor, generator: torch.Generator | None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """A reparameterised sample ``[B, act_dim]`` and its log-density ``[B]``, one pass."""
+    actions = mean + std * standard_normal(mean, generator)
+    return actions, gaussian(mean, std).log_prob(actions)
+
+
+def categorical_sample_and_log_prob(
+    logits: torch.Tensor, generator: torch.Generator | None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Indices ``[B]`` drawn from ``softmax(logits)`` and their log-probabilities ``[B]``, one pass."""
+    actions = categorical_sample(logits, generator)
+    return actions, torch.log_softmax(logits, dim=-1).gather(-1, actions[:, None]).squeeze(-1)
 
 
 def box_bounds(space: spaces.Box, *, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:

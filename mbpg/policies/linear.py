@@ -26,13 +26,17 @@ import numpy as np
 import torch
 from gymnasium import spaces
 from torch import nn
-from torch.distributions import Categorical, Independent, Normal
+from torch.distributions import Categorical, Independent
 
 from mbpg.interfaces import DeterministicPolicy, StochasticPolicy
 from mbpg.policies._common import (
     as_matrix,
     box_bounds,
+    categorical,
     categorical_sample,
+    categorical_sample_and_log_prob,
+    gaussian,
+    gaussian_sample_and_log_prob,
     initial_log_std,
     require_box_actions,
     require_discrete_actions,
@@ -114,7 +118,7 @@ class LinearGaussianPolicy(StochasticPolicy):
     def distribution(self, obs: Any) -> Independent:
         """``N(W phi(s), diag(sigma^2))`` over actions ``[B, act_dim]``; ``log_prob -> [B]``."""
         mean, std = self._mean_std(obs)
-        return Independent(Normal(mean, std), 1)
+        return gaussian(mean, std)
 
     def mode(self, obs: Any) -> torch.Tensor:
         """The mean ``W phi(s)``: ``[B, act_dim]``."""
@@ -127,6 +131,12 @@ class LinearGaussianPolicy(StochasticPolicy):
         """
         mean, std = self._mean_std(obs)
         return mean + std * standard_normal(mean, generator)
+
+    def sample_and_log_prob(
+        self, obs: Any, *, generator: torch.Generator | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(actions [B, act_dim], log_prob [B])`` from one forward pass."""
+        return gaussian_sample_and_log_prob(*self._mean_std(obs), generator)
 
 
 class SoftmaxPolicy(StochasticPolicy):
@@ -225,7 +235,7 @@ class SoftmaxPolicy(StochasticPolicy):
 
     def distribution(self, obs: Any) -> Categorical:
         """``Categorical`` over indices ``0..n-1``; ``log_prob(actions [B]) -> [B]``."""
-        return Categorical(logits=self.logits(obs))
+        return categorical(self.logits(obs))
 
     def mode(self, obs: Any) -> torch.Tensor:
         """The most preferred action index: ``[B]`` (ties go to the lowest index)."""
@@ -234,6 +244,12 @@ class SoftmaxPolicy(StochasticPolicy):
     def sample(self, obs: Any, *, generator: torch.Generator | None = None) -> torch.Tensor:
         """Action indices ``[B]`` drawn with ``generator``."""
         return categorical_sample(self.logits(obs), generator)
+
+    def sample_and_log_prob(
+        self, obs: Any, *, generator: torch.Generator | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(actions [B], log_prob [B])`` from one forward pass."""
+        return categorical_sample_and_log_prob(self.logits(obs), generator)
 
 
 class LinearFeedbackPolicy(DeterministicPolicy):

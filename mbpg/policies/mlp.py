@@ -20,13 +20,17 @@ import numpy as np
 import torch
 from gymnasium import spaces
 from torch import nn
-from torch.distributions import Categorical, Independent, Normal
+from torch.distributions import Categorical, Independent
 
 from mbpg.interfaces import DeterministicPolicy, StochasticPolicy
 from mbpg.policies._common import (
     box_bounds,
+    categorical,
     categorical_sample,
+    categorical_sample_and_log_prob,
     check_hidden_sizes,
+    gaussian,
+    gaussian_sample_and_log_prob,
     initial_log_std,
     mlp,
     require_box_actions,
@@ -99,7 +103,7 @@ class GaussianMLPPolicy(StochasticPolicy):
     def distribution(self, obs: Any) -> Independent:
         """``N(mu_w(s), diag(sigma^2))`` over actions ``[B, act_dim]``; ``log_prob -> [B]``."""
         mean, std = self._mean_std(obs)
-        return Independent(Normal(mean, std), 1)
+        return gaussian(mean, std)
 
     def mode(self, obs: Any) -> torch.Tensor:
         """The mean ``mu_w(s)``: ``[B, act_dim]``."""
@@ -109,6 +113,12 @@ class GaussianMLPPolicy(StochasticPolicy):
         """Reparameterised sample ``mu_w(s) + sigma * eps``: ``[B, act_dim]``."""
         mean, std = self._mean_std(obs)
         return mean + std * standard_normal(mean, generator)
+
+    def sample_and_log_prob(
+        self, obs: Any, *, generator: torch.Generator | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(actions [B, act_dim], log_prob [B])`` from one forward pass."""
+        return gaussian_sample_and_log_prob(*self._mean_std(obs), generator)
 
 
 class CategoricalMLPPolicy(StochasticPolicy):
@@ -155,7 +165,7 @@ class CategoricalMLPPolicy(StochasticPolicy):
 
     def distribution(self, obs: Any) -> Categorical:
         """``Categorical`` over indices ``0..n-1``; ``log_prob(actions [B]) -> [B]``."""
-        return Categorical(logits=self.logits(obs))
+        return categorical(self.logits(obs))
 
     def mode(self, obs: Any) -> torch.Tensor:
         """The most likely action index: ``[B]``."""
@@ -164,6 +174,12 @@ class CategoricalMLPPolicy(StochasticPolicy):
     def sample(self, obs: Any, *, generator: torch.Generator | None = None) -> torch.Tensor:
         """Action indices ``[B]`` drawn with ``generator``."""
         return categorical_sample(self.logits(obs), generator)
+
+    def sample_and_log_prob(
+        self, obs: Any, *, generator: torch.Generator | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(actions [B], log_prob [B])`` from one forward pass."""
+        return categorical_sample_and_log_prob(self.logits(obs), generator)
 
 
 class DeterministicMLPPolicy(DeterministicPolicy):

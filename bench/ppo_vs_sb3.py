@@ -1,0 +1,88 @@
+"""PPO (and A2C when available) on CartPole-v1: mbpg against Stable-Baselines3, same settings, one run.
+
+Both use SB3's PPO defaults (n_steps 2048, batch 64, 10 epochs, lr 3e-4, gamma 0.99, GAE 0.95,
+clip 0.2, separate 64-64 tanh actor and critic, Adam eps 1e-5), torch pinned to one thread, the
+same number of environments, and each seed's final policy evaluated deterministically on 20
+episodes. Prints env-steps per second and final returns side by side, with the ratio.
+
+    .venv/bin/python bench/ppo_vs_sb3.py            # 3 seeds, 51,200 steps, 1 and 4 envs
+    .venv/bin/python bench/ppo_vs_sb3.py --quick    # 1 seed, 20,480 steps, 1 env
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import gymnasium as gym
+import torch
+
+import mbpg
+from mbpg.learners.ppo import PPO, PPOConfig
+from mbpg.policies import CategoricalMLPPolicy
+
+
+def run_mbpg(seed: int, steps: int, num_envs: int) -> tuple[float, float]:
+    torch.manual_seed(seed)
+    env = gym.make("CartPole-v1")
+    policy = CategoricalMLPPolicy(env.observation_space, env.action_space)
+    learner = PPO(policy, PPOConfig(seed=seed, num_envs=num_envs, n_steps=2048 // num_envs))
+    t0 = time.perf_counter()
+    result = learner.learn("CartPole-v1", total_steps=steps, progress=False)
+    rate = result.total_steps / (time.perf_counter() - t0)
+    ret = mbpg.evaluate(policy, "CartPole-v1", episodes=20, seed=10_000 + seed).mean
+    return rate, ret
+
+
+def run_sb3(seed: int, steps: int, num_envs: int) -> tuple[float, float]:
+    from stable_baselines3 import PPO as SB3PPO
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.evaluation import evaluate_policy
+
+    venv = make_vec_env("CartPole-v1", n_envs=num_envs, seed=seed)
+    model = SB3PPO("MlpPolicy", venv, n_steps=2048 // num_envs, seed=seed, device="cpu", verbose=0)
+    t0 = time.perf_counter()
+    model.learn(total_timesteps=steps)
+    rate = model.num_timesteps / (time.perf_counter() - t0)
+    eval_env = gym.make("CartPole-v1")
+    eval_env.reset(seed=10_000 + seed)
+    ret, _ = evaluate_policy(model, eval_env, n_eval_episodes=20, deterministic=True)
+    return rate, float(ret)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--seeds", type=int, default=None)
+    parser.add_argument("--steps", type=int, default=None)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    seeds = range(args.seeds or (1 if args.quick else 3))
+    steps = args.steps or (20_480 if args.quick else 51_200)
+    env_counts = (1,) if args.quick else (1, 4)
+
+    rows = []
+    for num_envs in env_counts:
+        ours = [run_mbpg(s, steps, num_envs) for s in seeds]
+        theirs = [run_sb3(s, steps, num_envs) for s in seeds]
+        r_ours = statistics.median(r for r, _ in ours)
+        r_theirs = statistics.median(r for r, _ in theirs)
+        rows.append(
+            (
+                f"PPO, {num_envs} env",
+                r_ours,
+                r_theirs,
+                r_ours / r_theirs,
+                [round(x) for _, x in ours],
+                [round(x) for _, x in theirs],
+            )
+        )
+    print(f"CartPole-v1, {steps} steps, seeds {list(seeds)}, torch threads {torch.get_num_threads()}")
+    print(f"{'run':14s} {'mbpg steps/s':>13s} {'SB3 steps/s':>12s} {'ratio':>6s}  mbpg returns / SB3 returns")
+    for name, a, b, ratio, ra, rb in rows:
+        print(f"{name:14s} {a:13.0f} {b:12.0f} {ratio:6.2f}  {ra} / {rb}")
+
+
+if __name__ == "__main__":
+    main()
