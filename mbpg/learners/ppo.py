@@ -99,7 +99,9 @@ class PPO(BatchLearner):
             )
         super().__init__(policy, config)
         dtype = next(policy.parameters()).dtype
-        self.critic = ValueNetwork(policy.observation_space, hidden_sizes=config.value_hidden_sizes, dtype=dtype)
+        self.critic = ValueNetwork(
+            policy.observation_space, hidden_sizes=config.value_hidden_sizes, dtype=dtype
+        )
         self.optimizer = torch.optim.Adam(
             list(policy.parameters()) + list(self.critic.parameters()),
             lr=config.learning_rate,
@@ -182,10 +184,14 @@ class PPO(BatchLearner):
                     entropy = dist.entropy().mean()
                     loss = pg_loss + cfg.vf_coef * vf_loss - cfg.ent_coef * entropy
                     if not torch.isfinite(loss):
-                        raise NonFiniteUpdateError(f"{self.name}: non-finite loss at iteration {self.iteration}")
+                        raise NonFiniteUpdateError(
+                            f"{self.name}: non-finite loss at iteration {self.iteration}"
+                        )
                     self.optimizer.zero_grad()
                     loss.backward()
-                    torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm, error_if_nonfinite=True, foreach=True)
+                    torch.nn.utils.clip_grad_norm_(
+                        params, cfg.max_grad_norm, error_if_nonfinite=True, foreach=True
+                    )
                     self.optimizer.step()
                     with torch.no_grad():
                         stats["pg"].append(float(pg_loss))
