@@ -21,6 +21,7 @@ import torch
 from torch.nn.utils import parameters_to_vector, vector_to_parameters
 
 from mbpg.checkpoint import load_checkpoint, save_checkpoint
+from mbpg.interfaces import StochasticPolicy
 from mbpg.results import Curve, TrainResult, UpdateMetrics
 from mbpg.rollout import Batch, Sampler
 
@@ -67,6 +68,16 @@ def check_finite(name: str, iteration: int, **tensors: Any) -> None:
                 f"{name}: non-finite {what} at iteration {iteration}; the update was refused and the "
                 "parameters are unchanged"
             )
+
+
+def require_stochastic(policy: Any, name: str) -> None:
+    """Raise ``TypeError`` at construction unless ``policy`` is a StochasticPolicy, naming what fits."""
+    if not isinstance(policy, StochasticPolicy):
+        raise TypeError(
+            f"{name}: needs a StochasticPolicy (LinearGaussianPolicy, SoftmaxPolicy, GaussianMLPPolicy, "
+            f"CategoricalMLPPolicy, TanhGaussianPolicy), got {type(policy).__name__}; deterministic "
+            "policies fit the episode-based learners (FiniteDifference, PGPE, NES)"
+        )
 
 
 class BatchLearner(abc.ABC):

@@ -34,6 +34,7 @@ from mbpg.learners.base import (
     check_positive,
     check_unit_interval,
     flat_parameters,
+    require_stochastic,
     set_flat_parameters,
 )
 from mbpg.learners.scores import episode_scores
@@ -75,21 +76,12 @@ class LikelihoodRatioConfig:
             check_positive(self, "max_grad_norm")
 
 
-def _require_stochastic(policy: Any, name: str) -> None:
-    if not isinstance(policy, StochasticPolicy):
-        raise TypeError(
-            f"{name}: needs a StochasticPolicy (LinearGaussianPolicy, SoftmaxPolicy, GaussianMLPPolicy, "
-            f"CategoricalMLPPolicy, TanhGaussianPolicy), got {type(policy).__name__}; deterministic "
-            "policies fit the episode-based learners (FiniteDifference, PGPE, NES)"
-        )
-
-
 class _LikelihoodRatio(BatchLearner):
     baselines: tuple[str, ...] = ()
 
     def __init__(self, policy: StochasticPolicy, config: LikelihoodRatioConfig | None = None) -> None:
         config = config or LikelihoodRatioConfig()
-        _require_stochastic(policy, self.name)
+        require_stochastic(policy, self.name)
         if config.baseline not in self.baselines:
             raise ValueError(
                 f"{self.name}: baseline expected one of {self.baselines}, got {config.baseline!r}"

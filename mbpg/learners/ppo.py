@@ -26,7 +26,13 @@ import torch
 
 from mbpg import estimators as est
 from mbpg.interfaces import StochasticPolicy
-from mbpg.learners.base import BatchLearner, NonFiniteUpdateError, check_positive, check_unit_interval
+from mbpg.learners.base import (
+    BatchLearner,
+    NonFiniteUpdateError,
+    check_positive,
+    check_unit_interval,
+    require_stochastic,
+)
 from mbpg.learners.critics import ValueNetwork
 from mbpg.rollout import Batch
 
@@ -92,11 +98,7 @@ class PPO(BatchLearner):
 
     def __init__(self, policy: StochasticPolicy, config: PPOConfig | None = None) -> None:
         config = config or PPOConfig()
-        if not isinstance(policy, StochasticPolicy):
-            raise TypeError(
-                f"PPO: needs a StochasticPolicy (GaussianMLPPolicy, CategoricalMLPPolicy, TanhGaussianPolicy, "
-                f"LinearGaussianPolicy, SoftmaxPolicy), got {type(policy).__name__}"
-            )
+        require_stochastic(policy, self.name)
         super().__init__(policy, config)
         dtype = next(policy.parameters()).dtype
         self.critic = ValueNetwork(
