@@ -8,11 +8,14 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 import torch
 from gymnasium import spaces
 from torch import nn
 
+from mbpg import estimators as est
 from mbpg.policies._common import ACTIVATIONS, check_hidden_sizes, mlp, resolve_dtype
+from mbpg.rollout import Batch
 from mbpg.spaces import flat_dim, obs_to_tensor
 
 
@@ -63,7 +66,9 @@ class QNetwork(nn.Module):
     ) -> None:
         super().__init__()
         if not isinstance(action_space, spaces.Box):
-            raise TypeError(f"action_space: a Q-network on (s, a) needs a Box action space, got {action_space!r}")
+            raise TypeError(
+                f"action_space: a Q-network on (s, a) needs a Box action space, got {action_space!r}"
+            )
         self.observation_space = observation_space
         self.net = mlp(
             flat_dim(observation_space) + flat_dim(action_space),
@@ -78,3 +83,29 @@ class QNetwork(nn.Module):
         dtype = self.net[0].weight.dtype
         x = obs_to_tensor(self.observation_space, obs, dtype=dtype)[0]
         return self.net(torch.cat([x, actions.to(dtype).reshape(len(x), -1)], dim=-1)).squeeze(-1)
+
+
+def gae_from_critic(
+    critic: ValueNetwork, batch: Batch, *, discount: float, gae_lambda: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(advantages, returns, values)``, each ``[T, N]``, of a step-mode batch under ``critic``.
+
+    The values of observations and of true next observations come from one batched forward pass;
+    :func:`mbpg.estimators.gae` then bootstraps through time limits and cuts at terminal states.
+    """
+    T, N = batch.rewards.shape
+    shape = (T * N, *batch.obs.shape[2:])
+    with torch.no_grad():
+        both = np.concatenate([batch.obs.reshape(shape), batch.next_obs.reshape(shape)])
+        v = critic(torch.as_tensor(both)).double().numpy()
+    values, next_values = v[: T * N].reshape(T, N), v[T * N :].reshape(T, N)
+    adv, ret = est.gae(
+        batch.rewards,
+        values,
+        next_values,
+        batch.terminated,
+        batch.truncated,
+        discount=discount,
+        gae_lambda=gae_lambda,
+    )
+    return adv, ret, values

@@ -24,7 +24,6 @@ from typing import Any
 import numpy as np
 import torch
 
-from mbpg import estimators as est
 from mbpg.interfaces import StochasticPolicy
 from mbpg.learners.base import (
     BatchLearner,
@@ -33,7 +32,7 @@ from mbpg.learners.base import (
     check_unit_interval,
     require_stochastic,
 )
-from mbpg.learners.critics import ValueNetwork
+from mbpg.learners.critics import ValueNetwork, gae_from_critic
 from mbpg.rollout import Batch
 
 
@@ -115,27 +114,11 @@ class PPO(BatchLearner):
     def collect(self, sampler: Any) -> Batch:
         return sampler.sample(self._policy, steps=self.config.batch_steps)
 
-    def _advantages(self, batch: Batch) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        T, N = batch.rewards.shape
-        with torch.no_grad():
-            shape = (T * N, *batch.obs.shape[2:])
-            both = np.concatenate([batch.obs.reshape(shape), batch.next_obs.reshape(shape)])
-            v = self.critic(torch.as_tensor(both)).double().numpy()
-        values, next_values = v[: T * N].reshape(T, N), v[T * N :].reshape(T, N)
-        adv, ret = est.gae(
-            batch.rewards,
-            values,
-            next_values,
-            batch.terminated,
-            batch.truncated,
-            discount=self.config.discount,
-            gae_lambda=self.config.gae_lambda,
-        )
-        return adv, ret, values
-
     def update(self, batch: Batch) -> dict[str, float]:
         cfg = self.config
-        adv, ret, values = self._advantages(batch)
+        adv, ret, values = gae_from_critic(
+            self.critic, batch, discount=cfg.discount, gae_lambda=cfg.gae_lambda
+        )
         v = batch.valid
         obs = torch.as_tensor(batch.obs[v])
         actions = torch.as_tensor(batch.actions[v])
