@@ -317,6 +317,7 @@ class Sampler:
         # whose surplus steps were not counted into the running episodes.
         if episodes is not None or self._obs is None or self._last_mode == "episodes":
             self.reset()
+            policy.reset()  # a planner's warm start belongs to the episodes it planned for
         self._last_mode = "episodes" if episodes is not None else "steps"
         if episodes is not None:
             # Fixed per-env quotas (see the module docstring for why).
@@ -371,6 +372,10 @@ class Sampler:
             for i in np.flatnonzero(done & valid):
                 ep_returns.append(float(self._running_return[i]))
                 ep_lengths.append(int(self._running_length[i]))
+            if done[0] and self.num_envs == 1:
+                # One env: episode boundaries are the policy's too. With several envs a stateful
+                # policy sees a batch of interleaved episodes and keeps its state per batch row.
+                policy.reset()
             self._running_return[done] = 0.0
             self._running_length[done] = 0
             # Whether the next valid step of each env begins an episode (a reset step leaves it).

@@ -6,5 +6,6 @@ first planned action, so it can be evaluated, compared and used as an expert lik
 
 from mbpg.interfaces import Planner
 from mbpg.results import PlanResult
+from planners.lqr import ILQR, LQR, FiniteHorizonLQR, ILQRSolution, LQRResult, QuadraticCost
 
-__all__ = ["PlanResult", "Planner"]
+__all__ = ["ILQR", "LQR", "FiniteHorizonLQR", "ILQRSolution", "LQRResult", "PlanResult", "Planner", "QuadraticCost"]

@@ -11,10 +11,11 @@ import torch
 from gymnasium import spaces
 
 import mbpg
+import planners
 from mbpg import zoo
 from mbpg.interfaces import capabilities
 from mbpg.learners import GPOMDP, LikelihoodRatioConfig, Reinforce
-from mbpg.models import CartPoleModel, LinearModel
+from mbpg.models import CartPoleModel, LinearModel, MujocoModel, PendulumModel
 from mbpg.policies import (
     CategoricalMLPPolicy,
     DeterministicMLPPolicy,
@@ -75,6 +76,9 @@ def test_policy_contract(name):
 MODELS = {
     "linear": lambda: LinearModel(np.array([[1.0, 0.1], [0.0, 1.0]]), np.array([[0.0], [0.1]])),
     "cartpole": lambda: CartPoleModel(),
+    "pendulum": lambda: PendulumModel(),
+    "mujoco-inverted-pendulum": lambda: MujocoModel.from_env(gym.make("InvertedPendulum-v5"),
+                                                             linearize_integrator="euler"),
 }
 
 
@@ -83,15 +87,16 @@ def test_dynamics_model_contract(name):
     model = MODELS[name]()
     assert isinstance(model, mbpg.DynamicsModel)
     caps = capabilities(model)
-    assert "linearize" in caps and "torch_step" in caps and "casadi_step" in caps
+    assert "linearize" in caps
     rng = np.random.default_rng(0)
     x = rng.normal(size=(4, model.state_dim)) * 0.1
     u = rng.normal(size=(4, model.action_dim))
     nxt = model.step(x, u)
     assert isinstance(nxt, np.ndarray) and nxt.shape == x.shape
     # numpy and torch agree, batch and single agree
-    nxt_t = model.torch_step(torch.as_tensor(x), torch.as_tensor(u))
-    np.testing.assert_allclose(nxt_t.numpy(), nxt, atol=1e-12)
+    if "torch_step" in caps:
+        nxt_t = model.torch_step(torch.as_tensor(x), torch.as_tensor(u))
+        np.testing.assert_allclose(nxt_t.numpy(), nxt, atol=1e-12)
     np.testing.assert_allclose(model.step(x[0], u[0]), nxt[0], atol=1e-12)
     A, B = model.linearize(x[0], u[0])
     assert A.shape == (model.state_dim, model.state_dim) and B.shape == (model.state_dim, model.action_dim)
@@ -130,3 +135,43 @@ def test_learner_contract(name, tmp_path):
     for p, q in zip(learner.policy.parameters(), other.policy.parameters(), strict=True):
         assert torch.equal(p, q)
     assert isinstance(learner.policy.act(env.observation_space.sample()), np.ndarray)
+
+
+def _lqr():
+    env = gym.make("mbpg/LinearQuadratic-v0", preset="cartpole")
+    p = env.unwrapped
+    return planners.LQR(p.problem.A, p.problem.B, p.problem.Q, p.problem.R, discount=p.discount,
+                        observation_space=env.observation_space, action_space=env.action_space)
+
+
+def _finite_lqr():
+    env = gym.make("mbpg/LinearQuadratic-v0", preset="cartpole")
+    p = env.unwrapped
+    return planners.FiniteHorizonLQR(p.problem.A, p.problem.B, p.problem.Q, p.problem.R, horizon=10,
+                                     past_horizon="restart", observation_space=env.observation_space,
+                                     action_space=env.action_space)
+
+
+def _ilqr():
+    model = PendulumModel()
+    return planners.ILQR(model, planners.lqr.pendulum_swing_up_cost(), horizon=10, max_iterations=5,
+                         action_low=-2.0, action_high=2.0)
+
+
+PLANNERS = {"lqr": _lqr, "finite-horizon-lqr": _finite_lqr, "ilqr": _ilqr}
+
+
+@pytest.mark.parametrize("name", sorted(PLANNERS))
+def test_planner_contract(name):
+    planner = PLANNERS[name]()
+    assert isinstance(planner, mbpg.Planner) and isinstance(planner, mbpg.Policy)
+    space = planner.observation_space
+    obs = np.zeros(space.shape) + 0.05
+    result = planner.plan(obs)
+    assert isinstance(result, mbpg.PlanResult)
+    assert result.actions.ndim == 2 and result.actions.shape[1] == planner.action_space.shape[0]
+    assert result.states.shape[0] == result.actions.shape[0] + 1
+    assert isinstance(result.success, bool) and isinstance(result.status, str)
+    planner.reset()
+    np.testing.assert_allclose(planner.act(obs), result.actions[0], atol=1e-8)
+    planner.reset()

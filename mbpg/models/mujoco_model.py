@@ -1,0 +1,330 @@
+"""The MuJoCo simulator itself as a :class:`~mbpg.interfaces.DynamicsModel`.
+
+Any ``mujoco.MjModel`` (in particular the one inside a gymnasium MuJoCo environment) becomes a
+batched one-step model on states
+
+    state = concat(qpos [nq], qvel [nv], act [na])        (state_dim = nq + nv + na)
+
+(``act`` is empty for models without actuator dynamics, e.g. every gymnasium MuJoCo task). One
+:meth:`MujocoModel.step` sets an ``MjData`` to the given state, applies the control and calls
+``mujoco.mj_step`` ``frame_skip`` times, as gymnasium's ``MujocoEnv.do_simulation`` does; with the
+env's ``frame_skip`` it reproduces the env's transition from the same state.
+
+What the state does *not* contain (see MuJoCo's "Simulation state" documentation, ``mjtState``):
+``time``, the constraint solver's warm start ``qacc_warmstart``, ``mocap`` poses and plugin state.
+Each step starts from ``mj_resetData`` (time 0, zero warm start), so ``step`` is a function of
+``(state, action)`` alone. Models without active constraints (InvertedPendulum away from its joint
+limits) do not use the warm start and agree with the env bit for bit; with contacts (HalfCheetah)
+the iterative constraint solver starts elsewhere and agrees only to its tolerance.
+
+Faults are never silent. MuJoCo does not raise on an unstable simulation: it counts a warning in
+``data.warning`` (bad ``qpos``/``qvel``/``qacc``, NaN control, full contact buffer, ...) and
+*resets the state*, after which the step would return a plausible-looking but wrong state. Every
+step checks the warning counters: ``on_warning="raise"`` (default) raises
+:class:`UnstableSimulationError`, ``on_warning="nan"`` returns NaN for the affected rows (so
+rollouts can cut there) and says which in :attr:`MujocoModel.last_warnings`.
+
+Linearisation uses ``mujoco.mjd_transitionFD`` (centred finite differences of ``mj_step``), chained
+over the ``frame_skip`` sub-steps. ``mjd_transitionFD`` refuses the RK4 integrator, which
+InvertedPendulum-v5 and InvertedDoublePendulum-v5 ship with. For such a model :meth:`linearize`
+raises, naming the integrator, unless ``linearize_integrator=`` names a supported one
+(``"euler"``, ``"implicit"``, ``"implicitfast"``): then A and B are the Jacobians of *that*
+integrator's step, a different discretisation than the one ``step`` (and the env) uses; the model
+records it in :attr:`MujocoModel.linearization_integrator`.
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from mbpg.models.linear import check_pair, unbatch
+
+_INTEGRATORS = {
+    "euler": mujoco.mjtIntegrator.mjINT_EULER,
+    "rk4": mujoco.mjtIntegrator.mjINT_RK4,
+    "implicit": mujoco.mjtIntegrator.mjINT_IMPLICIT,
+    "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST,
+}
+_INTEGRATOR_NAMES = {int(v): k for k, v in _INTEGRATORS.items()}
+_WARNING_NAMES = [
+    mujoco.mjtWarning(i).name.removeprefix("mjWARN_") for i in range(int(mujoco.mjtWarning.mjNWARNING))
+]
+ON_WARNING = ("raise", "nan")
+
+
+class UnstableSimulationError(FloatingPointError):
+    """MuJoCo flagged the simulation as unstable (and silently reset it) during a model step."""
+
+
+def integrator_name(model: mujoco.MjModel) -> str:
+    """``"euler"``, ``"rk4"``, ``"implicit"``, ``"implicitfast"`` (or MuJoCo's own enum name)."""
+    value = int(model.opt.integrator)
+    return _INTEGRATOR_NAMES.get(value, mujoco.mjtIntegrator(value).name)
+
+
+class MujocoModel:
+    """A MuJoCo ``MjModel`` as a batched, numpy-only dynamics model (see the module docstring).
+
+    Args:
+        model: the ``mujoco.MjModel`` (copied, so later changes to the caller's model do not leak
+            in, and the copy is never changed).
+        frame_skip: ``mj_step`` calls per model step (gymnasium's ``frame_skip``).
+        linearize_integrator: ``None`` linearises with the model's own integrator (an error for
+            RK4); a name (``"euler"``, ``"implicit"``, ``"implicitfast"``) linearises a copy of the
+            model that uses that integrator, knowingly for a different discretisation.
+        on_warning: ``"raise"`` or ``"nan"`` (see the module docstring).
+        fd_epsilon: perturbation of ``mjd_transitionFD`` (centred differences).
+
+    ``observe`` and ``state_from_obs``: for a bare ``MjModel`` the observation is the state. Made
+    with :meth:`from_env`, ``observe`` is the env's own ``_get_obs`` evaluated on a private copy of
+    the env, and ``state_from_obs`` exists only where that observation *is* the state (checked at
+    construction, e.g. InvertedPendulum-v5 observes ``(qpos, qvel)``); otherwise the model has no
+    ``state_from_obs`` and planners must read the state from ``env.unwrapped``.
+
+    Actions are ``ctrl [nu]``; MuJoCo clamps them to ``ctrlrange`` for limited actuators, as in the
+    env. Torch tensors are refused: the simulator is not differentiable through autograd.
+    """
+
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        *,
+        frame_skip: int = 1,
+        linearize_integrator: str | None = None,
+        on_warning: str = "raise",
+        fd_epsilon: float = 1e-6,
+    ) -> None:
+        if not isinstance(model, mujoco.MjModel):
+            raise TypeError(f"model: expected a mujoco.MjModel, got {type(model).__name__}")
+        if isinstance(frame_skip, bool) or int(frame_skip) != frame_skip or frame_skip < 1:
+            raise ValueError(f"frame_skip: expected a positive integer, got {frame_skip!r}")
+        if on_warning not in ON_WARNING:
+            raise ValueError(f"on_warning: expected one of {list(ON_WARNING)}, got {on_warning!r}")
+        fd_epsilon = float(fd_epsilon)
+        if not np.isfinite(fd_epsilon) or fd_epsilon <= 0:
+            raise ValueError(f"fd_epsilon: expected a positive number, got {fd_epsilon}")
+        self.model = copy.copy(model)
+        self.data = mujoco.MjData(self.model)
+        self.frame_skip = int(frame_skip)
+        self.on_warning = on_warning
+        self.fd_epsilon = fd_epsilon
+        self.nq, self.nv, self.na, self.nu = model.nq, model.nv, model.na, model.nu
+        self.state_dim = self.nq + self.nv + self.na
+        self.action_dim = self.nu
+        self.integrator = integrator_name(self.model)
+        if linearize_integrator is None:
+            self._lin_model, self._lin_data = self.model, self.data
+            self.linearization_integrator = self.integrator
+        else:
+            if linearize_integrator not in _INTEGRATORS or linearize_integrator == "rk4":
+                supported = [k for k in _INTEGRATORS if k != "rk4"]
+                raise ValueError(
+                    f"linearize_integrator: expected None or one of {supported} (mjd_transitionFD "
+                    f"does not support rk4), got {linearize_integrator!r}"
+                )
+            self._lin_model = copy.copy(model)
+            self._lin_model.opt.integrator = _INTEGRATORS[linearize_integrator]
+            self._lin_data = mujoco.MjData(self._lin_model)
+            self.linearization_integrator = linearize_integrator
+        #: Per row of the last :meth:`step`: ``""`` or the MuJoCo warnings raised there.
+        self.last_warnings: tuple[str, ...] = ()
+        self._obs_env: Any = None
+        # Bound per instance (not class methods) so that from_env can leave out what the env's
+        # observation does not support and capabilities(model) reports it truthfully.
+        self.observe = self._identity
+        self.state_from_obs = self._identity
+
+    @classmethod
+    def from_env(cls, env: Any, **kwargs: Any) -> MujocoModel:
+        """The model of a gymnasium MuJoCo env (``env`` or a wrapper of it), with its ``frame_skip``.
+
+        ``observe`` uses a private copy of the env made from ``env.spec`` (without a spec the
+        model has neither ``observe`` nor ``state_from_obs``). ``kwargs`` go to the constructor.
+        """
+        import gymnasium as gym
+
+        base = env.unwrapped
+        model = getattr(base, "model", None)
+        if not isinstance(model, mujoco.MjModel):
+            raise TypeError(
+                f"env: expected a gymnasium MuJoCo environment (env.unwrapped.model a mujoco.MjModel), "
+                f"got {type(base).__name__} with model {type(model).__name__}"
+            )
+        if "frame_skip" in kwargs:
+            raise ValueError("frame_skip: taken from the env (env.unwrapped.frame_skip); do not pass it")
+        self = cls(model, frame_skip=base.frame_skip, **kwargs)
+        # The bare-model identities do not describe the env's observation: rebind or leave out.
+        del self.observe, self.state_from_obs
+        spec = getattr(base, "spec", None) or getattr(env, "spec", None)
+        if spec is not None and callable(getattr(base, "_get_obs", None)):
+            self._obs_env = gym.make(spec).unwrapped
+            self.observe = self._env_observe
+            if self._observation_is_state(np.random.default_rng(0)):
+                self.state_from_obs = self._identity
+        return self
+
+    def __repr__(self) -> str:
+        return (
+            f"MujocoModel(nq={self.nq}, nv={self.nv}, na={self.na}, nu={self.nu}, "
+            f"frame_skip={self.frame_skip}, integrator={self.integrator!r}, "
+            f"linearization_integrator={self.linearization_integrator!r})"
+        )
+
+    # -- state <-> MjData -------------------------------------------------------------------------
+
+    def _set_state(self, model: mujoco.MjModel, data: mujoco.MjData, state: np.ndarray) -> None:
+        # mj_resetData clears time, warm start, controls and the warning counters, so each step is
+        # a function of (state, action) alone and the warnings seen are this step's.
+        mujoco.mj_resetData(model, data)
+        data.qpos[:] = state[: self.nq]
+        data.qvel[:] = state[self.nq : self.nq + self.nv]
+        if self.na:
+            data.act[:] = state[self.nq + self.nv :]
+
+    def _get_state(self, data: mujoco.MjData) -> np.ndarray:
+        return np.concatenate([data.qpos, data.qvel, data.act])
+
+    @staticmethod
+    def _warnings(data: mujoco.MjData) -> str:
+        return ", ".join(name for i, name in enumerate(_WARNING_NAMES) if data.warning[i].number > 0)
+
+    def _check_inputs(self, state: Any, action: Any) -> tuple[np.ndarray, np.ndarray, bool]:
+        if type(state).__module__.startswith("torch") or type(action).__module__.startswith("torch"):
+            raise TypeError("state, action: MujocoModel takes numpy arrays, got torch tensors")
+        return check_pair(np.asarray(state), np.asarray(action), self.state_dim, self.action_dim)
+
+    # -- the DynamicsModel ------------------------------------------------------------------------
+
+    def step(self, state: Any, action: Any) -> np.ndarray:
+        """Next state ``[B, state_dim]`` (or ``[state_dim]``) from ``state`` and ``action [B, nu]``.
+
+        Raises :class:`UnstableSimulationError` when MuJoCo warns during the step, and
+        ``ValueError`` for a non-finite state or action (``on_warning="nan"``: NaN rows instead,
+        reported in :attr:`last_warnings`).
+        """
+        x, u, batched = self._check_inputs(state, action)
+        out = np.empty_like(x)
+        report = []
+        for i in range(x.shape[0]):
+            if not (np.all(np.isfinite(x[i])) and np.all(np.isfinite(u[i]))):
+                if self.on_warning == "raise":
+                    raise ValueError(
+                        f"state, action: expected finite values, got state {x[i]!r} and action "
+                        f"{u[i]!r} in row {i}"
+                    )
+                out[i] = np.nan
+                report.append("non-finite input")
+                continue
+            self._set_state(self.model, self.data, x[i])
+            self.data.ctrl[:] = u[i]
+            mujoco.mj_step(self.model, self.data, nstep=self.frame_skip)
+            warned = self._warnings(self.data)
+            if warned:
+                if self.on_warning == "raise":
+                    raise UnstableSimulationError(
+                        f"MuJoCo warned ({warned}) while stepping from state {x[i]!r} with action "
+                        f"{u[i]!r} (row {i}); it resets the simulation in that case, so the step's "
+                        f"result is not a prediction"
+                    )
+                out[i] = np.nan
+                report.append(warned)
+                continue
+            out[i] = self._get_state(self.data)
+            report.append("")
+        self.last_warnings = tuple(report)
+        return unbatch(out, batched)
+
+    def linearize(self, state: Any, action: Any) -> tuple[np.ndarray, np.ndarray]:
+        """Jacobians of the ``frame_skip``-step map: ``A [B, n, n]``, ``B [B, n, nu]`` (or unbatched).
+
+        Each sub-step's ``(A_k, B_k)`` comes from ``mjd_transitionFD`` along the nominal sub-step
+        trajectory, and the chain rule with the control held over the frame gives
+        ``A = A_K ... A_1`` and ``B = sum_k A_K ... A_{k+1} B_k``. With ``linearize_integrator``
+        set, the Jacobians are those of that integrator's step (see the module docstring).
+        Raises ``ValueError`` for RK4 without ``linearize_integrator``, and for models with ball
+        or free joints (``nq != nv``), where MuJoCo's Jacobians live in the tangent space rather
+        than on ``qpos``.
+        """
+        if self.linearization_integrator == "rk4":
+            raise ValueError(
+                "linearize: this model steps with the RK4 integrator, which mujoco.mjd_transitionFD "
+                "does not support; pass linearize_integrator='euler' (or 'implicit', 'implicitfast') "
+                "to MujocoModel to linearise that integrator's step instead (a different "
+                "discretisation than the one step() uses)"
+            )
+        if self.nq != self.nv:
+            raise ValueError(
+                f"linearize: the model has ball or free joints (nq={self.nq} != nv={self.nv}); "
+                f"mjd_transitionFD's Jacobians are in the tangent space, not on the qpos coordinates "
+                f"of this model's state"
+            )
+        x, u, batched = self._check_inputs(state, action)
+        n, m = self.state_dim, self.action_dim
+        A_out = np.empty((x.shape[0], n, n))
+        B_out = np.empty((x.shape[0], n, m))
+        A_k, B_k = np.zeros((n, n)), np.zeros((n, m))
+        model, data = self._lin_model, self._lin_data
+        for i in range(x.shape[0]):
+            if not (np.all(np.isfinite(x[i])) and np.all(np.isfinite(u[i]))):
+                raise ValueError(
+                    f"state, action: expected finite values, got state {x[i]!r} and action {u[i]!r} "
+                    f"in row {i}"
+                )
+            self._set_state(model, data, x[i])
+            data.ctrl[:] = u[i]
+            A, B = np.eye(n), np.zeros((n, m))
+            for _ in range(self.frame_skip):
+                mujoco.mjd_transitionFD(model, data, self.fd_epsilon, True, A_k, B_k, None, None)
+                A, B = A_k @ A, A_k @ B + B_k
+                mujoco.mj_step(model, data)
+                warned = self._warnings(data)
+                if warned:
+                    raise UnstableSimulationError(
+                        f"MuJoCo warned ({warned}) while linearising at state {x[i]!r}, action {u[i]!r}"
+                    )
+            A_out[i], B_out[i] = A, B
+        return unbatch(A_out, batched), unbatch(B_out, batched)
+
+    def _identity(self, value: Any) -> np.ndarray:
+        """The observation is the state (and back): a float64 copy, shape-checked."""
+        arr = np.array(value, dtype=np.float64)
+        if arr.ndim not in (1, 2) or arr.shape[-1] != self.state_dim:
+            raise ValueError(
+                f"expected shape [{self.state_dim}] or [batch, {self.state_dim}], got shape {arr.shape}"
+            )
+        return arr
+
+    def _env_observe(self, state: Any) -> np.ndarray:
+        """The env's observation of ``state [B, state_dim]`` (or ``[state_dim]``): ``[B, obs_dim]``."""
+        arr = np.asarray(state, dtype=np.float64)
+        if arr.ndim not in (1, 2) or arr.shape[-1] != self.state_dim:
+            raise ValueError(
+                f"state: expected shape [{self.state_dim}] or [batch, {self.state_dim}], got shape "
+                f"{arr.shape}"
+            )
+        env = self._obs_env
+        rows = []
+        for x in arr.reshape(-1, self.state_dim):
+            self._set_state(env.model, env.data, x)
+            mujoco.mj_forward(env.model, env.data)
+            # What do_simulation computes after mj_step: some observations read cfrc_ext (Ant).
+            mujoco.mj_rnePostConstraint(env.model, env.data)
+            rows.append(np.asarray(env._get_obs(), dtype=np.float64))
+        out = np.stack(rows)
+        return out if arr.ndim == 2 else out[0]
+
+    def _observation_is_state(self, rng: np.random.Generator) -> bool:
+        """Whether the env's observation equals the state at a few random states near ``qpos0``."""
+        states = np.concatenate(
+            [
+                self.model.qpos0 + rng.uniform(-0.1, 0.1, (3, self.nq)),
+                rng.uniform(-0.5, 0.5, (3, self.nv + self.na)),
+            ],
+            axis=1,
+        )
+        obs = self._env_observe(states)
+        return obs.shape == states.shape and bool(np.array_equal(obs, states))

@@ -1,0 +1,182 @@
+"""MuJoCo as a dynamics model: the env's step reproduced, linearisation, unstable simulations."""
+
+from __future__ import annotations
+
+import copy
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+import pytest
+import torch
+
+import mbpg
+from mbpg.interfaces import capabilities
+from mbpg.models.mujoco_model import MujocoModel, UnstableSimulationError
+
+
+@pytest.fixture(scope="module")
+def pendulum_env():
+    env = gym.make("InvertedPendulum-v5")
+    yield env
+    env.close()
+
+
+@pytest.fixture(scope="module")
+def euler_model(pendulum_env):
+    """InvertedPendulum-v5's model with the Euler integrator, which mjd_transitionFD supports."""
+    raw = copy.copy(pendulum_env.unwrapped.model)
+    raw.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
+    return MujocoModel(raw, frame_skip=2)
+
+
+def central_differences(model, x, u, h=1e-6):
+    n, m = x.size, u.size
+    A, B = np.zeros((n, n)), np.zeros((n, m))
+    for j in range(n):
+        e = np.zeros(n)
+        e[j] = h
+        A[:, j] = (model.step(x + e, u) - model.step(x - e, u)) / (2 * h)
+    for j in range(m):
+        e = np.zeros(m)
+        e[j] = h
+        B[:, j] = (model.step(x, u + e) - model.step(x, u - e)) / (2 * h)
+    return A, B
+
+
+def test_from_env_reads_the_env(pendulum_env):
+    model = MujocoModel.from_env(pendulum_env)
+    assert isinstance(model, mbpg.DynamicsModel)
+    assert model.frame_skip == pendulum_env.unwrapped.frame_skip == 2
+    assert (model.state_dim, model.action_dim) == (4, 1)
+    assert model.integrator == "rk4" and model.linearization_integrator == "rk4"
+    # InvertedPendulum-v5 observes (qpos, qvel): the observation determines the state.
+    assert {"linearize", "observe", "state_from_obs"} <= capabilities(model)
+    with pytest.raises(TypeError, match="MuJoCo environment"):
+        MujocoModel.from_env(gym.make("Pendulum-v1"))
+    with pytest.raises(ValueError, match="frame_skip: taken from the env"):
+        MujocoModel.from_env(pendulum_env, frame_skip=3)
+
+
+def test_step_reproduces_the_env_exactly(pendulum_env):
+    model = MujocoModel.from_env(pendulum_env)
+    env = pendulum_env.unwrapped
+    rng = np.random.default_rng(0)
+    obs, _ = pendulum_env.reset(seed=0)
+    for _ in range(30):
+        # Arbitrary states, set through the env's own set_state, then one env step.
+        qpos, qvel = rng.uniform(-0.15, 0.15, 2), rng.uniform(-1.0, 1.0, 2)
+        env.set_state(qpos, qvel)
+        action = rng.uniform(-3.0, 3.0, 1).astype(np.float32)
+        expected, *_ = pendulum_env.step(action)
+        state = np.concatenate([qpos, qvel])
+        predicted = model.step(state, action.astype(np.float64))
+        np.testing.assert_array_equal(model.observe(predicted), expected)
+        np.testing.assert_array_equal(model.state_from_obs(expected), predicted)
+    # Batched: rows are independent of each other.
+    states = rng.uniform(-0.1, 0.1, (5, 4))
+    actions = rng.uniform(-1.0, 1.0, (5, 1))
+    batch = model.step(states, actions)
+    assert batch.shape == (5, 4)
+    np.testing.assert_array_equal(batch[3], model.step(states[3], actions[3]))
+    assert model.last_warnings == ("",) * 1  # the last call was a single row
+
+
+def test_step_follows_halfcheetah_with_hidden_positions(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo logs a deprecation in HalfCheetah's XML to MUJOCO_LOG.TXT
+    env = gym.make("HalfCheetah-v5")
+    model = MujocoModel.from_env(env)
+    # HalfCheetah observes qpos without the x position: no state_from_obs.
+    assert "observe" in capabilities(model) and "state_from_obs" not in capabilities(model)
+    obs, _ = env.reset(seed=1)
+    data = env.unwrapped.data
+    rng = np.random.default_rng(1)
+    for _ in range(40):
+        state = np.concatenate([data.qpos, data.qvel])
+        action = rng.uniform(-1.0, 1.0, 6).astype(np.float32)
+        obs, *_ = env.step(action)
+        # Contacts: the constraint solver's warm start (not in the state) moves the last bits.
+        np.testing.assert_allclose(
+            model.observe(model.step(state, action.astype(np.float64))), obs, atol=1e-9
+        )
+    env.close()
+
+
+def test_linearize_matches_central_differences_of_step(euler_model):
+    rng = np.random.default_rng(2)
+    for _ in range(3):
+        x, u = rng.uniform(-0.2, 0.2, 4), rng.uniform(-1.0, 1.0, 1)
+        A, B = euler_model.linearize(x, u)
+        A_fd, B_fd = central_differences(euler_model, x, u)
+        np.testing.assert_allclose(A, A_fd, atol=1e-7)
+        np.testing.assert_allclose(B, B_fd, atol=1e-7)
+    xs, us = rng.uniform(-0.2, 0.2, (3, 4)), rng.uniform(-1.0, 1.0, (3, 1))
+    A, B = euler_model.linearize(xs, us)
+    assert A.shape == (3, 4, 4) and B.shape == (3, 4, 1)
+    np.testing.assert_allclose(A[1], euler_model.linearize(xs[1], us[1])[0])
+
+
+def test_linearize_refuses_rk4_or_says_which_integrator_it_used(pendulum_env, euler_model):
+    x, u = np.array([0.05, 0.1, -0.2, 0.3]), np.array([0.4])
+    with pytest.raises(ValueError, match="RK4 integrator.*linearize_integrator='euler'"):
+        MujocoModel.from_env(pendulum_env).linearize(x, u)
+    model = MujocoModel.from_env(pendulum_env, linearize_integrator="euler")
+    assert model.integrator == "rk4" and model.linearization_integrator == "euler"
+    A, B = model.linearize(x, u)
+    # The Jacobians are the Euler step's, not those of the RK4 step the model (and env) takes.
+    np.testing.assert_allclose(A, euler_model.linearize(x, u)[0], atol=1e-12)
+    A_rk4, _ = central_differences(model, x, u)
+    assert np.max(np.abs(A - A_rk4)) > 1e-3
+    with pytest.raises(ValueError, match="linearize_integrator"):
+        MujocoModel.from_env(pendulum_env, linearize_integrator="rk4")
+
+
+def test_unstable_simulation_is_reported_never_silent(pendulum_env, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo appends its warnings to MUJOCO_LOG.TXT in the working directory
+    model = MujocoModel.from_env(pendulum_env)
+    huge_velocity = np.array([0.0, 0.0, 1e12, 0.0])
+    with pytest.raises(UnstableSimulationError, match="BADQVEL"):
+        model.step(huge_velocity, np.zeros(1))
+    flagged = MujocoModel.from_env(pendulum_env, on_warning="nan")
+    out = flagged.step(np.stack([huge_velocity, np.zeros(4)]), np.zeros((2, 1)))
+    assert np.all(np.isnan(out[0])) and np.all(np.isfinite(out[1]))
+    assert flagged.last_warnings == ("BADQVEL", "")
+    # A huge control on an actuator without ctrlrange: MuJoCo ignores it and warns.
+    raw = copy.copy(pendulum_env.unwrapped.model)
+    raw.actuator_ctrllimited[:] = 0
+    with pytest.raises(UnstableSimulationError, match="BADCTRL"):
+        MujocoModel(raw, frame_skip=2).step(np.zeros(4), np.array([1e30]))
+    # Non-finite input never reaches MuJoCo.
+    with pytest.raises(ValueError, match="expected finite values"):
+        model.step(np.zeros(4), np.array([np.nan]))
+    nan_in = flagged.step(np.array([[np.nan, 0, 0, 0], [0, 0, 0, 0]]), np.zeros((2, 1)))
+    assert np.all(np.isnan(nan_in[0])) and flagged.last_warnings == ("non-finite input", "")
+
+
+def test_input_errors(pendulum_env):
+    model = MujocoModel.from_env(pendulum_env)
+    with pytest.raises(TypeError, match="numpy arrays"):
+        model.step(torch.zeros(4), torch.zeros(1))
+    with pytest.raises(ValueError, match="state: expected shape"):
+        model.step(np.zeros(3), np.zeros(1))
+    with pytest.raises(ValueError, match="action: expected"):
+        model.step(np.zeros((2, 4)), np.zeros((3, 1)))
+    with pytest.raises(ValueError, match="on_warning"):
+        MujocoModel.from_env(pendulum_env, on_warning="ignore")
+    with pytest.raises(TypeError, match="mujoco.MjModel"):
+        MujocoModel("model.xml")
+    with pytest.raises(ValueError, match="frame_skip"):
+        MujocoModel(pendulum_env.unwrapped.model, frame_skip=0)
+
+
+def test_linearize_refuses_free_joints_and_bare_model_observes_its_state():
+    xml = "<mujoco><worldbody><body><freejoint/><geom size='0.1'/></body></worldbody></mujoco>"
+    model = MujocoModel(mujoco.MjModel.from_xml_string(xml))
+    assert (model.nq, model.nv, model.state_dim, model.action_dim) == (7, 6, 13, 0)
+    with pytest.raises(ValueError, match="nq=7 != nv=6"):
+        model.linearize(np.r_[0, 0, 0, 1, 0, 0, 0, np.zeros(6)], np.zeros(0))
+    state = np.r_[0, 0, 1, 1, 0, 0, 0, np.zeros(6)]
+    np.testing.assert_array_equal(model.observe(state), state)
+    np.testing.assert_array_equal(model.state_from_obs(state), state)
+    falling = model.step(state, np.zeros(0))
+    assert falling[9] < 0  # gravity: the z velocity becomes negative
