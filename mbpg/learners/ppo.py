@@ -138,7 +138,7 @@ class PPO(BatchLearner):
         params = list(self._policy.parameters()) + list(self.critic.parameters())
         M = len(obs)
         stats: dict[str, list[float]] = {k: [] for k in ("pg", "vf", "ent", "kl", "clip")}
-        first_ratio_dev = float("nan")
+        first_ratio_dev = first_clip = float("nan")
         try:
             for _ in range(cfg.n_epochs):
                 perm = torch.randperm(M, generator=self.generator)
@@ -148,8 +148,10 @@ class PPO(BatchLearner):
                     logp = dist.log_prob(actions[idx])
                     log_ratio = logp - logp_old[idx].to(logp.dtype)
                     ratio = log_ratio.exp()
-                    if np.isnan(first_ratio_dev):
+                    if np.isnan(first_ratio_dev):  # the first minibatch is on-policy: ratio 1, no clipping
                         first_ratio_dev = float((ratio.detach() - 1).abs().max())
+                        clip0 = cfg.clip_range if cfg.clip_range is not None else float("inf")
+                        first_clip = float(((ratio.detach() - 1).abs() > clip0).float().mean())
                     a = adv_t[idx].to(logp.dtype)
                     if cfg.normalize_advantage and len(idx) > 1:
                         a = (a - a.mean()) / (a.std() + 1e-8)
@@ -205,6 +207,7 @@ class PPO(BatchLearner):
             "approx_kl": float(np.mean(stats["kl"])),
             "clip_fraction": float(np.mean(stats["clip"])),
             "first_ratio_deviation": first_ratio_dev,
+            "first_clip_fraction": first_clip,
             "explained_variance": explained,
         }
 

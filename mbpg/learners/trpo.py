@@ -163,7 +163,7 @@ class TRPO(BatchLearner):
         check_finite(self.name, self.iteration, step_direction=direction, curvature=shs)
         step = np.sqrt(2 * cfg.target_kl / max(shs, 1e-12))
         theta_old = flat_parameters(self._policy)
-        base = float(loss)
+        base = float(loss.detach())
         accepted, kl_after, improvement, trials = False, 0.0, 0.0, 0
         with torch.no_grad():
             for _ in range(cfg.line_search_max_iter):

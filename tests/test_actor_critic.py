@@ -1,0 +1,133 @@
+"""PPO, A2C and TRPO: known answers on the first update, refusal of non-finite updates, checkpoints."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import mbpg  # noqa: F401
+from mbpg import estimators as est
+from mbpg.learners.a2c import A2C, A2CConfig
+from mbpg.learners.base import NonFiniteUpdateError
+from mbpg.learners.critics import gae_from_critic
+from mbpg.learners.ppo import PPO, PPOConfig
+from mbpg.learners.trpo import TRPO, TRPOConfig
+from mbpg.policies import CategoricalMLPPolicy, GaussianMLPPolicy, LinearFeedbackPolicy
+from mbpg.rollout import Sampler
+
+
+def cartpole_policy(seed=0):
+    torch.manual_seed(seed)
+    env = gym.make("CartPole-v1")
+    return CategoricalMLPPolicy(env.observation_space, env.action_space)
+
+
+def params(module):
+    return torch.nn.utils.parameters_to_vector(module.parameters()).detach().clone()
+
+
+def test_ppo_first_minibatch_is_on_policy():
+    learner = PPO(cartpole_policy(), PPOConfig(n_steps=256, batch_size=64, n_epochs=2))
+    res = learner.learn("CartPole-v1", total_steps=256, progress=False)
+    values = res.updates[0].values
+    assert values["first_ratio_deviation"] < 1e-6
+    assert values["first_clip_fraction"] == 0.0
+    assert values["approx_kl"] >= 0.0
+
+
+def test_a2c_advantages_equal_hand_computed_gae():
+    learner = A2C(cartpole_policy(), A2CConfig(n_steps=6, num_envs=2))
+    sampler = Sampler("CartPole-v1", num_envs=2, seed=0)
+    batch = learner.collect(sampler)
+    adv, ret, values = gae_from_critic(learner.critic, batch, discount=0.9, gae_lambda=0.8)
+    with torch.no_grad():
+        v = learner.critic(torch.as_tensor(batch.obs.reshape(-1, 4))).double().numpy().reshape(6, 2)
+        vn = learner.critic(torch.as_tensor(batch.next_obs.reshape(-1, 4))).double().numpy().reshape(6, 2)
+    # Hand recursion, column by column.
+    for n in range(2):
+        running = 0.0
+        for t in reversed(range(6)):
+            nonterminal = 0.0 if batch.terminated[t, n] else 1.0
+            delta = batch.rewards[t, n] + 0.9 * vn[t, n] * nonterminal - v[t, n]
+            cont = 0.0 if (batch.terminated[t, n] or batch.truncated[t, n]) else 1.0
+            running = delta + 0.9 * 0.8 * cont * running
+            assert adv[t, n] == pytest.approx(running, abs=1e-6)
+    np.testing.assert_allclose(ret, adv + values)
+    np.testing.assert_allclose(values, v, atol=1e-6)
+    ref_adv, _ = est.gae(
+        batch.rewards, v, vn, batch.terminated, batch.truncated, discount=0.9, gae_lambda=0.8
+    )
+    np.testing.assert_allclose(adv, ref_adv, atol=1e-6)
+
+
+def test_trpo_step_respects_the_kl_bound():
+    learner = TRPO(cartpole_policy(), TRPOConfig(n_steps=512, target_kl=0.01, n_critic_updates=1))
+    res = learner.learn("CartPole-v1", total_steps=1024, progress=False)
+    for u in res.updates:
+        assert u.values["kl"] <= 0.01 + 1e-9
+        if u.values["accepted"]:
+            assert u.values["surrogate_improvement"] > 0
+
+
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda p: PPO(p, PPOConfig(n_steps=64, batch_size=32, n_epochs=1)),
+        lambda p: A2C(p, A2CConfig(n_steps=8)),
+        lambda p: TRPO(p, TRPOConfig(n_steps=64, n_critic_updates=1)),
+    ],
+)
+def test_non_finite_loss_is_refused_with_parameters_unchanged(make, monkeypatch):
+    policy = cartpole_policy()
+    learner = make(policy)
+    learner.learn("CartPole-v1", total_steps=64, progress=False)
+    before, critic_before = params(policy), params(learner.critic)
+    original = policy.distribution
+
+    def poisoned(obs):
+        dist = original(obs)
+        return torch.distributions.Categorical(logits=dist.logits * float("nan"), validate_args=False)
+
+    monkeypatch.setattr(policy, "distribution", poisoned)
+    monkeypatch.setattr(policy, "log_prob", lambda obs, a: poisoned(obs).log_prob(a))
+    with pytest.raises(NonFiniteUpdateError, match=f"{learner.name}: non-finite"):
+        learner.learn("CartPole-v1", total_steps=64, progress=False)
+    assert torch.equal(params(policy), before)
+    assert torch.equal(params(learner.critic), critic_before)
+
+
+@pytest.mark.parametrize("cls", [PPO, A2C, TRPO])
+def test_deterministic_policy_is_refused_naming_what_fits(cls):
+    env = gym.make("Pendulum-v1")
+    with pytest.raises(TypeError, match="StochasticPolicy"):
+        cls(LinearFeedbackPolicy(env.observation_space, env.action_space))
+
+
+def test_configs_name_the_bad_field():
+    with pytest.raises(ValueError, match="clip_range"):
+        PPOConfig(clip_range=-0.1)
+    with pytest.raises(ValueError, match="gae_lambda"):
+        A2CConfig(gae_lambda=2.0)
+    with pytest.raises(ValueError, match="line_search_shrink"):
+        TRPOConfig(line_search_shrink=1.0)
+
+
+@pytest.mark.parametrize(
+    "cls, cfg",
+    [
+        (PPO, PPOConfig(n_steps=64, batch_size=32, n_epochs=1)),
+        (A2C, A2CConfig(n_steps=8)),
+        (TRPO, TRPOConfig(n_steps=64, n_critic_updates=1)),
+    ],
+)
+def test_checkpoint_restores_policy_critic_and_optimiser(cls, cfg, tmp_path):
+    env = gym.make("Pendulum-v1")
+    torch.manual_seed(0)
+    a = cls(GaussianMLPPolicy(env.observation_space, env.action_space), cfg)
+    a.learn("Pendulum-v1", total_steps=128, progress=False)
+    a.save(tmp_path / "a.pt")
+    torch.manual_seed(1)
+    b = cls(GaussianMLPPolicy(env.observation_space, env.action_space), cfg)
+    b.load(tmp_path / "a.pt")
+    assert torch.equal(params(a.policy), params(b.policy)) and torch.equal(params(a.critic), params(b.critic))
+    assert b.total_steps == a.total_steps and b.iteration == a.iteration
