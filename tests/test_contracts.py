@@ -77,8 +77,9 @@ MODELS = {
     "linear": lambda: LinearModel(np.array([[1.0, 0.1], [0.0, 1.0]]), np.array([[0.0], [0.1]])),
     "cartpole": lambda: CartPoleModel(),
     "pendulum": lambda: PendulumModel(),
-    "mujoco-inverted-pendulum": lambda: MujocoModel.from_env(gym.make("InvertedPendulum-v5"),
-                                                             linearize_integrator="euler"),
+    "mujoco-inverted-pendulum": lambda: MujocoModel.from_env(
+        gym.make("InvertedPendulum-v5"), linearize_integrator="euler"
+    ),
 }
 
 
@@ -140,25 +141,85 @@ def test_learner_contract(name, tmp_path):
 def _lqr():
     env = gym.make("mbpg/LinearQuadratic-v0", preset="cartpole")
     p = env.unwrapped
-    return planners.LQR(p.problem.A, p.problem.B, p.problem.Q, p.problem.R, discount=p.discount,
-                        observation_space=env.observation_space, action_space=env.action_space)
+    return planners.LQR(
+        p.problem.A,
+        p.problem.B,
+        p.problem.Q,
+        p.problem.R,
+        discount=p.discount,
+        observation_space=env.observation_space,
+        action_space=env.action_space,
+    )
 
 
 def _finite_lqr():
     env = gym.make("mbpg/LinearQuadratic-v0", preset="cartpole")
     p = env.unwrapped
-    return planners.FiniteHorizonLQR(p.problem.A, p.problem.B, p.problem.Q, p.problem.R, horizon=10,
-                                     past_horizon="restart", observation_space=env.observation_space,
-                                     action_space=env.action_space)
+    return planners.FiniteHorizonLQR(
+        p.problem.A,
+        p.problem.B,
+        p.problem.Q,
+        p.problem.R,
+        horizon=10,
+        past_horizon="restart",
+        observation_space=env.observation_space,
+        action_space=env.action_space,
+    )
 
 
 def _ilqr():
     model = PendulumModel()
-    return planners.ILQR(model, planners.lqr.pendulum_swing_up_cost(), horizon=10, max_iterations=5,
-                         action_low=-2.0, action_high=2.0)
+    return planners.ILQR(
+        model,
+        planners.lqr.pendulum_swing_up_cost(),
+        horizon=10,
+        max_iterations=5,
+        action_low=-2.0,
+        action_high=2.0,
+    )
 
 
-PLANNERS = {"lqr": _lqr, "finite-horizon-lqr": _finite_lqr, "ilqr": _ilqr}
+PENDULUM = gym.make("Pendulum-v1")
+
+
+def _mpc():
+    return planners.pendulum_swing_up_mpc(
+        horizon=8, observation_space=PENDULUM.observation_space, action_space=PENDULUM.action_space
+    )
+
+
+def _cem():
+    return planners.CEM(
+        PendulumModel(),
+        horizon=8,
+        num_samples=32,
+        num_elites=4,
+        iterations=2,
+        seed=0,
+        observation_space=PENDULUM.observation_space,
+        action_space=PENDULUM.action_space,
+    )
+
+
+def _mppi():
+    return planners.MPPI(
+        PendulumModel(),
+        horizon=8,
+        num_samples=32,
+        seed=0,
+        observation_space=PENDULUM.observation_space,
+        action_space=PENDULUM.action_space,
+    )
+
+
+PLANNERS = {
+    "lqr": _lqr,
+    "finite-horizon-lqr": _finite_lqr,
+    "ilqr": _ilqr,
+    "mpc": _mpc,
+    "cem": _cem,
+    "mppi": _mppi,
+}
 
 
 @pytest.mark.parametrize("name", sorted(PLANNERS))
@@ -167,11 +228,19 @@ def test_planner_contract(name):
     assert isinstance(planner, mbpg.Planner) and isinstance(planner, mbpg.Policy)
     space = planner.observation_space
     obs = np.zeros(space.shape) + 0.05
+    if space.shape == (3,):  # the pendulum observes (cos, sin, velocity)
+        obs = np.array([np.cos(0.3), np.sin(0.3), 0.1])
     result = planner.plan(obs)
     assert isinstance(result, mbpg.PlanResult)
     assert result.actions.ndim == 2 and result.actions.shape[1] == planner.action_space.shape[0]
     assert result.states.shape[0] == result.actions.shape[0] + 1
     assert isinstance(result.success, bool) and isinstance(result.status, str)
     planner.reset()
-    np.testing.assert_allclose(planner.act(obs), result.actions[0], atol=1e-8)
+    action = planner.act(obs)
+    if name in ("cem", "mppi"):  # sampling planners draw new samples on every plan
+        assert action.shape == planner.action_space.shape and planner.action_space.contains(
+            action.astype(np.float32)
+        )
+    else:
+        np.testing.assert_allclose(action, result.actions[0], atol=1e-8)
     planner.reset()

@@ -1,0 +1,332 @@
+"""Deep deterministic policy gradient (DDPG) and TD3.
+
+Deterministic policy gradient theorem (Silver et al. 2014, ICML, Theorem 1):
+``grad J = E_s[grad_theta mu(s) grad_a Q(s, a)|_{a = mu(s)}]``. DDPG (Lillicrap et al. 2016,
+Algorithm 1) learns ``Q`` off-policy from a replay buffer with target networks updated by Polyak
+averaging ``theta' <- tau theta + (1 - tau) theta'`` and explores with Gaussian or
+Ornstein-Uhlenbeck noise. TD3 (Fujimoto et al. 2018, Algorithm 1) adds clipped double-Q targets
+``y = r + gamma min_i Q'_i(s', mu'(s') + clip(eps, -c, c))`` (target policy smoothing) and delayed
+actor updates; :class:`TD3` is DDPG with those options on.
+
+Targets bootstrap through time limits (only ``terminated`` cuts them). Exploration noise and the
+initial uniformly random steps are drawn from the learner's own seeded generator.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from gymnasium import spaces
+
+from mbpg.interfaces import DeterministicPolicy
+from mbpg.learners.base import BatchLearner, check_finite, check_positive, check_unit_interval
+from mbpg.learners.critics import QNetwork
+from mbpg.rollout import Batch
+
+NOISES = ("gaussian", "ornstein-uhlenbeck")
+
+
+@dataclass(frozen=True)
+class DDPGConfig:
+    """Configuration of :class:`DDPG` (and :class:`TD3`, whose defaults switch the TD3 options on)."""
+
+    actor_learning_rate: float = 1e-3
+    """Adam step size of the actor."""
+    critic_learning_rate: float = 1e-3
+    """Adam step size of the critic(s)."""
+    buffer_size: int = 1_000_000
+    """Transitions kept in the replay buffer (oldest dropped first)."""
+    learning_starts: int = 1000
+    """Uniformly random actions for this many steps before learning starts."""
+    batch_size: int = 256
+    """Minibatch size of each gradient step."""
+    train_freq: int = 1
+    """Environment steps between rounds of gradient steps."""
+    gradient_steps: int = 1
+    """Gradient steps per round."""
+    discount: float = 0.99
+    """Discount ``gamma``."""
+    tau: float = 0.005
+    """Polyak factor of the target networks."""
+    noise: str = "gaussian"
+    """Exploration noise: ``"gaussian"`` or ``"ornstein-uhlenbeck"``."""
+    noise_std: float = 0.1
+    """Exploration noise scale, as a fraction of the action range's half-width."""
+    twin_critics: bool = False
+    """TD3's clipped double-Q."""
+    policy_delay: int = 1
+    """Update the actor and the targets every ``policy_delay`` critic steps (TD3: 2)."""
+    target_policy_noise: float = 0.0
+    """TD3's target smoothing noise (fraction of the half-width; 0 disables it)."""
+    target_noise_clip: float = 0.5
+    """Clip of the target smoothing noise (fraction of the half-width)."""
+    critic_hidden_sizes: tuple[int, ...] = (256, 256)
+    """Hidden layers of the critic(s)."""
+    num_envs: int = 1
+    """Parallel environments."""
+    seed: int = 0
+    """Seeds environments, exploration noise and minibatches."""
+
+    def __post_init__(self) -> None:
+        check_positive(self, "actor_learning_rate", "critic_learning_rate", "noise_std", "target_noise_clip")
+        check_positive(
+            self,
+            "buffer_size",
+            "batch_size",
+            "train_freq",
+            "gradient_steps",
+            "policy_delay",
+            "num_envs",
+            integer=True,
+        )
+        check_unit_interval(self, "discount", "tau")
+        if self.noise not in NOISES:
+            raise ValueError(f"DDPGConfig.noise: expected one of {NOISES}, got {self.noise!r}")
+        if self.learning_starts < 0 or self.target_policy_noise < 0:
+            raise ValueError("DDPGConfig.learning_starts and target_policy_noise: expected values >= 0")
+
+    @property
+    def batch_steps(self) -> int:
+        return self.train_freq * self.num_envs
+
+
+@dataclass(frozen=True)
+class TD3Config(DDPGConfig):
+    """TD3's defaults: twin critics, actor delay 2, target smoothing 0.2 clipped at 0.5."""
+
+    twin_critics: bool = True
+    policy_delay: int = 2
+    target_policy_noise: float = 0.2
+
+
+class ReplayBuffer:
+    """A ring buffer of transitions (numpy): ``obs, actions, rewards, next_obs, terminated``."""
+
+    def __init__(self, capacity: int, obs_shape: tuple[int, ...], act_dim: int) -> None:
+        self.capacity = capacity
+        self.obs = np.zeros((capacity, *obs_shape), dtype=np.float32)
+        self.next_obs = np.zeros((capacity, *obs_shape), dtype=np.float32)
+        self.actions = np.zeros((capacity, act_dim), dtype=np.float32)
+        self.rewards = np.zeros(capacity, dtype=np.float32)
+        self.terminated = np.zeros(capacity, dtype=np.float32)
+        self.size = 0
+        self.pos = 0
+
+    def add(
+        self,
+        obs: np.ndarray,
+        actions: np.ndarray,
+        rewards: np.ndarray,
+        next_obs: np.ndarray,
+        terminated: np.ndarray,
+    ) -> None:
+        """Append ``M`` transitions (leading axis)."""
+        for i in range(len(rewards)):
+            self.obs[self.pos] = obs[i]
+            self.actions[self.pos] = actions[i]
+            self.rewards[self.pos] = rewards[i]
+            self.next_obs[self.pos] = next_obs[i]
+            self.terminated[self.pos] = terminated[i]
+            self.pos = (self.pos + 1) % self.capacity
+            self.size = min(self.size + 1, self.capacity)
+
+    def sample(self, batch_size: int, rng: np.random.Generator) -> tuple[torch.Tensor, ...]:
+        idx = rng.integers(0, self.size, size=batch_size)
+        return tuple(
+            torch.as_tensor(x[idx])
+            for x in (self.obs, self.actions, self.rewards, self.next_obs, self.terminated)
+        )
+
+    def state(self) -> dict[str, Any]:
+        n = self.size
+        return {
+            "obs": torch.as_tensor(self.obs[:n]),
+            "actions": torch.as_tensor(self.actions[:n]),
+            "rewards": torch.as_tensor(self.rewards[:n]),
+            "next_obs": torch.as_tensor(self.next_obs[:n]),
+            "terminated": torch.as_tensor(self.terminated[:n]),
+            "pos": self.pos,
+        }
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        n = len(state["rewards"])
+        for name in ("obs", "actions", "rewards", "next_obs", "terminated"):
+            getattr(self, name)[:n] = state[name].numpy()
+        self.size, self.pos = n, int(state["pos"])
+
+
+class _Explorer:
+    """The behaviour policy: uniformly random actions first, then ``mu(s)`` plus noise, clipped."""
+
+    def __init__(self, learner: DDPG) -> None:
+        self.learner = learner
+        self.observation_space = learner.policy.observation_space
+        self.action_space = learner.policy.action_space
+        self._ou = None
+
+    def reset(self) -> None:
+        self._ou = None
+
+    def act(self, obs: Any, *, deterministic: bool = False) -> np.ndarray:
+        lr = self.learner
+        low, high = lr.low, lr.high
+        n = len(obs)
+        if lr.total_steps < lr.config.learning_starts:
+            return lr.rng.uniform(low, high, size=(n, len(low)))
+        action = lr.policy.act(obs)
+        scale = lr.config.noise_std * (high - low) / 2
+        if lr.config.noise == "gaussian":
+            noise = lr.rng.normal(size=action.shape) * scale
+        else:  # Ornstein-Uhlenbeck, theta 0.15, dt 1e-2 (Lillicrap et al. 2016, Sec. 7)
+            prev = self._ou if self._ou is not None else np.zeros_like(action)
+            noise = prev - 0.15 * prev * 1e-2 + scale * np.sqrt(1e-2) * lr.rng.normal(size=action.shape)
+            self._ou = noise
+        return np.clip(action + noise, low, high)
+
+
+class DDPG(BatchLearner):
+    """DDPG (and TD3 through the config) on a :class:`DeterministicPolicy` with bounded Box actions."""
+
+    name = "DDPG"
+    default_config = DDPGConfig
+
+    def __init__(self, policy: DeterministicPolicy, config: DDPGConfig | None = None) -> None:
+        config = config or self.default_config()
+        if not isinstance(policy, DeterministicPolicy):
+            raise TypeError(
+                f"{self.name}: needs a DeterministicPolicy (DeterministicMLPPolicy, LinearFeedbackPolicy), "
+                f"got {type(policy).__name__}"
+            )
+        space = policy.action_space
+        if not isinstance(space, spaces.Box) or not np.all(np.isfinite(space.low) & np.isfinite(space.high)):
+            raise TypeError(
+                f"{self.name}: needs a Box action space with finite bounds (continuous control), "
+                f"got {space!r}; for Discrete actions use PPO, A2C or TRPO with a categorical policy"
+            )
+        super().__init__(policy, config)
+        self.low = space.low.astype(np.float64).reshape(-1)
+        self.high = space.high.astype(np.float64).reshape(-1)
+        dtype = next(policy.parameters()).dtype
+        n_critics = 2 if config.twin_critics else 1
+        self.critics = torch.nn.ModuleList(
+            QNetwork(policy.observation_space, space, hidden_sizes=config.critic_hidden_sizes, dtype=dtype)
+            for _ in range(n_critics)
+        )
+        self.critic = self.critics  # the common name checkpoints and callers use
+        self.actor_target = copy.deepcopy(policy)
+        self.critic_target = copy.deepcopy(self.critics)
+        for p in list(self.actor_target.parameters()) + list(self.critic_target.parameters()):
+            p.requires_grad_(False)
+        self.actor_optimizer = torch.optim.Adam(policy.parameters(), lr=config.actor_learning_rate)
+        self.critic_optimizer = torch.optim.Adam(self.critics.parameters(), lr=config.critic_learning_rate)
+        obs_shape = policy.observation_space.shape
+        self.buffer = ReplayBuffer(min(config.buffer_size, 10_000_000), obs_shape, len(self.low))
+        self.rng = np.random.default_rng(config.seed)
+        self.explorer = _Explorer(self)
+        self.critic_updates = 0
+
+    def collect(self, sampler: Any) -> Batch:
+        return sampler.sample(self.explorer, steps=self.config.batch_steps)
+
+    def update(self, batch: Batch) -> dict[str, float]:
+        cfg = self.config
+        v = batch.valid
+        self.buffer.add(
+            batch.obs[v], batch.actions[v], batch.rewards[v], batch.next_obs[v], batch.terminated[v]
+        )
+        if self.total_steps + batch.num_steps < cfg.learning_starts or self.buffer.size < cfg.batch_size:
+            return {}
+        half = torch.as_tensor((self.high - self.low) / 2, dtype=torch.float32)
+        low, high = (
+            torch.as_tensor(self.low, dtype=torch.float32),
+            torch.as_tensor(self.high, dtype=torch.float32),
+        )
+        out: dict[str, float] = {}
+        for _ in range(cfg.gradient_steps):
+            obs, act, rew, nxt, term = self.buffer.sample(cfg.batch_size, self.rng)
+            with torch.no_grad():
+                a_next = self.actor_target(nxt)
+                if cfg.target_policy_noise > 0:
+                    eps = torch.as_tensor(self.rng.normal(size=a_next.shape), dtype=a_next.dtype)
+                    eps = (eps * cfg.target_policy_noise * half).clamp(
+                        -cfg.target_noise_clip * half, cfg.target_noise_clip * half
+                    )
+                    a_next = torch.max(torch.min(a_next + eps, high), low)
+                q_next = torch.stack([q(nxt, a_next) for q in self.critic_target]).min(0).values
+                target = rew + cfg.discount * (1.0 - term) * q_next
+            critic_loss = sum(((q(obs, act) - target) ** 2).mean() for q in self.critics)
+            check_finite(self.name, self.iteration, critic_loss=critic_loss)
+            self.critic_optimizer.zero_grad()
+            critic_loss.backward()
+            self.critic_optimizer.step()
+            self.critic_updates += 1
+            out["critic_loss"] = float(critic_loss.detach())
+            if self.critic_updates % cfg.policy_delay == 0:
+                actor_loss = -self.critics[0](obs, self._policy(obs)).mean()
+                check_finite(self.name, self.iteration, actor_loss=actor_loss)
+                self.actor_optimizer.zero_grad()
+                actor_loss.backward()
+                self.actor_optimizer.step()
+                out["actor_loss"] = float(actor_loss.detach())
+                self._polyak()
+        return out
+
+    def _polyak(self) -> None:
+        tau = self.config.tau
+        with torch.no_grad():
+            for net, target in ((self._policy, self.actor_target), (self.critics, self.critic_target)):
+                for p, tp in zip(net.parameters(), target.parameters(), strict=True):
+                    tp.mul_(1 - tau).add_(p, alpha=tau)
+
+    def extra_state(self) -> dict[str, Any]:
+        return {
+            "critics": self.critics.state_dict(),
+            "actor_target": self.actor_target.state_dict(),
+            "critic_target": self.critic_target.state_dict(),
+            "actor_optimizer": self.actor_optimizer.state_dict(),
+            "critic_optimizer": self.critic_optimizer.state_dict(),
+            "buffer": self.buffer.state(),
+            "critic_updates": self.critic_updates,
+            "rng": _generator_state(self.rng),
+        }
+
+    def load_extra_state(self, state: dict[str, Any]) -> None:
+        self.critics.load_state_dict(state["critics"])
+        self.actor_target.load_state_dict(state["actor_target"])
+        self.critic_target.load_state_dict(state["critic_target"])
+        self.actor_optimizer.load_state_dict(state["actor_optimizer"])
+        self.critic_optimizer.load_state_dict(state["critic_optimizer"])
+        self.buffer.load_state(state["buffer"])
+        self.critic_updates = int(state["critic_updates"])
+        self.rng.bit_generator.state = _generator_from_state(state["rng"])
+
+
+def _generator_state(rng: np.random.Generator) -> dict[str, Any]:
+    # PCG64's state is two 128-bit integers: stored as decimal strings (weights_only loading).
+    st = rng.bit_generator.state
+    return {
+        "state": str(st["state"]["state"]),
+        "inc": str(st["state"]["inc"]),
+        "has_uint32": st["has_uint32"],
+        "uinteger": st["uinteger"],
+    }
+
+
+def _generator_from_state(saved: dict[str, Any]) -> dict[str, Any]:
+    return {
+        "bit_generator": "PCG64",
+        "state": {"state": int(saved["state"]), "inc": int(saved["inc"])},
+        "has_uint32": saved["has_uint32"],
+        "uinteger": saved["uinteger"],
+    }
+
+
+class TD3(DDPG):
+    """TD3: DDPG with clipped double-Q, target policy smoothing and delayed actor updates."""
+
+    name = "TD3"
+    default_config = TD3Config

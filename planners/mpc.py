@@ -1,0 +1,551 @@
+"""Gradient-based nonlinear MPC: multiple shooting with casadi ``Opti`` and ipopt.
+
+At each step the planner solves, from the current state ``x0``,
+
+    min_{x_0..x_H, u_0..u_{H-1}}  sum_{k<H} l(x_k, u_k) + V_f(x_H)
+    s.t.  x_0 = x0,   x_{k+1} = f(x_k, u_k),   x_low <= x_k <= x_high,   u_low <= u_k <= u_high
+
+(multiple shooting: states and actions are both decision variables, the dynamics are equality
+constraints; Bock & Plitt 1984, Diehl et al. 2006 "Fast direct multiple shooting algorithms").
+``l`` is quadratic about a reference, ``(x - x_r)' Q (x - x_r) + (u - u_r)' R (u - u_r)``, or any
+casadi function; ``V_f`` is by default the LQR value ``(x - x_r)' P (x - x_r)`` of the model's
+linearisation at the reference (Chen & Allgöwer 1998: with the exact linear model and inactive
+constraints the horizon-H problem then equals the infinite-horizon one and ``u_0 = -K x0``).
+
+The NLP is built once with ``x0`` as an ``opti.parameter()``; each step re-solves it, warm-started
+from the previous solution shifted by one step (primal only: passing the previous multipliers with
+ipopt's ``warm_start_init_point`` was measured slower on the pendulum swing-up, 5.7 vs 4.1 ms).
+With ``compiled=True`` (default) the problem is turned into one casadi Function by
+``opti.to_function``, which skips ``Opti``'s Python-side bookkeeping per solve.
+
+Failure is never silent. When ipopt does not report success (or ``x0`` is not finite) the plan has
+``success=False``, ipopt's ``return_status``, and a fallback, in this order:
+
+1. ``"shifted_plan"`` — the last successful plan shifted by the number of steps since it was made
+   (its last action repeated to fill the horizon), while it still has planned actions left;
+2. ``"lqr"`` — ``u = u_r - K (x0 - x_r)`` clipped to the action bounds, where an LQR gain exists;
+3. ``"zero"`` — the zero action (projected into the action bounds).
+
+The failed iterate is never applied. Each fallback is counted in :attr:`MPC.fallback_count`;
+``strict=True`` raises :class:`PlanningError` instead.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import casadi
+import numpy as np
+from gymnasium import spaces
+from torch import nn
+
+from mbpg import lq
+from mbpg.results import PlanResult
+
+SHIFTED_PLAN, LQR_ACTION, ZERO_ACTION = "shifted_plan", "lqr", "zero"
+NON_FINITE_STATE = "Invalid_Initial_State: non-finite state (solver not called)"
+
+
+class PlanningError(RuntimeError):
+    """A strict planner's solver failed; the message carries the solver's status."""
+
+    def __init__(self, message: str, status: str) -> None:
+        super().__init__(message)
+        self.status = status
+
+
+def torch_mlp_to_casadi(module: nn.Module, *, residual: bool = False) -> Callable[[Any, Any], Any]:
+    """A casadi function ``(x, u) -> next state`` from a torch MLP on ``concat(x, u)``.
+
+    ``module`` is an ``nn.Sequential`` of ``nn.Linear`` layers and ``Tanh`` / ``ReLU`` / ``Sigmoid``
+    / ``Identity`` activations; the weights are copied (as float64) when this is called, so a
+    later training step does not change the returned function. ``residual=True`` predicts the
+    state difference: ``x + module([x, u])``. Works on casadi ``SX``/``MX`` columns and numbers.
+    """
+    if not isinstance(module, nn.Sequential):
+        raise TypeError(f"module: expected an nn.Sequential, got {type(module).__name__}")
+    layers: list[tuple[str, Any]] = []
+    for index, layer in enumerate(module):
+        if isinstance(layer, nn.Linear):
+            weight = casadi.DM(layer.weight.detach().cpu().double().numpy())
+            bias = layer.bias.detach().cpu().double().numpy() if layer.bias is not None else None
+            layers.append(("linear", (weight, None if bias is None else casadi.DM(bias))))
+        elif isinstance(layer, (nn.Tanh, nn.ReLU, nn.Sigmoid, nn.Identity)):
+            layers.append((type(layer).__name__, None))
+        else:
+            raise TypeError(
+                f"module[{index}]: expected nn.Linear, nn.Tanh, nn.ReLU, nn.Sigmoid or nn.Identity, "
+                f"got {type(layer).__name__}"
+            )
+    linears = [params for kind, params in layers if kind == "linear"]
+    if not linears:
+        raise ValueError("module: expected at least one nn.Linear layer, got none")
+    in_dim = linears[0][0].shape[1]
+
+    def mlp(x: Any, u: Any) -> Any:
+        h = casadi.vertcat(x, u)
+        if h.shape[0] != in_dim:
+            raise ValueError(
+                f"x, u: expected {in_dim} inputs in total for the first Linear layer, got {h.shape[0]}"
+            )
+        for kind, params in layers:
+            if kind == "linear":
+                weight, bias = params
+                h = casadi.mtimes(weight, h) + (bias if bias is not None else 0)
+            elif kind == "Tanh":
+                h = casadi.tanh(h)
+            elif kind == "ReLU":
+                h = casadi.fmax(h, 0)
+            elif kind == "Sigmoid":
+                h = 1 / (1 + casadi.exp(-h))
+        return x + h if residual else h
+
+    return mlp
+
+
+def _bounds(value: Any, default: np.ndarray, dim: int, *, name: str) -> np.ndarray:
+    if value is None:
+        return default
+    arr = np.broadcast_to(np.asarray(value, dtype=np.float64), (dim,)).copy()
+    if np.isnan(arr).any():
+        raise ValueError(f"{name}: expected numbers or +-inf, got NaN in {arr}")
+    return arr
+
+
+@dataclass
+class _Slot:
+    """Warm start of one trajectory: the shifted last solution and the plan kept for fallback."""
+
+    X: np.ndarray  # [n, H + 1] initial guess of the states
+    U: np.ndarray  # [m, H] initial guess of the actions
+    plan: np.ndarray | None = None  # [H, m] last successful plan
+    plan_age: int = 0  # steps since it was made
+
+
+class MPC:
+    """Nonlinear MPC on any model with ``casadi_step`` (or given ``dynamics``), as a Planner.
+
+    Args:
+        model: a :class:`~mbpg.interfaces.DynamicsModel` with ``state_dim``, ``action_dim`` and
+            ``casadi_step(x, u)`` (unless ``dynamics`` is given); ``state_from_obs`` is used where
+            present (the planner works on observations), ``linearize`` for the LQR terminal cost
+            and fallback, ``angle_dims`` (2 pi-periodic state dimensions) to re-wrap the warm start.
+        horizon: number of planned actions ``H``.
+        observation_space, action_space: the spaces of the environment; by default an unbounded
+            Box of the state and a Box of the action bounds.
+        Q, R: ``[n, n]`` PSD and ``[m, m]`` PD weights of the quadratic stage cost about
+            ``state_ref``/``action_ref`` (zero by default). Needed for the quadratic stage cost,
+            the ``"lqr"`` terminal cost, and the LQR fallback.
+        stage_cost: a function ``(x [n, 1], u [m, 1]) -> casadi scalar`` replacing the quadratic one.
+        terminal_cost: ``"lqr"`` (default where ``Q``, ``R`` and ``model.linearize`` exist; the Riccati
+            ``P`` of the linearisation at the reference, by :func:`mbpg.lq.dlqr`), ``None``, a matrix
+            ``P [n, n]`` about ``state_ref``, or a function ``x [n, 1] -> casadi scalar``.
+        state_low, state_high, action_low, action_high: box bounds (scalars or ``[dim]``; ``+-inf``
+            for none); by default the model's ``state_low``/... attributes, the action space's bounds.
+            The state bounds hold at every knot including the first, so an initial state outside
+            them makes the NLP infeasible (a failure, reported as such).
+        dynamics: ``(x, u) -> next x`` in casadi, instead of ``model.casadi_step`` (for example
+            ``lambda x, u: pendulum.casadi_step(x, u, clip=False)``, or :func:`torch_mlp_to_casadi`).
+        strict: raise :class:`PlanningError` on failure instead of falling back.
+        compiled: solve through ``opti.to_function`` (faster) instead of ``opti.solve()``.
+        max_iter, tol: ipopt's iteration limit and tolerance.
+        expand: expand the NLP's expressions to casadi SX (faster function evaluations).
+        ipopt_options: further ipopt options by ipopt's own names (``{"mu_strategy": "adaptive"}``).
+        solver_options: further casadi ``nlpsol`` options (``{"jit": True, "compiler": "shell"}``).
+    """
+
+    def __init__(
+        self,
+        model: Any,
+        *,
+        horizon: int,
+        observation_space: spaces.Box | None = None,
+        action_space: spaces.Box | None = None,
+        Q: Any = None,
+        R: Any = None,
+        state_ref: Any = None,
+        action_ref: Any = None,
+        stage_cost: Callable[[Any, Any], Any] | None = None,
+        terminal_cost: Any = "lqr",
+        state_low: Any = None,
+        state_high: Any = None,
+        action_low: Any = None,
+        action_high: Any = None,
+        dynamics: Callable[[Any, Any], Any] | None = None,
+        strict: bool = False,
+        compiled: bool = True,
+        max_iter: int = 100,
+        tol: float = 1e-8,
+        expand: bool = True,
+        ipopt_options: dict[str, Any] | None = None,
+        solver_options: dict[str, Any] | None = None,
+    ) -> None:
+        if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
+            raise ValueError(f"horizon: expected a positive integer, got {horizon!r}")
+        if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
+            raise ValueError(f"max_iter: expected a positive integer, got {max_iter!r}")
+        if not (isinstance(tol, (int, float)) and math.isfinite(tol) and tol > 0):
+            raise ValueError(f"tol: expected a positive number, got {tol!r}")
+        if dynamics is None and not callable(getattr(model, "casadi_step", None)):
+            raise TypeError(
+                f"model: expected a model with casadi_step(x, u) or a dynamics function, got "
+                f"{type(model).__name__} without casadi_step"
+            )
+        self.model = model
+        self.horizon = int(horizon)
+        self.n = n = int(model.state_dim)
+        self.m = m = int(model.action_dim)
+        self.strict = bool(strict)
+        self.compiled = bool(compiled)
+        self.dynamics = dynamics if dynamics is not None else model.casadi_step
+        self.angle_dims = tuple(int(d) for d in getattr(model, "angle_dims", ()))
+
+        self.state_ref = _bounds(state_ref, np.zeros(n), n, name="state_ref")
+        self.action_ref = _bounds(action_ref, np.zeros(m), m, name="action_ref")
+        if not (np.isfinite(self.state_ref).all() and np.isfinite(self.action_ref).all()):
+            raise ValueError(
+                f"state_ref, action_ref: expected finite values, got {self.state_ref}, {self.action_ref}"
+            )
+        if (Q is None) != (R is None):
+            raise ValueError("Q, R: expected both weight matrices or neither, got only one")
+        self.Q = self.R = None
+        if Q is not None:
+            self.Q = lq._symmetric(lq._matrix(Q, name="Q", shape=(n, n)), name="Q", definite=False)
+            self.R = lq._symmetric(lq._matrix(R, name="R", shape=(m, m)), name="R", definite=True)
+        if stage_cost is None and self.Q is None:
+            raise ValueError("stage_cost: expected a function (x, u) -> cost, or Q and R, got neither")
+
+        # LQR of the linearisation at the reference: terminal weight P and fallback gain K.
+        self.lqr_gain: np.ndarray | None = None
+        self.lqr_value: np.ndarray | None = None
+        if self.Q is not None and callable(getattr(model, "linearize", None)):
+            A, B = model.linearize(self.state_ref, self.action_ref)
+            try:
+                self.lqr_gain, self.lqr_value = lq.dlqr(A, B, self.Q, self.R)
+            except ValueError:
+                if isinstance(terminal_cost, str) and terminal_cost == "lqr":
+                    raise
+        if isinstance(terminal_cost, str):
+            if terminal_cost != "lqr":
+                raise ValueError(
+                    f"terminal_cost: expected 'lqr', None, a matrix or a function, got {terminal_cost!r}"
+                )
+            if self.lqr_value is None:
+                raise ValueError(
+                    "terminal_cost='lqr': needs Q, R and a model with linearize(state, action); pass "
+                    "terminal_cost=None, a matrix P or a function instead"
+                )
+            terminal_cost = self.lqr_value
+
+        default_action = (np.full(m, -np.inf), np.full(m, np.inf))
+        if action_space is not None:
+            if not isinstance(action_space, spaces.Box) or action_space.shape != (m,):
+                raise ValueError(f"action_space: expected a Box of shape ({m},), got {action_space}")
+            default_action = (action_space.low.astype(np.float64), action_space.high.astype(np.float64))
+        self.action_low = _bounds(
+            action_low, _attr(model, "action_low", default_action[0], m), m, name="action_low"
+        )
+        self.action_high = _bounds(
+            action_high, _attr(model, "action_high", default_action[1], m), m, name="action_high"
+        )
+        self.state_low = _bounds(
+            state_low, _attr(model, "state_low", np.full(n, -np.inf), n), n, name="state_low"
+        )
+        self.state_high = _bounds(
+            state_high, _attr(model, "state_high", np.full(n, np.inf), n), n, name="state_high"
+        )
+        for low, high, name in (
+            (self.action_low, self.action_high, "action"),
+            (self.state_low, self.state_high, "state"),
+        ):
+            if (low > high).any():
+                raise ValueError(f"{name}_low, {name}_high: expected low <= high, got {low} and {high}")
+        self.action_space = (
+            action_space
+            if action_space is not None
+            else spaces.Box(self.action_low, self.action_high, (m,), np.float64)
+        )
+        self.observation_space = (
+            observation_space
+            if observation_space is not None
+            else spaces.Box(-np.inf, np.inf, (n,), np.float64)
+        )
+        self._state_from_obs = getattr(model, "state_from_obs", None)
+
+        self._build(
+            stage_cost,
+            terminal_cost,
+            max_iter,
+            tol,
+            expand,
+            dict(ipopt_options or {}),
+            dict(solver_options or {}),
+        )
+        self._slots: dict[int, _Slot] = {}
+        self.fallback_count = 0
+        self.fallbacks: Counter[str] = Counter()
+        self.solve_count = 0
+
+    # -- building the NLP once ---------------------------------------------------------------------
+
+    def _build(self, stage_cost, terminal_cost, max_iter, tol, expand, ipopt_options, solver_options) -> None:
+        n, m, H = self.n, self.m, self.horizon
+        opti = casadi.Opti()
+        X, U, x0 = opti.variable(n, H + 1), opti.variable(m, H), opti.parameter(n)
+        xr, ur = casadi.DM(self.state_ref), casadi.DM(self.action_ref)
+
+        def quadratic(x, u):
+            dx, du = x - xr, u - ur
+            return casadi.bilin(casadi.DM(self.Q), dx, dx) + casadi.bilin(casadi.DM(self.R), du, du)
+
+        stage = stage_cost if stage_cost is not None else quadratic
+        if terminal_cost is None:
+            terminal = None
+        elif callable(terminal_cost):
+            terminal = terminal_cost
+        else:
+            P = lq._symmetric(
+                lq._matrix(terminal_cost, name="terminal_cost", shape=(n, n)),
+                name="terminal_cost",
+                definite=False,
+            )
+
+            def terminal(x):
+                return casadi.bilin(casadi.DM(P), x - xr, x - xr)
+
+        opti.subject_to(X[:, 0] == x0)
+        J = 0
+        for k in range(H):
+            opti.subject_to(X[:, k + 1] == self.dynamics(X[:, k], U[:, k]))
+            J = J + stage(X[:, k], U[:, k])
+        if terminal is not None:
+            J = J + terminal(X[:, H])
+        for i in range(m):
+            _bound_row(opti, U[i, :], self.action_low[i], self.action_high[i])
+        for i in range(n):
+            _bound_row(opti, X[i, :], self.state_low[i], self.state_high[i])
+        opti.minimize(J)
+        options = dict(solver_options)
+        options.update({"ipopt." + key: value for key, value in ipopt_options.items()})
+        options.update(
+            {
+                "expand": bool(expand),
+                "print_time": False,
+                "ipopt.print_level": 0,
+                "ipopt.sb": "yes",
+                "ipopt.max_iter": int(max_iter),
+                "ipopt.tol": float(tol),
+            }
+        )
+        opti.solver("ipopt", options)
+        self._opti, self._X, self._U, self._x0, self._J = opti, X, U, x0, J
+        if self.compiled:
+            self._solve_fn = opti.to_function("mpc_solve", [x0, X, U], [X, U, J])
+        self._cost_fn = casadi.Function("mpc_cost", [X, U], [J])
+        xs, us = casadi.SX.sym("x", n), casadi.SX.sym("u", m)
+        self._step_fn = casadi.Function("mpc_step", [xs, us], [self.dynamics(xs, us)])
+
+    # -- the Planner interface ---------------------------------------------------------------------
+
+    def reset(self) -> None:
+        """Forget every warm start and kept plan (the counters stay)."""
+        self._slots.clear()
+
+    def state_of(self, obs: Any) -> np.ndarray:
+        """The model state ``[n]`` of one observation (``model.state_from_obs`` where present)."""
+        o = np.asarray(obs, dtype=np.float64)
+        if o.shape != self.observation_space.shape:
+            raise ValueError(f"obs: expected shape {self.observation_space.shape}, got {o.shape}")
+        state = np.asarray(self._state_from_obs(o) if self._state_from_obs else o, dtype=np.float64)
+        if state.shape != (self.n,):
+            raise ValueError(f"obs: its state has shape {state.shape}, expected ({self.n},)")
+        return state
+
+    def plan(self, obs: Any) -> PlanResult:
+        """Solve from one observation; ``actions [H, m]``, ``states [H + 1, n]`` (slot 0's warm start)."""
+        return self._plan(self.state_of(obs), slot=0)
+
+    def act(self, obs: Any, *, deterministic: bool = True) -> np.ndarray:
+        """The first planned action. A batch ``[B, *obs_shape]`` plans each row on its own.
+
+        Row ``i`` of a batch keeps its own warm start (slot ``i``), as a vector env's ``i``-th
+        environment needs; a single observation uses slot 0. ``deterministic`` is accepted for the
+        Policy contract: the planner is deterministic.
+        """
+        o = np.asarray(obs, dtype=np.float64)
+        shape = self.observation_space.shape
+        dtype = self.action_space.dtype
+        if o.shape == shape:
+            return self._plan(self.state_of(o), slot=0).actions[0].astype(dtype)
+        if o.ndim == len(shape) + 1 and o.shape[1:] == shape:
+            return np.stack(
+                [self._plan(self.state_of(row), slot=i).actions[0] for i, row in enumerate(o)]
+            ).astype(dtype)
+        raise ValueError(f"obs: expected shape {shape} or [batch, *{shape}], got {o.shape}")
+
+    # -- one solve ---------------------------------------------------------------------------------
+
+    def _plan(self, x0: np.ndarray, *, slot: int) -> PlanResult:
+        start = time.perf_counter()
+        warm = self._slots.get(slot)
+        if warm is None:
+            warm = _Slot(
+                X=np.tile(np.where(np.isfinite(x0), x0, 0.0)[:, None], (1, self.horizon + 1)),
+                U=np.tile(
+                    np.clip(self.action_ref, self.action_low, self.action_high)[:, None], (1, self.horizon)
+                ),
+            )
+            self._slots[slot] = warm
+        if not np.isfinite(x0).all():
+            return self._fail(x0, warm, NON_FINITE_STATE, start)
+        X_init = warm.X.copy()
+        for d in self.angle_dims:  # the observation's angle may be the plan's shifted by 2 pi k
+            X_init[d] += 2 * np.pi * np.round((x0[d] - X_init[d, 0]) / (2 * np.pi))
+        X_init[:, 0] = x0
+        self.solve_count += 1
+        if self.compiled:
+            X, U, J = self._solve_fn(x0, X_init, warm.U)
+            stats = self._solve_fn.stats()
+            status, ok = str(stats.get("return_status", "unknown")), bool(stats.get("success", False))
+            X, U, J = np.array(X), np.array(U), float(J)
+        else:
+            opti = self._opti
+            opti.set_value(self._x0, x0)
+            opti.set_initial(self._X, X_init)
+            opti.set_initial(self._U, warm.U)
+            try:
+                sol = opti.solve()
+                X, U, J = sol.value(self._X), sol.value(self._U), float(sol.value(self._J))
+                ok = True
+            except RuntimeError:  # ipopt failed; the status is in opti.stats(), the iterate in opti.debug
+                ok = False
+            status = str(opti.stats().get("return_status", "unknown"))
+        if not ok:
+            return self._fail(x0, warm, status, start)
+        X, U = np.reshape(X, (self.n, -1)), np.reshape(U, (self.m, -1))
+        if not (np.isfinite(X).all() and np.isfinite(U).all() and math.isfinite(J)):
+            return self._fail(x0, warm, f"{status} (non-finite solution)", start)
+        warm.X = np.hstack([X[:, 1:], X[:, -1:]])
+        warm.U = np.hstack([U[:, 1:], U[:, -1:]])
+        warm.plan, warm.plan_age = U.T.copy(), 0
+        return PlanResult(
+            actions=U.T.copy(),
+            states=X.T.copy(),
+            cost=J,
+            success=True,
+            status=status,
+            solve_time=time.perf_counter() - start,
+        )
+
+    def _fail(self, x0: np.ndarray, warm: _Slot, status: str, start: float) -> PlanResult:
+        if self.strict:
+            raise PlanningError(f"MPC: the solve failed with status {status!r} (strict=True)", status)
+        H = self.horizon
+        finite = bool(np.isfinite(x0).all())
+        if warm.plan is not None and warm.plan_age + 1 < H:
+            warm.plan_age += 1
+            shifted = warm.plan[warm.plan_age :]
+            actions = np.vstack([shifted, np.repeat(shifted[-1:], warm.plan_age, axis=0)])
+            fallback = SHIFTED_PLAN
+        elif self.lqr_gain is not None and finite:
+            dx = x0 - self.state_ref
+            for d in self.angle_dims:
+                dx[d] = (dx[d] + np.pi) % (2 * np.pi) - np.pi
+            u = np.clip(self.action_ref - self.lqr_gain @ dx, self.action_low, self.action_high)
+            actions, fallback = np.tile(u, (H, 1)), LQR_ACTION
+        else:
+            actions = np.tile(np.clip(np.zeros(self.m), self.action_low, self.action_high), (H, 1))
+            fallback = ZERO_ACTION
+        states = np.full((H + 1, self.n), np.nan)
+        cost = float("nan")
+        if finite:
+            states[0] = x0
+            for k in range(H):
+                states[k + 1] = np.asarray(self._step_fn(states[k], actions[k])).ravel()
+            if np.isfinite(states).all():
+                cost = float(self._cost_fn(states.T, actions.T))
+                # The fallback is the best guess left: warm-start the next solve from it.
+                warm.X = np.hstack([states.T[:, 1:], states.T[:, -1:]])
+                warm.U = np.hstack([actions.T[:, 1:], actions.T[:, -1:]])
+        self.fallback_count += 1
+        self.fallbacks[fallback] += 1
+        return PlanResult(
+            actions=actions,
+            states=states,
+            cost=cost,
+            success=False,
+            status=status,
+            fallback=fallback,
+            solve_time=time.perf_counter() - start,
+        )
+
+
+def _attr(model: Any, name: str, default: np.ndarray, dim: int) -> np.ndarray:
+    value = getattr(model, name, None)
+    if value is None:
+        return default
+    return np.broadcast_to(np.asarray(value, dtype=np.float64), (dim,)).copy()
+
+
+def _bound_row(opti: casadi.Opti, row: Any, low: float, high: float) -> None:
+    if np.isfinite(low) and np.isfinite(high):
+        opti.subject_to(opti.bounded(low, row, high))
+    elif np.isfinite(low):
+        opti.subject_to(row >= low)
+    elif np.isfinite(high):
+        opti.subject_to(row <= high)
+
+
+def pendulum_swing_up_mpc(
+    model: Any = None,
+    *,
+    horizon: int = 30,
+    energy_weight: float = 0.9,
+    observation_space: spaces.Box | None = None,
+    action_space: spaces.Box | None = None,
+    **options: Any,
+) -> MPC:
+    """MPC for gymnasium's Pendulum-v1 swing-up on :class:`~mbpg.models.pendulum.PendulumModel`.
+
+    Stage cost: the environment's cost ``angle^2 + 0.1 theta_dot^2 + 0.001 u^2`` (the angle wrapped
+    by ``atan2``). Terminal cost: the same at zero torque plus ``energy_weight (E - E_up)^2``, ``E``
+    the pendulum's mechanical energy (:meth:`PendulumModel.energy`, in J; with m = l = 1 the
+    default 0.9 is ``0.1 (e - e_up)^2`` in the per-inertia units ``e = theta_dot^2 / 2 + 15 cos``):
+    without it the horizon-30 plan gets stuck at full torque from some starts. Dynamics unclipped
+    with ``|u| <= 2`` and ``|theta_dot| <= 8`` as bounds (see the model's docstring). ``Q, R`` are the
+    cost's quadratic part at the upright rest, for the LQR fallback. ``options`` go to :class:`MPC`;
+    ipopt's ``mu_init`` defaults to 1e-3 here (the warm start is close: 4.5 instead of 5.6
+    iterations per solve on the swing-up).
+    """
+    from mbpg.models.pendulum import PendulumModel
+
+    model = PendulumModel() if model is None else model
+    if not (isinstance(energy_weight, (int, float)) and math.isfinite(energy_weight) and energy_weight >= 0):
+        raise ValueError(f"energy_weight: expected a non-negative number, got {energy_weight!r}")
+    zero = casadi.DM.zeros(1)
+
+    def terminal(x: Any) -> Any:
+        return model.casadi_cost(x, zero) + energy_weight * (model.energy(x) - model.upright_energy) ** 2
+
+    if observation_space is None:
+        high = np.array([1.0, 1.0, model.max_speed], dtype=np.float32)
+        observation_space = spaces.Box(-high, high, dtype=np.float32)
+    if action_space is None:
+        action_space = spaces.Box(-model.max_torque, model.max_torque, (1,), np.float32)
+    return MPC(
+        model,
+        horizon=horizon,
+        observation_space=observation_space,
+        action_space=action_space,
+        Q=np.diag([1.0, 0.1]),
+        R=np.array([[0.001]]),
+        stage_cost=model.casadi_cost,
+        terminal_cost=terminal,
+        dynamics=lambda x, u: model.casadi_step(x, u, clip=False),
+        **options,
+    )

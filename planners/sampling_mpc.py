@@ -1,0 +1,469 @@
+"""Sampling-based MPC: the cross-entropy method (CEM) and model-predictive path integral (MPPI).
+
+Both plan an action sequence ``u_0..u_{H-1}`` by sampling sequences around a mean, rolling every
+sample through a batched model (numpy ``step``, or torch with ``torch_model=True``), and scoring it
+by the model's reward (plus an optional terminal reward). Receding horizon: the first action is
+applied and the mean, shifted by one step, warm-starts the next plan.
+
+* CEM (Rubinstein 1999; as used for MPC by PETS, Chua et al. 2018, NeurIPS, Sec. 5): per
+  iteration, sample ``N`` sequences from ``N(mu, sigma^2)`` clipped to the action bounds, keep the
+  ``E`` elites of highest return, and move ``mu, sigma`` to their mean and standard deviation,
+  smoothed ``mu <- alpha mu + (1 - alpha) mu_elite``. The current mean is always one of the samples.
+* MPPI (Williams et al. 2017, "Information theoretic MPC for model-based RL", ICRA, Alg. 2):
+  sample perturbations ``eps``, weight sample ``i`` by ``w_i ~ exp((S_i - max S) / lambda)``
+  (``S`` the return, ``lambda`` the temperature) and update ``mu <- mu + sum_i w_i eps_i``. The
+  control-cost term ``lambda u' Sigma^-1 eps`` of the paper is left out, as in most implementations.
+
+Ensembles (trajectory sampling, TS-infinity of PETS): a model with an integer ``ensemble_size`` and
+``step_members(state [B, n], action [B, m], members [B]) -> [B, n]`` is rolled out with
+``particles`` copies of each sample, particle ``p`` propagated by member ``p % ensemble_size`` for
+the whole horizon; a sample's return is the mean over its particles.
+
+Divergence: a rollout whose state becomes non-finite or exceeds ``divergence_threshold`` in
+absolute value is cut at that step and gets return ``-inf`` (the worst), so it is never an elite
+and has weight 0; nothing non-finite reaches the mean. If every sample diverges the plan fails
+(``success=False``) and the fallback is the shifted previous mean (``fallback="shifted_mean"``).
+"""
+
+from __future__ import annotations
+
+import abc
+import math
+import time
+from typing import Any
+
+import numpy as np
+import torch
+from gymnasium import spaces
+
+from mbpg.results import PlanResult
+
+SHIFTED_MEAN = "shifted_mean"
+
+
+def _positive_int(value: Any, *, name: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValueError(f"{name}: expected a positive integer, got {value!r}")
+    return int(value)
+
+
+def _positive_float(value: Any, *, name: str) -> float:
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, (int, float, np.floating))
+        or not (math.isfinite(value) and value > 0)
+    ):
+        raise ValueError(f"{name}: expected a positive finite number, got {value!r}")
+    return float(value)
+
+
+class _SamplingMPC(abc.ABC):
+    """Shared plumbing of :class:`CEM` and :class:`MPPI`: spaces, rollouts, warm starts, slots."""
+
+    name = "sampling"
+
+    def __init__(
+        self,
+        model: Any,
+        *,
+        horizon: int,
+        num_samples: int,
+        iterations: int,
+        observation_space: spaces.Box | None,
+        action_space: spaces.Box | None,
+        reward: Any,
+        terminal_reward: Any,
+        action_low: Any,
+        action_high: Any,
+        init_std: Any,
+        particles: int,
+        divergence_threshold: float,
+        torch_model: bool,
+        seed: int | np.random.Generator | None,
+    ) -> None:
+        self.model = model
+        self.horizon = _positive_int(horizon, name="horizon")
+        self.num_samples = _positive_int(num_samples, name="num_samples")
+        self.iterations = _positive_int(iterations, name="iterations")
+        self.particles = _positive_int(particles, name="particles")
+        self.divergence_threshold = _positive_float(divergence_threshold, name="divergence_threshold")
+        self.torch_model = bool(torch_model)
+        self.n, self.m = int(model.state_dim), int(model.action_dim)
+        if reward is None:
+            reward = getattr(model, "reward", None)
+            if not callable(reward):
+                raise TypeError(
+                    f"reward: the model {type(model).__name__} has no reward(state, action, next_state); "
+                    f"pass reward="
+                )
+        self.reward = reward
+        if terminal_reward is not None and not callable(terminal_reward):
+            raise TypeError(f"terminal_reward: expected a function state -> [B], got {terminal_reward!r}")
+        self.terminal_reward = terminal_reward
+        self.ensemble_size = getattr(model, "ensemble_size", None)
+        if self.ensemble_size is not None:
+            self.ensemble_size = _positive_int(self.ensemble_size, name="model.ensemble_size")
+            if not callable(getattr(model, "step_members", None)):
+                raise TypeError("model: has ensemble_size but no step_members(state, action, members)")
+
+        low, high = np.full(self.m, -np.inf), np.full(self.m, np.inf)
+        if action_space is not None:
+            if not isinstance(action_space, spaces.Box) or action_space.shape != (self.m,):
+                raise ValueError(f"action_space: expected a Box of shape ({self.m},), got {action_space}")
+            low, high = action_space.low.astype(np.float64), action_space.high.astype(np.float64)
+        low = getattr(model, "action_low", low) if action_low is None else action_low
+        high = getattr(model, "action_high", high) if action_high is None else action_high
+        self.action_low = np.broadcast_to(np.asarray(low, dtype=np.float64), (self.m,)).copy()
+        self.action_high = np.broadcast_to(np.asarray(high, dtype=np.float64), (self.m,)).copy()
+        if (
+            np.isnan(self.action_low).any()
+            or np.isnan(self.action_high).any()
+            or (self.action_low > self.action_high).any()
+        ):
+            raise ValueError(
+                f"action_low, action_high: expected low <= high, got {self.action_low}, {self.action_high}"
+            )
+        if init_std is None:
+            span = self.action_high - self.action_low
+            if not np.isfinite(span).all():
+                raise ValueError("init_std: expected a value when the action bounds are not finite")
+            init_std = span / 4.0
+        self.init_std = np.broadcast_to(np.asarray(init_std, dtype=np.float64), (self.m,)).copy()
+        if not (np.isfinite(self.init_std).all() and (self.init_std > 0).all()):
+            raise ValueError(f"init_std: expected positive finite values, got {self.init_std}")
+        self.action_space = (
+            action_space
+            if action_space is not None
+            else spaces.Box(self.action_low, self.action_high, (self.m,), np.float64)
+        )
+        self.observation_space = (
+            observation_space
+            if observation_space is not None
+            else spaces.Box(-np.inf, np.inf, (self.n,), np.float64)
+        )
+        self._state_from_obs = getattr(model, "state_from_obs", None)
+        self.rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+        self._means: dict[int, np.ndarray] = {}
+        self.last_diverged = 0
+        self.fallback_count = 0
+
+    # -- Planner interface -------------------------------------------------------------------------
+
+    def reset(self) -> None:
+        """Forget the warm starts (the random generator continues)."""
+        self._means.clear()
+
+    def state_of(self, obs: Any) -> np.ndarray:
+        o = np.asarray(obs, dtype=np.float64)
+        if o.shape != self.observation_space.shape:
+            raise ValueError(f"obs: expected shape {self.observation_space.shape}, got {o.shape}")
+        state = np.asarray(self._state_from_obs(o) if self._state_from_obs else o, dtype=np.float64)
+        if state.shape != (self.n,):
+            raise ValueError(f"obs: its state has shape {state.shape}, expected ({self.n},)")
+        return state
+
+    def plan(self, obs: Any) -> PlanResult:
+        """Plan from one observation: ``actions [H, m]`` (the mean), ``states [H + 1, n]``."""
+        return self._plan(self.state_of(obs), slot=0)
+
+    def act(self, obs: Any, *, deterministic: bool = True) -> np.ndarray:
+        """The first planned action; row ``i`` of a batch keeps its own warm start (slot ``i``).
+
+        The sampling noise comes from the planner's seeded generator whatever ``deterministic``
+        says (it is accepted for the Policy contract).
+        """
+        o = np.asarray(obs, dtype=np.float64)
+        shape, dtype = self.observation_space.shape, self.action_space.dtype
+        if o.shape == shape:
+            return self._plan(self.state_of(o), slot=0).actions[0].astype(dtype)
+        if o.ndim == len(shape) + 1 and o.shape[1:] == shape:
+            return np.stack(
+                [self._plan(self.state_of(r), slot=i).actions[0] for i, r in enumerate(o)]
+            ).astype(dtype)
+        raise ValueError(f"obs: expected shape {shape} or [batch, *{shape}], got {o.shape}")
+
+    # -- rollouts ----------------------------------------------------------------------------------
+
+    def _step(self, state: np.ndarray, action: np.ndarray, members: np.ndarray | None) -> np.ndarray:
+        if self.torch_model:
+            with torch.no_grad():
+                s, a = torch.as_tensor(state), torch.as_tensor(action)
+                out = (
+                    self.model.step(s, a)
+                    if members is None
+                    else self.model.step_members(s, a, torch.as_tensor(members))
+                )
+            return out.double().cpu().numpy()
+        if members is None:
+            return np.asarray(self.model.step(state, action), dtype=np.float64)
+        return np.asarray(self.model.step_members(state, action, members), dtype=np.float64)
+
+    def _reward(self, state: np.ndarray, action: np.ndarray, nxt: np.ndarray) -> np.ndarray:
+        if self.torch_model:
+            with torch.no_grad():
+                r = self.reward(torch.as_tensor(state), torch.as_tensor(action), torch.as_tensor(nxt))
+            return r.double().cpu().numpy()
+        return np.asarray(self.reward(state, action, nxt), dtype=np.float64)
+
+    def rollout(self, x0: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Returns ``[N]`` (mean over particles; ``-inf`` where diverged), diverged ``[N]`` bool, and
+        the first particle's states ``[N, H + 1, n]`` of the ``N`` sequences ``actions [N, H, m]``.
+        """
+        N, H = actions.shape[0], self.horizon
+        P = self.particles
+        members = None
+        if self.ensemble_size is not None:
+            # TS-infinity: particle p keeps member p % E for the whole horizon.
+            members = np.tile(np.arange(P) % self.ensemble_size, N)
+        state = np.tile(x0, (N * P, 1))
+        acts = np.repeat(actions, P, axis=0)  # [N P, H, m], particles of a sample adjacent
+        total = np.zeros(N * P)
+        alive = np.ones(N * P, dtype=bool)
+        states = np.empty((N, H + 1, self.n))
+        states[:, 0] = x0
+        for k in range(H):
+            with np.errstate(over="ignore", invalid="ignore"):  # divergence is detected just below
+                nxt = self._step(state, acts[:, k], members)
+                r = self._reward(state, acts[:, k], nxt)
+            ok = (
+                np.isfinite(nxt).all(-1) & (np.abs(nxt) <= self.divergence_threshold).all(-1) & np.isfinite(r)
+            )
+            alive &= ok
+            total = np.where(alive, total + np.where(alive, r, 0.0), -np.inf)
+            # A cut rollout stays at its last finite state, so no NaN is propagated further.
+            state = np.where(alive[:, None], nxt, state)
+            states[:, k + 1] = state[::P]
+        if self.terminal_reward is not None:
+            term = np.asarray(self.terminal_reward(state), dtype=np.float64)
+            alive &= np.isfinite(term)
+            total = np.where(alive, total + np.where(alive, term, 0.0), -np.inf)
+        per_sample = total.reshape(N, P)
+        diverged = ~alive.reshape(N, P).all(-1)
+        returns = np.where(diverged, -np.inf, per_sample.mean(-1) if P > 1 else per_sample[:, 0])
+        return returns, diverged, states
+
+    # -- one plan ----------------------------------------------------------------------------------
+
+    def _initial_mean(self, slot: int) -> np.ndarray:
+        mean = self._means.get(slot)
+        if mean is None:
+            mid = np.clip(np.zeros(self.m), self.action_low, self.action_high)
+            return np.tile(mid, (self.horizon, 1))
+        return np.vstack([mean[1:], mean[-1:]])  # shifted: receding horizon
+
+    def _sample(self, mean: np.ndarray, std: np.ndarray) -> np.ndarray:
+        noise = self.rng.standard_normal((self.num_samples, self.horizon, self.m))
+        return np.clip(mean + std * noise, self.action_low, self.action_high)
+
+    def _plan(self, x0: np.ndarray, *, slot: int) -> PlanResult:
+        start = time.perf_counter()
+        mean = self._initial_mean(slot)
+        if not np.isfinite(x0).all():
+            return self._failure(x0, mean, slot, "non-finite initial state (no rollout)", start)
+        mean, diverged, iterations = self._optimise(x0, mean)
+        self.last_diverged = diverged
+        if mean is None:
+            return self._failure(
+                x0,
+                self._initial_mean(slot),
+                slot,
+                f"every sample diverged ({self.num_samples} of {self.num_samples})",
+                start,
+            )
+        self._means[slot] = mean
+        returns, _, states = self.rollout(x0, mean[None])
+        status = (
+            f"ok: {iterations} iterations, {diverged} of {self.num_samples * iterations} samples diverged"
+        )
+        success = bool(np.isfinite(returns[0]))
+        if not success:
+            status = "the planned mean diverges in the model; " + status
+        return PlanResult(
+            actions=mean.copy(),
+            states=states[0],
+            cost=float(-returns[0]),
+            success=success,
+            status=status,
+            solve_time=time.perf_counter() - start,
+        )
+
+    def _failure(self, x0: np.ndarray, mean: np.ndarray, slot: int, status: str, start: float) -> PlanResult:
+        self.fallback_count += 1
+        self._means[slot] = mean
+        states = np.full((self.horizon + 1, self.n), np.nan)
+        states[0] = x0
+        return PlanResult(
+            actions=mean.copy(),
+            states=states,
+            cost=float("nan"),
+            success=False,
+            status=status,
+            fallback=SHIFTED_MEAN,
+            solve_time=time.perf_counter() - start,
+        )
+
+    @abc.abstractmethod
+    def _optimise(self, x0: np.ndarray, mean: np.ndarray) -> tuple[np.ndarray | None, int, int]:
+        """Improve the sequence ``mean [H, m]`` from ``x0``: ``(mean or None if every sample
+        diverged, number of diverged samples, iterations run)``."""
+
+
+class CEM(_SamplingMPC):
+    """Cross-entropy-method MPC (PETS' optimiser) on any batched model.
+
+    Args:
+        model: ``state_dim``, ``action_dim``, batched ``step`` (numpy, or torch with
+            ``torch_model=True``); ``reward(state, action, next_state)`` unless ``reward`` is given;
+            ``state_from_obs`` where observations are not states; optionally an ensemble
+            (``ensemble_size`` and ``step_members``, see the module docstring).
+        horizon: planned steps ``H``.
+        num_samples: sequences sampled per iteration ``N``.
+        num_elites: the best ``E`` samples that refit the distribution.
+        iterations: refits per plan.
+        smoothing: ``alpha`` in ``mu <- alpha mu + (1 - alpha) mu_elite`` (same for ``sigma``), in [0, 1).
+        init_std: the sampling standard deviation at the start of each plan (default a quarter of
+            the action range).
+        min_std: floor of the refitted standard deviation (keeps exploring).
+        particles: rollouts per sample (``> 1`` for ensembles or stochastic models).
+        divergence_threshold: ``|state|`` beyond which a rollout is cut as diverged.
+        torch_model: call ``model.step`` / ``reward`` with torch tensors (float64, no grad).
+        seed: an int or a ``numpy.random.Generator`` for the sampling noise.
+    """
+
+    name = "CEM"
+
+    def __init__(
+        self,
+        model: Any,
+        *,
+        horizon: int,
+        num_samples: int = 400,
+        num_elites: int = 40,
+        iterations: int = 5,
+        smoothing: float = 0.1,
+        init_std: Any = None,
+        min_std: float = 1e-3,
+        observation_space: spaces.Box | None = None,
+        action_space: spaces.Box | None = None,
+        reward: Any = None,
+        terminal_reward: Any = None,
+        action_low: Any = None,
+        action_high: Any = None,
+        particles: int = 1,
+        divergence_threshold: float = 1e6,
+        torch_model: bool = False,
+        seed: int | np.random.Generator | None = None,
+    ) -> None:
+        super().__init__(
+            model,
+            horizon=horizon,
+            num_samples=num_samples,
+            iterations=iterations,
+            observation_space=observation_space,
+            action_space=action_space,
+            reward=reward,
+            terminal_reward=terminal_reward,
+            action_low=action_low,
+            action_high=action_high,
+            init_std=init_std,
+            particles=particles,
+            divergence_threshold=divergence_threshold,
+            torch_model=torch_model,
+            seed=seed,
+        )
+        self.num_elites = _positive_int(num_elites, name="num_elites")
+        if self.num_elites > self.num_samples:
+            raise ValueError(f"num_elites: expected at most num_samples={self.num_samples}, got {num_elites}")
+        if not (0.0 <= smoothing < 1.0):
+            raise ValueError(f"smoothing: expected a number in [0, 1), got {smoothing!r}")
+        self.smoothing = float(smoothing)
+        self.min_std = float(min_std)
+        if not (math.isfinite(self.min_std) and self.min_std >= 0):
+            raise ValueError(f"min_std: expected a non-negative number, got {min_std!r}")
+
+    def _optimise(self, x0: np.ndarray, mean: np.ndarray) -> tuple[np.ndarray | None, int, int]:
+        std = np.tile(self.init_std, (self.horizon, 1))
+        diverged_total = 0
+        for it in range(self.iterations):
+            samples = self._sample(mean, std)
+            samples[0] = mean  # never lose the incumbent
+            returns, diverged, _ = self.rollout(x0, samples)
+            diverged_total += int(diverged.sum())
+            finite = np.flatnonzero(np.isfinite(returns))
+            if finite.size == 0:
+                return None, diverged_total, it + 1
+            elites = finite[np.argsort(returns[finite])[::-1][: self.num_elites]]
+            a = self.smoothing
+            mean = a * mean + (1 - a) * samples[elites].mean(0)
+            std = np.maximum(a * std + (1 - a) * samples[elites].std(0), self.min_std)
+        return mean, diverged_total, self.iterations
+
+
+class MPPI(_SamplingMPC):
+    """Model-predictive path integral control (Williams et al. 2017) on any batched model.
+
+    Args are those of :class:`CEM` except:
+        temperature: ``lambda`` of the weights ``exp((S_i - max S) / lambda)``; smaller is greedier.
+        noise_std: standard deviation of the perturbations (default a quarter of the action range).
+        iterations: weighted updates per plan (1 in the paper's receding-horizon form).
+    """
+
+    name = "MPPI"
+
+    def __init__(
+        self,
+        model: Any,
+        *,
+        horizon: int,
+        num_samples: int = 400,
+        temperature: float = 1.0,
+        noise_std: Any = None,
+        iterations: int = 1,
+        observation_space: spaces.Box | None = None,
+        action_space: spaces.Box | None = None,
+        reward: Any = None,
+        terminal_reward: Any = None,
+        action_low: Any = None,
+        action_high: Any = None,
+        particles: int = 1,
+        divergence_threshold: float = 1e6,
+        torch_model: bool = False,
+        seed: int | np.random.Generator | None = None,
+    ) -> None:
+        super().__init__(
+            model,
+            horizon=horizon,
+            num_samples=num_samples,
+            iterations=iterations,
+            observation_space=observation_space,
+            action_space=action_space,
+            reward=reward,
+            terminal_reward=terminal_reward,
+            action_low=action_low,
+            action_high=action_high,
+            init_std=noise_std,
+            particles=particles,
+            divergence_threshold=divergence_threshold,
+            torch_model=torch_model,
+            seed=seed,
+        )
+        self.temperature = _positive_float(temperature, name="temperature")
+
+    def _optimise(self, x0: np.ndarray, mean: np.ndarray) -> tuple[np.ndarray | None, int, int]:
+        diverged_total = 0
+        for it in range(self.iterations):
+            samples = self._sample(mean, self.init_std)
+            samples[0] = mean
+            returns, diverged, _ = self.rollout(x0, samples)
+            diverged_total += int(diverged.sum())
+            finite = np.isfinite(returns)
+            if not finite.any():
+                return None, diverged_total, it + 1
+            best = returns[finite].max()
+            # Diverged samples (-inf) get weight exactly 0; exp of finite values <= 0 never overflows.
+            weights = np.where(
+                finite, np.exp((np.where(finite, returns, best) - best) / self.temperature), 0.0
+            )
+            weights /= weights.sum()
+            mean = mean + np.einsum("n,nhm->hm", weights, samples - mean)  # clipped perturbations
+        return mean, diverged_total, self.iterations
