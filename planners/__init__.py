@@ -6,12 +6,28 @@ first planned action, so it can be evaluated, compared and used as an expert lik
 
 from mbpg.interfaces import Planner
 from mbpg.results import PlanResult
+import gymnasium as _gym
+
+from planners.games import ConnectFour, ConnectFourEnv, GameState
 from planners.lqr import ILQR, LQR, FiniteHorizonLQR, ILQRSolution, LQRResult, QuadraticCost
 from planners.mpc import MPC, PlanningError, pendulum_swing_up_mpc, torch_mlp_to_casadi
+from planners.mcts import MCTS, ContinuousModelSearch, DiscreteModelSearch, SearchResult, visit_policy
 from planners.sampling_mpc import CEM, MPPI
+
+# Registered here, not in mbpg.envs: mbpg does not import planners (DESIGN.md's dependency rule).
+if "planners/ConnectFour-v0" not in _gym.registry:
+    _gym.register("planners/ConnectFour-v0", entry_point="planners.games:ConnectFourEnv")
 
 __all__ = [
     "CEM",
+    "MCTS",
+    "ConnectFour",
+    "ConnectFourEnv",
+    "ContinuousModelSearch",
+    "DiscreteModelSearch",
+    "GameState",
+    "SearchResult",
+    "visit_policy",
     "ILQR",
     "LQR",
     "MPC",

@@ -364,7 +364,7 @@ class MCTS:
         mixing: AlphaGo's ``lambda`` in ``(1 - lambda) v + lambda z``; default 0 with a value_fn
             (no rollouts), 1 without (rollouts only).
         dirichlet_alpha, dirichlet_epsilon: root noise ``(1 - eps) P + eps Dir(alpha)``; ``None``
-            alpha for none. Used in PUCT mode only.
+            alpha for none. PUCT mode on discrete models only (a widening root has no children yet).
         temperature: ``tau`` of ``act`` (samples ``N^(1/tau)``; 0 plays the most visited action).
         widening_k, widening_alpha: progressive widening ``ceil(k n^alpha)`` (continuous models).
         widening_policy: a StochasticPolicy with a Box action space to sample new children from
@@ -460,6 +460,8 @@ class MCTS:
         )
         if self.dirichlet_alpha is not None and mode != "puct":
             raise ValueError("dirichlet_alpha: root noise perturbs PUCT priors; pass mode='puct'")
+        if self.dirichlet_alpha is not None and self.continuous:
+            raise ValueError("dirichlet_alpha: root noise needs a discrete-action model (legal_actions)")
         self.dirichlet_epsilon = _number(dirichlet_epsilon, name="dirichlet_epsilon", low=0.0, high=1.0)
         self.temperature = _number(temperature, name="temperature", low=0.0)
         self.widening_k = _number(widening_k, name="widening_k", low=0.0, open_low=True)

@@ -212,7 +212,19 @@ def _mppi():
     )
 
 
+def _mcts():
+    env = planners.ConnectFourEnv(preset="connect_three")
+    return planners.MCTS(
+        env.unwrapped.game,
+        num_simulations=30,
+        seed=0,
+        observation_space=env.observation_space,
+        action_space=env.action_space,
+    )
+
+
 PLANNERS = {
+    "mcts": _mcts,
     "lqr": _lqr,
     "finite-horizon-lqr": _finite_lqr,
     "ilqr": _ilqr,
@@ -227,20 +239,21 @@ def test_planner_contract(name):
     planner = PLANNERS[name]()
     assert isinstance(planner, mbpg.Planner) and isinstance(planner, mbpg.Policy)
     space = planner.observation_space
-    obs = np.zeros(space.shape) + 0.05
+    obs = np.zeros(space.shape, dtype=space.dtype) + (0 if name == "mcts" else 0.05)
     if space.shape == (3,):  # the pendulum observes (cos, sin, velocity)
         obs = np.array([np.cos(0.3), np.sin(0.3), 0.1])
     result = planner.plan(obs)
     assert isinstance(result, mbpg.PlanResult)
-    assert result.actions.ndim == 2 and result.actions.shape[1] == planner.action_space.shape[0]
-    assert result.states.shape[0] == result.actions.shape[0] + 1
+    if isinstance(planner.action_space, spaces.Discrete):  # a plan of action indices [H]
+        assert result.actions.ndim == 1 and all(planner.action_space.contains(int(a)) for a in result.actions)
+    else:
+        assert result.actions.ndim == 2 and result.actions.shape[1] == planner.action_space.shape[0]
+        assert result.states.shape[0] == result.actions.shape[0] + 1
     assert isinstance(result.success, bool) and isinstance(result.status, str)
     planner.reset()
     action = planner.act(obs)
-    if name in ("cem", "mppi"):  # sampling planners draw new samples on every plan
-        assert action.shape == planner.action_space.shape and planner.action_space.contains(
-            action.astype(np.float32)
-        )
+    if name in ("cem", "mppi", "mcts"):  # sampling planners draw new samples on every plan
+        assert planner.action_space.contains(np.asarray(action).astype(planner.action_space.dtype))
     else:
         np.testing.assert_allclose(action, result.actions[0], atol=1e-8)
     planner.reset()
