@@ -31,16 +31,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from mbpg.learners.base import (
-    BatchLearner,
-    check_finite,
-    check_positive,
-    check_unit_interval,
-    flat_parameters,
-    set_flat_parameters,
-)
-from mbpg.learners.population import candidate_fitness, evaluate_population, require_parameter_policy
-from mbpg.rollout import Batch, Sampler
+from mbpg.learners.base import check_finite, check_positive, check_unit_interval
+from mbpg.learners.population import EpisodeBasedLearner
+from mbpg.rollout import Batch
 
 FD_VARIANTS = ("central", "one-sided")
 PERTURBATIONS = ("sign", "gaussian")
@@ -88,43 +81,7 @@ class FiniteDifferenceConfig:
         return self.num_envs * self.episodes_per_candidate
 
 
-class _EpisodeBased(BatchLearner):
-    """Shared plumbing: the perturbation generator (checkpointed) and the population rollout."""
-
-    def __init__(self, policy: Any, config: Any) -> None:
-        require_parameter_policy(policy, self.name)
-        super().__init__(policy, config)
-        self.generator = torch.Generator().manual_seed(int(config.seed))
-        self._theta = flat_parameters(policy).double()
-        self._candidates: torch.Tensor | None = None
-
-    def _sample_candidates(self) -> torch.Tensor:
-        """The parameter vectors ``[N, D]`` to evaluate this iteration (sets perturbation state)."""
-        raise NotImplementedError  # every subclass defines it; kept abstract-free for BatchLearner's ABC
-
-    def collect(self, sampler: Sampler) -> Batch:
-        self._theta = flat_parameters(self._policy).double()
-        self._candidates = self._sample_candidates()
-        return evaluate_population(sampler, self._policy, self._candidates, self.config.episodes_per_candidate)
-
-    def fitness(self, batch: Batch) -> np.ndarray:
-        """Mean return of each candidate ``[N]``; refuses non-finite returns before any change."""
-        J = candidate_fitness(batch, self.config.episodes_per_candidate, discount=self.config.discount)
-        check_finite(self.name, self.iteration, returns=J)
-        return J
-
-    def _step(self, new: torch.Tensor) -> None:
-        check_finite(self.name, self.iteration, parameters=new)
-        set_flat_parameters(self._policy, new)
-
-    def extra_state(self) -> dict[str, Any]:
-        return {"generator": self.generator.get_state()}
-
-    def load_extra_state(self, state: dict[str, Any]) -> None:
-        self.generator.set_state(state["generator"])
-
-
-class FiniteDifference(_EpisodeBased):
+class FiniteDifference(EpisodeBasedLearner):
     """Regression finite differences: least-squares fit of ``dJ ≈ dTheta g``."""
 
     name = "FiniteDifference"
@@ -132,7 +89,7 @@ class FiniteDifference(_EpisodeBased):
     def __init__(self, policy: Any, config: FiniteDifferenceConfig | None = None) -> None:
         super().__init__(policy, config or FiniteDifferenceConfig())
 
-    def _sample_candidates(self) -> torch.Tensor:
+    def sample_candidates(self) -> torch.Tensor:
         cfg = self.config
         shape = (cfg.num_perturbations, len(self._theta))
         if cfg.perturbation == "sign":
@@ -158,7 +115,7 @@ class FiniteDifference(_EpisodeBased):
         check_finite(self.name, self.iteration, gradient=g)
         norm = float(g.norm())
         direction = g / norm if self.config.normalize_step and norm > 0 else g
-        self._step(self._theta + self.config.learning_rate * direction)
+        self.set_parameters(self._theta + self.config.learning_rate * direction)
         info = {"grad_norm": norm, "return": float(J.mean())}
         if self.config.variant == "one-sided":
             info["return_reference"] = float(J[-1])
@@ -190,7 +147,9 @@ class KohlStoneConfig:
         check_unit_interval(self, "discount")
         eps = np.atleast_1d(np.asarray(self.epsilon, dtype=np.float64))
         if eps.ndim != 1 or len(eps) == 0 or not np.all(eps > 0) or not np.all(np.isfinite(eps)):
-            raise ValueError(f"epsilon: expected a positive value or a sequence of them, got {self.epsilon!r}")
+            raise ValueError(
+                f"epsilon: expected a positive value or a sequence of them, got {self.epsilon!r}"
+            )
 
     @property
     def num_envs(self) -> int:
@@ -201,7 +160,7 @@ class KohlStoneConfig:
         return self.num_policies * self.episodes_per_candidate
 
 
-class KohlStone(_EpisodeBased):
+class KohlStone(EpisodeBasedLearner):
     """Kohl & Stone's finite differences: ``±eps / 0`` perturbations, per-dimension group averages."""
 
     name = "KohlStone"
@@ -215,9 +174,11 @@ class KohlStone(_EpisodeBased):
             raise ValueError(f"epsilon: expected one value or {D} (one per parameter), got {len(eps)}")
         self.epsilon = eps.expand(D).clone()
 
-    def _sample_candidates(self) -> torch.Tensor:
+    def sample_candidates(self) -> torch.Tensor:
         shape = (self.config.num_policies, len(self._theta))
-        self._signs = torch.randint(0, 3, shape, generator=self.generator, dtype=torch.float64) - 1  # -1, 0, +1
+        self._signs = (
+            torch.randint(0, 3, shape, generator=self.generator, dtype=torch.float64) - 1
+        )  # -1, 0, +1
         return self._theta + self._signs * self.epsilon
 
     def adjustment(self, J: np.ndarray) -> torch.Tensor:
@@ -243,5 +204,5 @@ class KohlStone(_EpisodeBased):
             step = self.config.step_size * A / norm
             if self.config.scale_step_by_epsilon:
                 step = step * self.epsilon
-        self._step(self._theta + step)
+        self.set_parameters(self._theta + step)
         return {"adjustment_norm": norm, "return": float(J.mean()), "return_max": float(J.max())}

@@ -12,66 +12,24 @@ every column a fixed quota of exactly ``k`` episodes (:mod:`mbpg.rollout`), and
 :func:`column_returns` attributes each episode to its column from the batch's ``valid`` and
 ``dones`` masks.
 
-Also here: :class:`LinearThresholdPolicy`, the linear deterministic policy for two discrete actions
-(``a = 1 if w^T s + b > 0 else 0``) that the episode-based CartPole benchmark searches over, and
-:func:`require_parameter_policy`, the check of what the episode-based learners accept.
+Also here: :func:`require_parameter_policy`, the check of what the episode-based learners accept
+(for two discrete actions, :class:`mbpg.policies.LinearThresholdPolicy` is the linear deterministic
+policy the CartPole benchmark searches over).
 """
 
 from __future__ import annotations
 
+import abc
 from typing import Any
 
 import numpy as np
 import torch
-from gymnasium import spaces
 from torch import nn
 from torch.func import functional_call, vmap
 
 from mbpg.interfaces import DeterministicPolicy, StochasticPolicy
-from mbpg.policies._common import resolve_dtype
+from mbpg.learners.base import BatchLearner, check_finite, flat_parameters, set_flat_parameters
 from mbpg.rollout import Batch, Sampler
-
-
-class LinearThresholdPolicy(DeterministicPolicy):
-    """``a = 1 if w^T phi(s) + b > 0 else 0`` for a Discrete(2) action space (plus its ``start``).
-
-    The linear deterministic policy of episode-based search on CartPole (two actions). ``w`` starts
-    at zero (so action 0 everywhere) unless ``weight`` is given. Parameters, in ``parameters()``
-    order: ``weight [obs_dim]``, ``bias [1]`` (when ``bias``). Not differentiable: it is for
-    methods that score parameter vectors by their returns.
-    """
-
-    def __init__(
-        self,
-        observation_space: spaces.Space,
-        action_space: spaces.Space,
-        *,
-        weight: Any = None,
-        bias: bool = True,
-        dtype: Any = torch.float64,
-    ) -> None:
-        super().__init__(observation_space, action_space)
-        if not isinstance(action_space, spaces.Discrete) or action_space.n != 2:
-            raise TypeError(
-                f"LinearThresholdPolicy needs a Discrete(2) action space, got {action_space!r}; for more "
-                "actions use SoftmaxPolicy (acted at its argmax), for Box actions LinearFeedbackPolicy"
-            )
-        dtype = resolve_dtype(dtype)
-        w = torch.zeros(self.obs_dim, dtype=dtype)
-        if weight is not None:
-            arr = np.asarray(weight, dtype=np.float64)
-            if arr.shape != (self.obs_dim,):
-                raise ValueError(f"weight: expected shape ({self.obs_dim},), got {arr.shape}")
-            w = torch.as_tensor(arr, dtype=dtype)
-        self.weight = nn.Parameter(w)
-        self.bias = nn.Parameter(torch.zeros(1, dtype=dtype)) if bias else None
-
-    def forward(self, obs: Any) -> torch.Tensor:
-        """Action indices ``[B]`` (0 or 1) for ``obs [B, obs_dim]`` (or one observation)."""
-        y = self.features(obs) @ self.weight
-        if self.bias is not None:
-            y = y + self.bias
-        return (y > 0).long()
 
 
 def require_parameter_policy(policy: Any, name: str) -> None:
@@ -183,7 +141,9 @@ def column_returns(batch: Batch, episodes_per_column: int, *, discount: float = 
     dones = batch.dones & batch.valid
     for n in range(N):
         if not batch.starts_fresh[n]:
-            raise ValueError(f"batch: column {n} did not start at an episode's start (not an episodes= batch)")
+            raise ValueError(
+                f"batch: column {n} did not start at an episode's start (not an episodes= batch)"
+            )
         valid = np.flatnonzero(batch.valid[:, n])
         ends = np.flatnonzero(dones[:, n])
         if len(ends) != episodes_per_column:
@@ -208,7 +168,8 @@ def evaluate_population(
     """
     if sampler.num_envs != parameters.shape[0]:
         raise ValueError(
-            f"sampler: expected {parameters.shape[0]} environments (one per candidate), got {sampler.num_envs}"
+            f"sampler: expected {parameters.shape[0]} environments (one per candidate), "
+            f"got {sampler.num_envs}"
         )
     population = PopulationPolicy(policy, parameters)
     return sampler.sample(population, episodes=parameters.shape[0] * episodes_per_candidate)
@@ -217,3 +178,49 @@ def evaluate_population(
 def candidate_fitness(batch: Batch, episodes_per_candidate: int, *, discount: float = 1.0) -> np.ndarray:
     """Mean return of each candidate's episodes: ``[N]`` (see :func:`column_returns`)."""
     return column_returns(batch, episodes_per_candidate, discount=discount).mean(axis=1)
+
+
+class EpisodeBasedLearner(BatchLearner):
+    """The plumbing of the episode-based learners; subclasses write the maths.
+
+    Each iteration :meth:`collect` reads ``theta`` (the policy's parameters, float64), asks
+    :meth:`sample_candidates` for the parameter vectors ``[N, D]`` to score, and runs them in one
+    rollout; :meth:`update` (the subclass) turns :meth:`fitness` into a step. Perturbations come
+    from ``self.generator`` (seeded with ``config.seed``, checkpointed in ``extra_state``).
+    The config provides ``seed``, ``episodes_per_candidate``, ``discount`` and ``num_envs = N``.
+    """
+
+    def __init__(self, policy: Any, config: Any) -> None:
+        require_parameter_policy(policy, self.name)
+        super().__init__(policy, config)
+        self.generator = torch.Generator().manual_seed(int(config.seed))
+        self._theta = flat_parameters(policy).double()
+        self._candidates: torch.Tensor | None = None
+
+    @abc.abstractmethod
+    def sample_candidates(self) -> torch.Tensor:
+        """The parameter vectors ``[N, D]`` (float64) to evaluate this iteration."""
+
+    def collect(self, sampler: Sampler) -> Batch:
+        self._theta = flat_parameters(self._policy).double()
+        self._candidates = self.sample_candidates()
+        return evaluate_population(
+            sampler, self._policy, self._candidates, self.config.episodes_per_candidate
+        )
+
+    def fitness(self, batch: Batch) -> np.ndarray:
+        """Mean return of each candidate ``[N]``; refuses non-finite returns before any change."""
+        J = candidate_fitness(batch, self.config.episodes_per_candidate, discount=self.config.discount)
+        check_finite(self.name, self.iteration, returns=J)
+        return J
+
+    def set_parameters(self, new: torch.Tensor) -> None:
+        """Write ``new [D]`` into the policy, refusing a non-finite vector (parameters then unchanged)."""
+        check_finite(self.name, self.iteration, parameters=new)
+        set_flat_parameters(self._policy, new)
+
+    def extra_state(self) -> dict[str, Any]:
+        return {"generator": self.generator.get_state()}
+
+    def load_extra_state(self, state: dict[str, Any]) -> None:
+        self.generator.set_state(state["generator"])

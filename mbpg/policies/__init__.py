@@ -14,10 +14,16 @@ CategoricalMLPPolicy       stochastic, softmax(mlp)     Discrete                
 TanhGaussianPolicy         stochastic, tanh-squashed    Box, finite bounds          float32
 DeterministicMLPPolicy     deterministic, mlp (+ tanh)  Box                         float32
 LinearFeedbackPolicy       deterministic, -K(x - x_ref) Box                         float64
+LinearThresholdPolicy      deterministic, w's + b > 0   Discrete(2)                 float64
 =========================  ===========================  ==========================  =========
 """
 
-from mbpg.policies.linear import LinearFeedbackPolicy, LinearGaussianPolicy, SoftmaxPolicy
+from mbpg.policies.linear import (
+    LinearFeedbackPolicy,
+    LinearGaussianPolicy,
+    LinearThresholdPolicy,
+    SoftmaxPolicy,
+)
 from mbpg.policies.mlp import CategoricalMLPPolicy, DeterministicMLPPolicy, GaussianMLPPolicy
 from mbpg.policies.tanh import TanhGaussianPolicy, TanhNormal
 
@@ -27,6 +33,7 @@ __all__ = [
     "GaussianMLPPolicy",
     "LinearFeedbackPolicy",
     "LinearGaussianPolicy",
+    "LinearThresholdPolicy",
     "SoftmaxPolicy",
     "TanhGaussianPolicy",
     "TanhNormal",

@@ -322,3 +322,45 @@ class LinearFeedbackPolicy(DeterministicPolicy):
         if self.clip:
             u = torch.clamp(u, self.low, self.high)
         return u
+
+
+class LinearThresholdPolicy(DeterministicPolicy):
+    """``a = 1 if w^T phi(s) + b > 0 else 0`` for a Discrete(2) action space (plus its ``start``).
+
+    The linear deterministic policy of episode-based search on CartPole (two actions). ``w`` starts
+    at zero (so action 0 everywhere) unless ``weight`` is given. Parameters, in ``parameters()``
+    order: ``weight [obs_dim]``, ``bias [1]`` (when ``bias``). Not differentiable: it is for
+    methods that score parameter vectors by their returns.
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        *,
+        weight: Any = None,
+        bias: bool = True,
+        dtype: Any = torch.float64,
+    ) -> None:
+        super().__init__(observation_space, action_space)
+        if not isinstance(action_space, spaces.Discrete) or action_space.n != 2:
+            raise TypeError(
+                f"LinearThresholdPolicy needs a Discrete(2) action space, got {action_space!r}; for more "
+                "actions use SoftmaxPolicy (acted at its argmax), for Box actions LinearFeedbackPolicy"
+            )
+        dtype = resolve_dtype(dtype)
+        w = torch.zeros(self.obs_dim, dtype=dtype)
+        if weight is not None:
+            arr = np.asarray(weight, dtype=np.float64)
+            if arr.shape != (self.obs_dim,):
+                raise ValueError(f"weight: expected shape ({self.obs_dim},), got {arr.shape}")
+            w = torch.as_tensor(arr, dtype=dtype)
+        self.weight = nn.Parameter(w)
+        self.bias = nn.Parameter(torch.zeros(1, dtype=dtype)) if bias else None
+
+    def forward(self, obs: Any) -> torch.Tensor:
+        """Action indices ``[B]`` (0 or 1) for ``obs [B, obs_dim]`` (or one observation)."""
+        y = self.features(obs) @ self.weight
+        if self.bias is not None:
+            y = y + self.bias
+        return (y > 0).long()
