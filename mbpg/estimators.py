@@ -149,31 +149,59 @@ def n_step_returns(
 
 # ---------------------------------------------------------------------------------------------------
 # Baselines for likelihood-ratio gradients on padded episodes.
+#
+# Each baseline has a leave-one-out form (``leave_one_out=True``): episode ``e``'s baseline is computed
+# from the other episodes of the batch only, so it is independent of that episode's own score and the
+# gradient estimate stays unbiased. A baseline fitted on the batch that contains the episode biases
+# the estimate by O(1/E): REINFORCE with the plain batch average gives exactly (1 - 1/E) grad J.
 
 
-def average_baseline(returns: np.ndarray) -> float:
-    """The average return ``b = mean_i R_i`` (the lecture's simplest baseline)."""
-    return float(np.mean(returns))
+def leave_one_out_ratio(num: np.ndarray, den: np.ndarray, fallback: np.ndarray | float) -> np.ndarray:
+    """``b_e = (sum_j num_j - num_e) / (sum_j den_j - den_e)`` along axis 0 (episodes).
+
+    Where the other episodes carry no weight (``den`` sums to 0 without ``e``) ``fallback`` is used.
+    """
+    rest_num = num.sum(axis=0, keepdims=True) - num
+    rest_den = den.sum(axis=0, keepdims=True) - den
+    out = np.broadcast_to(np.asarray(fallback, dtype=np.float64), rest_num.shape).copy()
+    np.divide(rest_num, rest_den, out=out, where=rest_den > 1e-300)
+    return out
 
 
-def time_baseline(reward_to_go: np.ndarray, mask: np.ndarray) -> np.ndarray:
+def average_baseline(returns: np.ndarray, *, leave_one_out: bool = False) -> float | np.ndarray:
+    """The average return ``b = mean_i R_i`` (the lecture's simplest baseline).
+
+    ``returns [E]`` -> a float, or ``[E]`` with ``leave_one_out`` (the mean of the other returns).
+    """
+    returns = np.asarray(returns, dtype=np.float64)
+    if not leave_one_out:
+        return float(np.mean(returns))
+    return leave_one_out_ratio(returns, np.ones_like(returns), 0.0)
+
+
+def time_baseline(reward_to_go: np.ndarray, mask: np.ndarray, *, leave_one_out: bool = False) -> np.ndarray:
     """Per-time-step average reward-to-go ``b_t = mean_i Q_{i,t}`` over the episodes alive at ``t``.
 
-    ``reward_to_go [E, L]``, ``mask [E, L]`` -> ``[L]`` (0 where no episode is alive).
+    ``reward_to_go [E, L]``, ``mask [E, L]`` -> ``[L]`` (0 where no episode is alive), or ``[E, L]``
+    with ``leave_one_out``.
     """
     mask = np.asarray(mask, dtype=bool)
-    count = mask.sum(axis=0)
-    total = np.where(mask, reward_to_go, 0.0).sum(axis=0)
+    values = np.where(mask, reward_to_go, 0.0)
+    weight = mask.astype(np.float64)
+    if leave_one_out:
+        return leave_one_out_ratio(values, weight, 0.0)
+    count = weight.sum(axis=0)
+    total = values.sum(axis=0)
     return np.divide(total, count, out=np.zeros(total.shape), where=count > 0)
 
 
-def optimal_baseline(scores: np.ndarray, returns: np.ndarray) -> np.ndarray:
+def optimal_baseline(scores: np.ndarray, returns: np.ndarray, *, leave_one_out: bool = False) -> np.ndarray:
     """Component-wise minimum-variance baseline for REINFORCE.
 
     ``b_h = E[g_h^2 R] / E[g_h^2]`` with ``g = sum_t grad log pi(a_t|s_t)`` the episode's summed
-    score: ``scores [E, D]``, ``returns [E]`` -> ``[D]``. Minimises the variance of each component
-    ``g_h (R - b_h)`` of the gradient estimate (Peters & Schaal 2008, Eq. 11). A component whose
-    score is zero in every episode gets the average return.
+    score: ``scores [E, D]``, ``returns [E]`` -> ``[D]`` (``[E, D]`` with ``leave_one_out``).
+    Minimises the variance of each component ``g_h (R - b_h)`` of the gradient estimate (Peters &
+    Schaal 2008, Eq. 11). A component whose score is zero in every episode gets the average return.
     """
     scores = np.asarray(scores, dtype=np.float64)
     returns = np.asarray(returns, dtype=np.float64)
@@ -182,23 +210,30 @@ def optimal_baseline(scores: np.ndarray, returns: np.ndarray) -> np.ndarray:
             f"scores, returns: expected shapes [E, D] and [E], got {scores.shape} and {returns.shape}"
         )
     sq = scores**2
+    num = sq * returns[:, None]
+    if leave_one_out:
+        return leave_one_out_ratio(num, sq, average_baseline(returns, leave_one_out=True)[:, None])
     den = sq.mean(axis=0)
-    num = (sq * returns[:, None]).mean(axis=0)
-    return np.divide(num, den, out=np.full(den.shape, returns.mean()), where=den > 0)
+    return np.divide(num.mean(axis=0), den, out=np.full(den.shape, returns.mean()), where=den > 0)
 
 
-def optimal_time_baseline(step_scores: np.ndarray, rewards: np.ndarray, mask: np.ndarray) -> np.ndarray:
+def optimal_time_baseline(
+    step_scores: np.ndarray, rewards: np.ndarray, mask: np.ndarray, *, leave_one_out: bool = False
+) -> np.ndarray:
     """Minimum-variance baseline of GPOMDP, per time step and component.
 
     ``b_{t,h} = E[(sum_{k<=t} g_{k,h})^2 r_t] / E[(sum_{k<=t} g_{k,h})^2]`` (Peters & Schaal 2008,
     Eq. 13), where ``r_t`` is the (discounted) reward at step ``t``: ``step_scores [E, L, D]``,
-    ``rewards [E, L]``, ``mask [E, L]`` -> ``[L, D]``. Padded steps carry zero score and reward.
+    ``rewards [E, L]``, ``mask [E, L]`` -> ``[L, D]`` (``[E, L, D]`` with ``leave_one_out``). Padded
+    steps carry zero score and reward.
     """
     step_scores = np.asarray(step_scores, dtype=np.float64)
     mask = np.asarray(mask, dtype=bool)
     rewards = np.where(mask, rewards, 0.0)
     cum = np.cumsum(np.where(mask[..., None], step_scores, 0.0), axis=1)
     sq = cum**2 * mask[..., None]
+    num = sq * rewards[..., None]
+    if leave_one_out:
+        return leave_one_out_ratio(num, sq, 0.0)
     den = sq.sum(axis=0)
-    num = (sq * rewards[..., None]).sum(axis=0)
-    return np.divide(num, den, out=np.zeros(den.shape), where=den > 0)
+    return np.divide(num.sum(axis=0), den, out=np.zeros(den.shape), where=den > 0)

@@ -165,3 +165,29 @@ def test_returns_are_linear_in_rewards(rewards, discount, scale):
     base = est.reward_to_go(r, dones, discount)
     np.testing.assert_allclose(est.reward_to_go(scale * r, dones, discount), scale * base, atol=1e-9)
     np.testing.assert_allclose(est.discounted_return(r, discount), base[0], atol=1e-9)
+
+
+def test_leave_one_out_baselines_by_hand():
+    returns = np.array([3.0, 6.0, 9.0])
+    np.testing.assert_allclose(est.average_baseline(returns, leave_one_out=True), [7.5, 6.0, 4.5])
+    scores = np.array([[1.0], [2.0], [0.0]])
+    # episode 0: (4*6 + 0*9)/(4 + 0) = 6; episode 1: (1*3)/1 = 3; episode 2: (3 + 24)/5 = 5.4
+    np.testing.assert_allclose(est.optimal_baseline(scores, returns, leave_one_out=True), [[6.0], [3.0], [5.4]])
+    q = np.array([[3.0, 2.0], [5.0, 4.0]])
+    mask = np.array([[True, True], [True, False]])
+    # episode 1 has no other alive episode at t=1 -> 0 (it is padding there anyway)
+    np.testing.assert_allclose(est.time_baseline(q, mask, leave_one_out=True), [[5.0, 0.0], [3.0, 2.0]])
+
+
+def test_leave_one_out_baseline_keeps_reinforce_unbiased_where_the_batch_average_does_not():
+    # One-step bandit, score g ~ N(0,1) independent of reward noise, R = 1 + g: E[g (R - b)] = 1 exactly.
+    rng = np.random.default_rng(0)
+    est_plain, est_loo = [], []
+    for _ in range(4000):
+        g = rng.normal(size=4)
+        r = 1.0 + g
+        est_plain.append(np.mean(g * (r - est.average_baseline(r))))
+        est_loo.append(np.mean(g * (r - est.average_baseline(r, leave_one_out=True))))
+    se = np.std(est_loo) / np.sqrt(len(est_loo))
+    assert abs(np.mean(est_loo) - 1.0) < 4 * se
+    assert abs(np.mean(est_plain) - 0.75) < 4 * se  # (1 - 1/E) with E = 4

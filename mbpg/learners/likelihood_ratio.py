@@ -11,7 +11,10 @@ reward only by the scores that came before it,
 
 Baselines (policy-search lecture after Deisenroth, Neumann & Peters 2013, Sec. 2.4.1; Peters &
 Schaal 2008, Neural Networks 21, Eqs. 10-13): none, the average, the per-time-step average
-(GPOMDP), and the component-wise optimal minimum-variance baseline.
+(GPOMDP), and the component-wise optimal minimum-variance baseline. Every baseline is computed
+leave-one-out, each episode's from the other episodes of the batch: fitted on the batch that holds
+the episode it multiplies, a baseline biases the estimate by O(1/E) (the plain batch average gives
+exactly (1 - 1/E) grad J), which measured 6-20 % of the gradient at 16 episodes.
 
 A policy-gradient step is ``theta <- theta + learning_rate * g`` (plain ascent, the seeds' form) or
 an Adam step on ``-g``.
@@ -97,12 +100,15 @@ class _LikelihoodRatio(BatchLearner):
         """The gradient estimate ``g [D]`` of ``J`` from a batch of complete episodes."""
         episodes = batch.episodes()
         scores = episode_scores(self._policy, episodes)  # [E, L, D]
-        g, info = self._estimate(scores.double().numpy(), episodes.rewards, episodes.mask)
+        g, info = self.estimate(scores.double().numpy(), episodes.rewards, episodes.mask)
         return torch.as_tensor(g), info
 
     @abc.abstractmethod
-    def _estimate(self, scores: np.ndarray, rewards: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, dict]:
-        """``(g [D], figures)`` from per-step scores ``[E, L, D]``, rewards ``[E, L]``, mask ``[E, L]``."""
+    def estimate(self, scores: np.ndarray, rewards: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, dict]:
+        """``(g [D], figures)`` from per-step scores ``[E, L, D]``, rewards ``[E, L]``, mask ``[E, L]``.
+
+        Baselines are leave-one-out (each episode's from the other episodes), so ``g`` is unbiased.
+        """
 
     def update(self, batch: Batch) -> dict[str, float]:
         g, info = self.gradient(batch)
@@ -141,15 +147,15 @@ class Reinforce(_LikelihoodRatio):
     name = "REINFORCE"
     baselines = REINFORCE_BASELINES
 
-    def _estimate(self, scores: np.ndarray, rewards: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, dict]:
+    def estimate(self, scores: np.ndarray, rewards: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, dict]:
         returns = est.discounted_return(rewards, self.config.discount, mask)  # [E]
         g_ep = scores.sum(axis=1)  # [E, D]
         if self.config.baseline == "none":
-            b = np.zeros(g_ep.shape[1])
+            b = np.zeros((1, g_ep.shape[1]))
         elif self.config.baseline == "average":
-            b = np.full(g_ep.shape[1], est.average_baseline(returns))
+            b = est.average_baseline(returns, leave_one_out=True)[:, None]  # [E, 1]
         else:
-            b = est.optimal_baseline(g_ep, returns)
+            b = est.optimal_baseline(g_ep, returns, leave_one_out=True)  # [E, D]
         g = (g_ep * (returns[:, None] - b)).mean(axis=0)
         return g, {"return": float(returns.mean())}
 
@@ -160,18 +166,18 @@ class GPOMDP(_LikelihoodRatio):
     name = "GPOMDP"
     baselines = GPOMDP_BASELINES
 
-    def _estimate(self, scores: np.ndarray, rewards: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, dict]:
+    def estimate(self, scores: np.ndarray, rewards: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, dict]:
         discount = self.config.discount
         rho = np.where(mask, rewards, 0.0) * discount ** np.arange(rewards.shape[1])  # gamma^t r_t
         cum = np.cumsum(scores, axis=1)  # [E, L, D], zero-padded scores keep padding inert
         if self.config.baseline == "none":
-            b = np.zeros((rho.shape[1], 1))
-        elif self.config.baseline == "average":
-            b = np.full((rho.shape[1], 1), rho[mask].mean())
+            b = np.zeros((1, 1, 1))
+        elif self.config.baseline == "average":  # one constant per episode: the others' mean reward
+            b = est.leave_one_out_ratio(rho.sum(axis=1), mask.sum(axis=1).astype(float), 0.0)[:, None, None]
         elif self.config.baseline == "time":
-            b = est.time_baseline(rho, mask)[:, None]
+            b = est.time_baseline(rho, mask, leave_one_out=True)[..., None]  # [E, L, 1]
         else:
-            b = est.optimal_time_baseline(scores, rho, mask)  # [L, D]
-        weights = np.where(mask[..., None], rho[..., None] - b[None], 0.0)
+            b = est.optimal_time_baseline(scores, rho, mask, leave_one_out=True)  # [E, L, D]
+        weights = np.where(mask[..., None], rho[..., None] - b, 0.0)
         g = (cum * weights).sum(axis=1).mean(axis=0)
         return g, {"return": float(rho.sum(axis=1).mean())}
