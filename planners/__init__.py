@@ -4,14 +4,14 @@ Every planner implements :class:`mbpg.Planner`: ``plan(obs) -> PlanResult`` and 
 first planned action, so it can be evaluated, compared and used as an expert like any policy.
 """
 
-from mbpg.interfaces import Planner
-from mbpg.results import PlanResult
 import gymnasium as _gym
 
+from mbpg.interfaces import Planner
+from mbpg.results import PlanResult
 from planners.games import ConnectFour, ConnectFourEnv, GameState
 from planners.lqr import ILQR, LQR, FiniteHorizonLQR, ILQRSolution, LQRResult, QuadraticCost
-from planners.mpc import MPC, PlanningError, pendulum_swing_up_mpc, torch_mlp_to_casadi
 from planners.mcts import MCTS, ContinuousModelSearch, DiscreteModelSearch, SearchResult, visit_policy
+from planners.mpc import MPC, PlanningError, pendulum_swing_up_mpc, torch_mlp_to_casadi
 from planners.sampling_mpc import CEM, MPPI
 
 # Registered here, not in mbpg.envs: mbpg does not import planners (DESIGN.md's dependency rule).

@@ -11,12 +11,16 @@ importance sampling, Veach & Guibas 1995; the poster's ``q_theta^h`` over the hi
 
     w_it(theta) = pi_theta(a_0..a_t | s_0..s_t) / sum_j (n_j / N) pi_theta_j(a_0..a_t | s_0..s_t)
     J^(theta)   = 1/N sum_i sum_t w_it gamma^t r_it
-    g_h         = 1/N sum_i sum_t w_it C_ith (gamma^t r_it - b_th),   C_it = sum_{k<=t} grad log pi_theta(a_k|s_k)
+    g_h         = 1/N sum_i sum_t w_it C_ith (gamma^t r_it - b_th)
+    C_it        = sum_{k<=t} grad log pi_theta(a_k | s_k)
 
 The dynamics cancel in every ratio and the mixture does not depend on ``theta``, so
 ``grad w_it = w_it C_it``. With only the current batch ``w = 1`` and ``g`` is GPOMDP's estimate
-(:class:`mbpg.learners.likelihood_ratio.GPOMDP`). Each weight is at most ``N / n_j`` on the
-episodes of batch ``j`` at ``theta = theta_j``, which the plain (one-policy) ratios are not.
+(:class:`mbpg.learners.likelihood_ratio.GPOMDP`): always without a baseline, and with the optimal
+baseline while no episode terminates early (a terminated episode stays in the baseline's averages
+in its absorbing zero-reward state, see ``_live``; GPOMDP's per-step baselines leave it out).
+Each weight is at most ``N / n_j`` on the episodes of batch ``j`` at ``theta = theta_j``, which
+the plain (one-policy) ratios are not.
 
 Generalised minimum-variance baseline (the poster's "A Generalization of Min Variance Baseline",
 component-wise and per step as in Peters & Schaal 2008, Neural Networks 21, Eq. 13). Each term
@@ -57,9 +61,10 @@ from mbpg.learners.base import (
     check_positive,
     check_unit_interval,
     flat_parameters,
+    require_stochastic,
     set_flat_parameters,
 )
-from mbpg.learners.likelihood_ratio import OPTIMIZERS, _require_stochastic
+from mbpg.learners.likelihood_ratio import OPTIMIZERS
 from mbpg.learners.scores import episode_scores, log_probs
 from mbpg.rollout import Batch, Episodes
 
@@ -101,19 +106,26 @@ class ImportanceSampledPGConfig:
         check_positive(self, "batch_episodes", "max_batches", "steps_per_batch", "num_envs", integer=True)
         check_unit_interval(self, "discount", "min_ess_fraction")
         if self.baseline not in IS_BASELINES:
-            raise ValueError(f"{type(self).__name__}.baseline: expected one of {IS_BASELINES}, got {self.baseline!r}")
+            raise ValueError(
+                f"{type(self).__name__}.baseline: expected one of {IS_BASELINES}, got {self.baseline!r}"
+            )
         if self.optimizer not in OPTIMIZERS:
-            raise ValueError(f"{type(self).__name__}.optimizer: expected one of {OPTIMIZERS}, got {self.optimizer!r}")
+            raise ValueError(
+                f"{type(self).__name__}.optimizer: expected one of {OPTIMIZERS}, got {self.optimizer!r}"
+            )
         if self.max_grad_norm is not None:
             check_positive(self, "max_grad_norm")
         if self.truncation is not None and not self.truncation >= 1.0:
             # c < 1 would cap every weight below the mean weight: no longer an estimate of anything.
-            raise ValueError(f"{type(self).__name__}.truncation: expected None or c >= 1, got {self.truncation!r}")
+            raise ValueError(
+                f"{type(self).__name__}.truncation: expected None or c >= 1, got {self.truncation!r}"
+            )
 
 
-def _pad(arr: np.ndarray, length: int) -> np.ndarray:
+def _pad(arr: np.ndarray, length: int, *, edge: bool = False) -> np.ndarray:
+    """``arr [E, L, ...]`` padded to ``[E, length, ...]`` with zeros, or with its last step (``edge``)."""
     widths = [(0, 0), (0, length - arr.shape[1])] + [(0, 0)] * (arr.ndim - 2)
-    return np.pad(arr, widths)
+    return np.pad(arr, widths, mode="edge" if edge else "constant")
 
 
 def _concat(a: Episodes, b: Episodes) -> Episodes:
@@ -131,10 +143,12 @@ def _concat(a: Episodes, b: Episodes) -> Episodes:
 def _select(ep: Episodes, keep: np.ndarray) -> Episodes:
     """Episodes ``keep`` (a boolean ``[E]``), padding trimmed to the longest one kept."""
     length = int(ep.lengths[keep].max())
-    return Episodes(**{
-        f.name: getattr(ep, f.name)[keep][:, :length] if f.name in _PADDED else getattr(ep, f.name)[keep]
-        for f in dataclasses.fields(Episodes)
-    })
+    return Episodes(
+        **{
+            f.name: getattr(ep, f.name)[keep][:, :length] if f.name in _PADDED else getattr(ep, f.name)[keep]
+            for f in dataclasses.fields(Episodes)
+        }
+    )
 
 
 class ImportanceSampledPG(BatchLearner):
@@ -144,12 +158,18 @@ class ImportanceSampledPG(BatchLearner):
 
     def __init__(self, policy: StochasticPolicy, config: ImportanceSampledPGConfig | None = None) -> None:
         config = config or ImportanceSampledPGConfig()
-        _require_stochastic(policy, self.name)
+        require_stochastic(policy, self.name)
         super().__init__(policy, config)
         self.optimizer = (
-            torch.optim.Adam(policy.parameters(), lr=config.learning_rate) if config.optimizer == "adam" else None
+            torch.optim.Adam(policy.parameters(), lr=config.learning_rate)
+            if config.optimizer == "adam"
+            else None
         )
         self._scratch = copy.deepcopy(policy)  # evaluates log-probs under past behaviour parameters
+        self.clear_history()
+
+    def clear_history(self) -> None:
+        """Forget every stored batch."""
         self._episodes: Episodes | None = None  # the stored episodes [E, L], all batches
         self._batch_of = np.zeros(0, dtype=np.int64)  # [E]: index of the batch that collected each
         self._logq = torch.zeros(0, 0, 0, dtype=torch.float64)  # [E, L, B] cumulative log pi_theta_j
@@ -177,7 +197,8 @@ class ImportanceSampledPG(BatchLearner):
         if not np.all(np.abs(step - recorded) <= tol * (1.0 + np.abs(recorded))):
             raise ValueError(
                 f"{self.name}: the batch's log-probs differ from the current policy's (largest gap "
-                f"{np.nanmax(np.abs(step - recorded)):.3g}); add_batch needs a batch collected by the current policy"
+                f"{np.nanmax(np.abs(step - recorded)):.3g}); add_batch needs a batch collected by the "
+                "current policy"
             )
         lp_new = torch.as_tensor(step).cumsum(dim=1)
         cols = []
@@ -192,9 +213,10 @@ class ImportanceSampledPG(BatchLearner):
             logq_old = torch.cat([self._logq, self._cum_log_probs(self._policy, old)[..., None]], dim=2)
             self._episodes = _concat(old, new)
             length = self._episodes.mask.shape[1]
-            self._logq = torch.cat([
-                torch.as_tensor(_pad(logq_old.numpy(), length)), torch.as_tensor(_pad(logq_new.numpy(), length))
-            ])
+            # Cumulative log-probs stay constant after an episode ends (no more actions).
+            self._logq = torch.cat(
+                [torch.as_tensor(_pad(q.numpy(), length, edge=True)) for q in (logq_old, logq_new)]
+            )
         self._batch_of = np.concatenate([self._batch_of, np.full(len(new), self.num_batches)])
         self._thetas.append(flat_parameters(self._policy))
         self._counts.append(len(new))
@@ -210,14 +232,31 @@ class ImportanceSampledPG(BatchLearner):
         self._thetas.pop(0)
         self._counts.pop(0)
 
+    def _live(self) -> torch.Tensor:
+        """``[E, L]``: real steps, and the steps after a terminal state.
+
+        A terminated episode sits in an absorbing zero-reward state until the padded end. Those
+        steps carry no reward, but the baseline term ``-w C b_t`` must include them: the baseline
+        has zero mean only over all episodes, ``E[w C_t] = 0``, not over the episodes still running
+        at ``t`` (whether an episode runs depends on its actions). Averaging the per-step baseline
+        over running episodes only makes it equal ``rho_t`` whenever the reward is constant
+        (CartPole's +1) and cancels every term.
+        """
+        ep = self._episodes
+        after = np.arange(ep.mask.shape[1])[None, :] >= ep.lengths[:, None]
+        return torch.as_tensor(ep.mask | (ep.terminated[:, None] & after))
+
     def importance_weights(self) -> torch.Tensor:
-        """Per-decision mixture weights ``w_it`` of the stored episodes at the current theta: ``[E, L]``."""
+        """Per-decision mixture weights ``w_it`` at the current theta, zero off :meth:`_live`: ``[E, L]``.
+
+        After a terminal state the weight stays that of the whole episode.
+        """
         if self._episodes is None:
             raise ValueError(f"{self.name}: no stored batch; call add_batch or update first")
         lp = self._cum_log_probs(self._policy, self._episodes)
         counts = torch.tensor(self._counts, dtype=torch.float64)
         log_mix = torch.logsumexp(self._logq + torch.log(counts / counts.sum()), dim=2)
-        return torch.exp(lp - log_mix) * torch.as_tensor(self._episodes.mask)
+        return torch.exp(lp - log_mix) * self._live()
 
     def effective_sample_size(self, weights: torch.Tensor) -> float:
         """Kish's ``(sum w)^2 / sum w^2`` of the whole-episode weights ``weights[i, T_i - 1]``."""
@@ -229,17 +268,17 @@ class ImportanceSampledPG(BatchLearner):
         """``g [D]``, the estimate of ``grad J`` at the current theta from every stored episode."""
         w = self.importance_weights() if weights is None else weights
         ep = self._episodes
-        mask = torch.as_tensor(ep.mask)
+        mask, live = torch.as_tensor(ep.mask), self._live()
         truncated = 0.0
         if self.config.truncation is not None:
-            cap = self.config.truncation * w.sum(dim=0) / mask.sum(dim=0).clamp(min=1)  # [L]
+            cap = self.config.truncation * w.sum(dim=0) / live.sum(dim=0).clamp(min=1)  # [L]
             truncated = float(((w > cap) & mask).sum() / mask.sum())
             w = torch.minimum(w, cap)
         powers = self.config.discount ** torch.arange(mask.shape[1], dtype=torch.float64)
         rho = torch.as_tensor(ep.rewards).double() * powers * mask  # gamma^t r_t, zero on padding
-        cum = episode_scores(self._policy, ep).double().cumsum(dim=1)  # C_it [E, L, D]
+        cum = episode_scores(self._policy, ep).double().cumsum(dim=1)  # C_it [E, L, D], frozen after the end
         if self.config.baseline == "optimal":
-            sq = (w**2)[..., None] * cum**2  # zero on padding, where w = 0
+            sq = (w**2)[..., None] * cum**2  # zero where w = 0: padding of episodes that did not terminate
             den, num = sq.sum(dim=0), (sq * rho[..., None]).sum(dim=0)
             b = torch.where(den > 0, num / torch.where(den > 0, den, 1.0), 0.0)  # [L, D]
         else:
@@ -270,7 +309,8 @@ class ImportanceSampledPG(BatchLearner):
 
     def update(self, batch: Batch) -> dict[str, float]:
         self.add_batch(batch)
-        new_return = float(self._episodes.returns(self.config.discount)[self._batch_of == self.num_batches - 1].mean())
+        newest = self._batch_of == self.num_batches - 1
+        new_return = float(self._episodes.returns(self.config.discount)[newest].mean())
         frac = self.config.min_ess_fraction
         dropped, steps, first_ess, first_n, info, norm = 0, 0, 0.0, 0, {}, 0.0
         for k in range(self.config.steps_per_batch):
@@ -304,7 +344,9 @@ class ImportanceSampledPG(BatchLearner):
     # -- exactly as the saved one would.
 
     def extra_state(self) -> dict[str, Any]:
-        state: dict[str, Any] = {"optimizer": self.optimizer.state_dict() if self.optimizer is not None else None}
+        state: dict[str, Any] = {
+            "optimizer": self.optimizer.state_dict() if self.optimizer is not None else None
+        }
         if self._episodes is not None:
             ep = self._episodes
             state["history"] = {
@@ -322,8 +364,7 @@ class ImportanceSampledPG(BatchLearner):
         self._scratch = copy.deepcopy(self._policy)  # buffers as loaded
         hist = state.get("history")
         if hist is None:
-            self._episodes, self._batch_of, self._thetas, self._counts = None, np.zeros(0, dtype=np.int64), [], []
-            self._logq = torch.zeros(0, 0, 0, dtype=torch.float64)
+            self.clear_history()
             return
         self._episodes = Episodes(**{f.name: hist[f.name].numpy() for f in dataclasses.fields(Episodes)})
         self._batch_of = hist["batch_of"].numpy()

@@ -63,8 +63,9 @@ class LinearGaussianPolicy(StochasticPolicy):
         bias: add a learnable bias ``b [act_dim]`` (zero-initialised).
         dtype: ``torch.float64`` (default) or ``torch.float32``.
 
-    Parameters, in ``parameters()`` order: ``linear.weight`` (W), ``linear.bias`` if ``bias``,
-    ``log_std`` if ``learn_std``. Actions are not clipped to the action space: the stored action
+    Parameters, in ``parameters()`` order (torch lists a module's own parameters before its
+    children's): ``log_std`` if ``learn_std``, then ``linear.weight`` (W), then ``linear.bias`` if
+    ``bias``. Actions are not clipped to the action space: the stored action
     must be the sampled one for ``log_prob`` to be its density.
     """
 
