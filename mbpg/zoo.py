@@ -52,13 +52,31 @@ def lqr_optimal(env: gym.Env, seed: int) -> Any:
     return LinearFeedbackPolicy(env.observation_space, env.action_space, feedback_gain=K)
 
 
-def _default_policy(env: gym.Env) -> Any:
-    """A linear policy for small problems: linear-Gaussian for Box actions, softmax for Discrete."""
+def _linear_stochastic(env: gym.Env) -> Any:
+    """Linear-Gaussian for Box actions, softmax over linear features for Discrete ones."""
     from mbpg.policies import LinearGaussianPolicy, SoftmaxPolicy
 
     if isinstance(env.action_space, spaces.Discrete):
         return SoftmaxPolicy(env.observation_space, env.action_space)
     return LinearGaussianPolicy(env.observation_space, env.action_space, std=1.0)
+
+
+def _linear_deterministic(env: gym.Env) -> Any:
+    """u = -Kx for Box actions, a linear threshold for two discrete actions."""
+    from mbpg.policies import LinearFeedbackPolicy, LinearThresholdPolicy
+
+    if isinstance(env.action_space, spaces.Discrete):
+        return LinearThresholdPolicy(env.observation_space, env.action_space)
+    return LinearFeedbackPolicy(env.observation_space, env.action_space, clip=True)
+
+
+def _mlp_stochastic(env: gym.Env) -> Any:
+    """The 64-64 tanh MLP policies of Stable-Baselines3's defaults."""
+    from mbpg.policies import CategoricalMLPPolicy, GaussianMLPPolicy
+
+    if isinstance(env.action_space, spaces.Discrete):
+        return CategoricalMLPPolicy(env.observation_space, env.action_space)
+    return GaussianMLPPolicy(env.observation_space, env.action_space)
 
 
 def _discount(env: gym.Env) -> float:
@@ -67,18 +85,99 @@ def _discount(env: gym.Env) -> float:
 
 def gpomdp(env: gym.Env, seed: int) -> Any:
     """GPOMDP with the optimal baseline and Adam on a linear policy."""
-    from mbpg.learners.likelihood_ratio import GPOMDP, LikelihoodRatioConfig
+    from mbpg.learners import GPOMDP, LikelihoodRatioConfig
 
     cfg = LikelihoodRatioConfig(learning_rate=0.05, optimizer="adam", discount=_discount(env), seed=seed)
-    return GPOMDP(_default_policy(env), cfg)
+    return GPOMDP(_linear_stochastic(env), cfg)
 
 
 def reinforce(env: gym.Env, seed: int) -> Any:
     """REINFORCE with the optimal baseline and Adam on a linear policy."""
-    from mbpg.learners.likelihood_ratio import LikelihoodRatioConfig, Reinforce
+    from mbpg.learners import LikelihoodRatioConfig, Reinforce
 
     cfg = LikelihoodRatioConfig(learning_rate=0.05, optimizer="adam", discount=_discount(env), seed=seed)
-    return Reinforce(_default_policy(env), cfg)
+    return Reinforce(_linear_stochastic(env), cfg)
+
+
+def natural_pg(env: gym.Env, seed: int) -> Any:
+    """The natural policy gradient with a KL-bounded step on a linear policy."""
+    from mbpg.learners import NaturalPG, NaturalPGConfig
+
+    return NaturalPG(_linear_stochastic(env), NaturalPGConfig(discount=_discount(env), seed=seed))
+
+
+def enac(env: gym.Env, seed: int) -> Any:
+    """Episodic natural actor-critic on a linear policy."""
+    from mbpg.learners import ENAC, ENACConfig
+
+    return ENAC(_linear_stochastic(env), ENACConfig(discount=_discount(env), seed=seed))
+
+
+def finite_difference(env: gym.Env, seed: int) -> Any:
+    from mbpg.learners import FiniteDifference, FiniteDifferenceConfig
+
+    return FiniteDifference(_linear_deterministic(env), FiniteDifferenceConfig(seed=seed))
+
+
+def kohl_stone(env: gym.Env, seed: int) -> Any:
+    from mbpg.learners import KohlStone, KohlStoneConfig
+
+    return KohlStone(_linear_deterministic(env), KohlStoneConfig(seed=seed))
+
+
+def pgpe(env: gym.Env, seed: int) -> Any:
+    from mbpg.learners import PGPE, PGPEConfig
+
+    return PGPE(_linear_deterministic(env), PGPEConfig(seed=seed))
+
+
+def nes(env: gym.Env, seed: int) -> Any:
+    from mbpg.learners import NES, NESConfig
+
+    return NES(_linear_deterministic(env), NESConfig(seed=seed))
+
+
+def separable_nes(env: gym.Env, seed: int) -> Any:
+    from mbpg.learners import NESConfig, SeparableNES
+
+    return SeparableNES(_linear_deterministic(env), NESConfig(seed=seed))
+
+
+def ppo(env: gym.Env, seed: int) -> Any:
+    """PPO with Stable-Baselines3's defaults on a 64-64 MLP policy."""
+    from mbpg.learners import PPO, PPOConfig
+
+    return PPO(_mlp_stochastic(env), PPOConfig(seed=seed))
+
+
+def a2c(env: gym.Env, seed: int) -> Any:
+    from mbpg.learners import A2C, A2CConfig
+
+    return A2C(_mlp_stochastic(env), A2CConfig(seed=seed))
+
+
+def trpo(env: gym.Env, seed: int) -> Any:
+    from mbpg.learners import TRPO, TRPOConfig
+
+    return TRPO(_mlp_stochastic(env), TRPOConfig(seed=seed))
+
+
+def _deterministic_mlp(env: gym.Env) -> Any:
+    from mbpg.policies import DeterministicMLPPolicy
+
+    return DeterministicMLPPolicy(env.observation_space, env.action_space)
+
+
+def ddpg(env: gym.Env, seed: int) -> Any:
+    from mbpg.learners import DDPG, DDPGConfig
+
+    return DDPG(_deterministic_mlp(env), DDPGConfig(seed=seed))
+
+
+def td3(env: gym.Env, seed: int) -> Any:
+    from mbpg.learners import TD3, TD3Config
+
+    return TD3(_deterministic_mlp(env), TD3Config(seed=seed))
 
 
 ENTRIES: dict[str, Callable[[gym.Env, int], Any]] = {
@@ -86,6 +185,18 @@ ENTRIES: dict[str, Callable[[gym.Env, int], Any]] = {
     "lqr": lqr_optimal,
     "gpomdp": gpomdp,
     "reinforce": reinforce,
+    "npg": natural_pg,
+    "enac": enac,
+    "fd": finite_difference,
+    "kohl-stone": kohl_stone,
+    "pgpe": pgpe,
+    "nes": nes,
+    "snes": separable_nes,
+    "a2c": a2c,
+    "trpo": trpo,
+    "ppo": ppo,
+    "ddpg": ddpg,
+    "td3": td3,
 }
 
 

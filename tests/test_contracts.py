@@ -14,7 +14,6 @@ import mbpg
 import planners
 from mbpg import zoo
 from mbpg.interfaces import capabilities
-from mbpg.learners import GPOMDP, LikelihoodRatioConfig, Reinforce
 from mbpg.models import CartPoleModel, LinearModel, MujocoModel, PendulumModel
 from mbpg.policies import (
     CategoricalMLPPolicy,
@@ -22,6 +21,7 @@ from mbpg.policies import (
     GaussianMLPPolicy,
     LinearFeedbackPolicy,
     LinearGaussianPolicy,
+    LinearThresholdPolicy,
     SoftmaxPolicy,
     TanhGaussianPolicy,
 )
@@ -40,6 +40,7 @@ POLICIES = {
     "deterministic-mlp": lambda: DeterministicMLPPolicy(BOX_OBS, BOX_ACT),
     "linear-feedback": lambda: LinearFeedbackPolicy(BOX_OBS, BOX_ACT, feedback_gain=np.ones((2, 3))),
     "random": lambda: zoo.RandomPolicy(BOX_OBS, BOX_ACT, seed=0),
+    "linear-threshold": lambda: LinearThresholdPolicy(BOX_OBS, spaces.Discrete(2), weight=np.ones(3)),
 }
 
 
@@ -103,27 +104,14 @@ def test_dynamics_model_contract(name):
     assert A.shape == (model.state_dim, model.state_dim) and B.shape == (model.state_dim, model.action_dim)
 
 
-def _gpomdp(env):
-    return GPOMDP(
-        LinearGaussianPolicy(env.observation_space, env.action_space),
-        LikelihoodRatioConfig(batch_episodes=4, num_envs=2),
-    )
-
-
-def _reinforce(env):
-    return Reinforce(
-        LinearGaussianPolicy(env.observation_space, env.action_space),
-        LikelihoodRatioConfig(batch_episodes=4, num_envs=2),
-    )
-
-
-LEARNERS = {"gpomdp": _gpomdp, "reinforce": _reinforce}
+# Every learner, through its zoo factory (the defaults a user gets), on the scalar LQ problem.
+LEARNERS = {name: factory for name, factory in zoo.ENTRIES.items() if name not in ("random", "lqr")}
 
 
 @pytest.mark.parametrize("name", sorted(LEARNERS))
 def test_learner_contract(name, tmp_path):
     env = gym.make("mbpg/LinearQuadratic-v0")
-    learner = LEARNERS[name](env)
+    learner = LEARNERS[name](env, 0)
     assert isinstance(learner, mbpg.Learner)
     assert isinstance(learner.policy, mbpg.Policy)
     calls = []
@@ -131,7 +119,7 @@ def test_learner_contract(name, tmp_path):
     assert isinstance(result, mbpg.TrainResult) and result.total_steps >= 200
     assert calls and isinstance(calls[0], mbpg.UpdateMetrics)
     learner.save(tmp_path / "ck.pt")
-    other = LEARNERS[name](env)
+    other = LEARNERS[name](env, 1)
     other.load(tmp_path / "ck.pt")
     for p, q in zip(learner.policy.parameters(), other.policy.parameters(), strict=True):
         assert torch.equal(p, q)

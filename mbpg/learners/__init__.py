@@ -1,21 +1,77 @@
 """Learners: each improves a policy from experience through ``learn(env, total_steps=...)``.
 
 Every learner shares the loop of :class:`~mbpg.learners.base.BatchLearner` and keeps its maths in
-one file, citing the paper and equation it implements.
+one file, citing the paper and equation it implements; its configuration is a frozen dataclass
+validated on construction.
+
+=========================  ==============================================  =====================
+learner                    what                                            policy
+=========================  ==============================================  =====================
+FiniteDifference           regression finite differences                   deterministic
+KohlStone                  Kohl & Stone 2004 finite differences            deterministic
+PGPE                       parameter-exploring policy gradients            deterministic
+NES, SeparableNES          natural evolution strategies (xNES, SNES)       deterministic
+Reinforce, GPOMDP          likelihood-ratio gradients with baselines       stochastic
+NaturalPG                  natural policy gradient, KL-bounded step        stochastic
+ENAC                       episodic natural actor-critic                   stochastic
+A2C                        synchronous advantage actor-critic              stochastic
+TRPO                       trust-region policy optimisation                stochastic
+PPO                        proximal policy optimisation (clip)             stochastic
+DDPG, TD3                  deterministic policy gradients, replay          deterministic
+=========================  ==============================================  =====================
 """
 
+from mbpg.learners.a2c import A2C, A2CConfig
 from mbpg.learners.base import BatchLearner, NonFiniteUpdateError
+from mbpg.learners.ddpg import DDPG, TD3, DDPGConfig, TD3Config
+from mbpg.learners.enac import ENAC, ENACConfig
+from mbpg.learners.finite_difference import (
+    FiniteDifference,
+    FiniteDifferenceConfig,
+    KohlStone,
+    KohlStoneConfig,
+)
 from mbpg.learners.likelihood_ratio import GPOMDP, LikelihoodRatioConfig, Reinforce
+from mbpg.learners.natural import NaturalPG, NaturalPGConfig
+from mbpg.learners.nes import NES, NESConfig, SeparableNES
+from mbpg.learners.pgpe import PGPE, PGPEConfig
+from mbpg.learners.ppo import PPO, PPOConfig
+from mbpg.learners.trpo import TRPO, TRPOConfig
 
 ReinforceConfig = LikelihoodRatioConfig
 GPOMDPConfig = LikelihoodRatioConfig
+SeparableNESConfig = NESConfig
 
 __all__ = [
+    "A2C",
+    "DDPG",
+    "ENAC",
     "GPOMDP",
+    "NES",
+    "PGPE",
+    "PPO",
+    "TD3",
+    "TRPO",
+    "A2CConfig",
     "BatchLearner",
+    "DDPGConfig",
+    "ENACConfig",
+    "FiniteDifference",
+    "FiniteDifferenceConfig",
     "GPOMDPConfig",
+    "KohlStone",
+    "KohlStoneConfig",
     "LikelihoodRatioConfig",
+    "NESConfig",
+    "NaturalPG",
+    "NaturalPGConfig",
     "NonFiniteUpdateError",
+    "PGPEConfig",
+    "PPOConfig",
     "Reinforce",
     "ReinforceConfig",
+    "SeparableNES",
+    "SeparableNESConfig",
+    "TD3Config",
+    "TRPOConfig",
 ]
