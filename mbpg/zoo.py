@@ -113,6 +113,13 @@ def enac(env: gym.Env, seed: int) -> Any:
     return ENAC(_linear_stochastic(env), ENACConfig(discount=_discount(env), seed=seed))
 
 
+def nac(env: gym.Env, seed: int) -> Any:
+    """Step-based natural actor-critic (LSTD-Q(lambda) compatible critic) on a linear policy."""
+    from mbpg.learners import NAC, NACConfig
+
+    return NAC(_linear_stochastic(env), NACConfig(discount=_discount(env), learning_rate=0.05, seed=seed))
+
+
 def finite_difference(env: gym.Env, seed: int) -> Any:
     from mbpg.learners import FiniteDifference, FiniteDifferenceConfig
 
@@ -187,6 +194,7 @@ ENTRIES: dict[str, Callable[[gym.Env, int], Any]] = {
     "reinforce": reinforce,
     "npg": natural_pg,
     "enac": enac,
+    "nac": nac,
     "fd": finite_difference,
     "kohl-stone": kohl_stone,
     "pgpe": pgpe,

@@ -4,6 +4,8 @@ Add each new implementation to the lists below (dm_env's EnvironmentTestMixin an
 check_env play the same part for environments; see test_envs.py for those).
 """
 
+import dataclasses
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -245,3 +247,30 @@ def test_planner_contract(name):
     else:
         np.testing.assert_allclose(action, result.actions[0], atol=1e-8)
     planner.reset()
+
+
+@pytest.mark.parametrize("name", sorted(LEARNERS))
+def test_training_continues_identically_after_a_load(name, tmp_path):
+    # A checkpoint holds the learner's whole state (policy, critics, optimisers, buffers, generators,
+    # counters); episodes running in the environment at save time are not part of it, so both runs
+    # continue on a freshly made environment.
+    def fresh_env():
+        return gym.make("mbpg/LinearQuadratic-v0")
+
+    def small(learner):
+        # Shorter batches than the zoo's defaults keep the test fast; the mechanism is the same.
+        cfg = learner.config
+        sizes = {k: v for k, v in (("n_steps", 64), ("batch_size", 32), ("learning_starts", 100)) if hasattr(cfg, k)}
+        learner.config = dataclasses.replace(cfg, **sizes)
+        return learner
+
+    original = small(LEARNERS[name](fresh_env(), 0))
+    original.learn(fresh_env(), total_steps=300, progress=False)
+    original.save(tmp_path / "ck.pt")
+    restored = LEARNERS[name](fresh_env(), 5)  # another seed and sizes: everything must come from the file
+    restored.load(tmp_path / "ck.pt")
+    original.learn(fresh_env(), total_steps=300, progress=False)
+    restored.learn(fresh_env(), total_steps=300, progress=False)
+    for p, q in zip(original.policy.parameters(), restored.policy.parameters(), strict=True):
+        assert torch.equal(p, q)
+    assert original.total_steps == restored.total_steps

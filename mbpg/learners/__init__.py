@@ -14,6 +14,7 @@ NES, SeparableNES          natural evolution strategies (xNES, SNES)       deter
 Reinforce, GPOMDP          likelihood-ratio gradients with baselines       stochastic
 NaturalPG                  natural policy gradient, KL-bounded step        stochastic
 ENAC                       episodic natural actor-critic                   stochastic
+NAC                        natural actor-critic, LSTD-Q(lambda) critic     stochastic
 A2C                        synchronous advantage actor-critic              stochastic
 TRPO                       trust-region policy optimisation                stochastic
 PPO                        proximal policy optimisation (clip)             stochastic
@@ -32,6 +33,7 @@ from mbpg.learners.finite_difference import (
     KohlStoneConfig,
 )
 from mbpg.learners.likelihood_ratio import GPOMDP, LikelihoodRatioConfig, Reinforce
+from mbpg.learners.nac import NAC, NACConfig
 from mbpg.learners.natural import NaturalPG, NaturalPGConfig
 from mbpg.learners.nes import NES, NESConfig, SeparableNES
 from mbpg.learners.pgpe import PGPE, PGPEConfig
@@ -46,6 +48,7 @@ __all__ = [
     "A2C",
     "DDPG",
     "ENAC",
+    "NAC",
     "GPOMDP",
     "NES",
     "PGPE",
@@ -62,6 +65,7 @@ __all__ = [
     "KohlStone",
     "KohlStoneConfig",
     "LikelihoodRatioConfig",
+    "NACConfig",
     "NESConfig",
     "NaturalPG",
     "NaturalPGConfig",

@@ -233,9 +233,29 @@ class BatchLearner(abc.ABC):
         if state.get("learner") != self.name:
             raise ValueError(f"{path}: a checkpoint of {state.get('learner')!r}, not of {self.name!r}")
         self._policy.load_state_dict(state["policy"])
+        self.config = _restore_config(self.config, state["config"])
         self.iteration, self.total_steps, self.total_episodes = (int(c) for c in state["counters"])
         self.load_extra_state(state["extra"])
         self._sampler = None
+
+
+def _restore_config(current: Any, saved: dict[str, Any]) -> Any:
+    """``current`` with the saved values of every field that was stored as plain data.
+
+    Fields holding other objects (a callable, a module) were stored as their repr and keep the
+    value of the learner being loaded into.
+    """
+    updates = {}
+    for f in dataclasses.fields(current):
+        if f.name not in saved:
+            continue
+        value, now = saved[f.name], getattr(current, f.name)
+        if isinstance(now, tuple) and isinstance(value, list):
+            value = tuple(value)
+        if _plain(now) == repr(now) and not isinstance(now, str):
+            continue  # not plain data: keep the live object
+        updates[f.name] = value
+    return dataclasses.replace(current, **updates)
 
 
 def _plain(value: Any) -> Any:

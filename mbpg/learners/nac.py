@@ -1,0 +1,278 @@
+"""Natural Actor-Critic with LSTD-Q(lambda). Peters & Schaal 2008, "Natural Actor-Critic",
+Neurocomputing 71, Table 1.
+
+The critic fits ``Q(s, a) ~ phi(s)' v + psi(s, a)' w`` with the *compatible* features
+``psi(s, a) = grad_theta log pi(a|s)`` (Sutton et al. 2000; Kakade 2001). The compatible part is
+mean-zero under the policy, so it can only represent the advantage, and the fit gives
+``grad J = F(theta) w`` with ``F`` the Fisher matrix of the policy: ``w`` *is* the natural gradient
+``F^-1 grad J`` (policy-search lecture after Deisenroth, Neumann & Peters 2013, "Compatible
+Function Approximation"; Silver, RL lecture 7, "Natural Actor-Critic"). The value part
+``phi(s)' v`` is the baseline that lets the Bellman equation close.
+
+LSTD-Q(lambda) over the collected steps (Table 1, with ``phi_hat_t = [phi(s_t); psi_t]`` and
+``phi_tilde_t = [phi(s_{t+1}); 0]``)::
+
+    z_t = gamma lambda z_{t-1} + phi_hat_t
+    A  += z_t (phi_hat_t - gamma phi_tilde_t)'        b += z_t r_t
+    [v; w] = (A / n + ridge I)^-1 (b / n)              (n: the forgotten count of steps)
+    theta += learning_rate * w;   then forget: A, b, z, n *= beta
+
+Table 1 writes the trace decay as ``lambda``; we use the standard ``gamma lambda`` of LSTD(lambda)
+(Boyan 2002), so ``trace_decay = 1`` gives Monte-Carlo-like targets. The paper solves ``A^-1 b``;
+the compatible features of a softmax policy are linearly dependent (each state's scores sum to
+zero over actions), so ``A`` is singular there and we always add the ridge ``ridge * I`` to the
+step-normalised system instead of inverting it raw. Table 1 updates the actor only when the
+angle between successive ``w`` is small; ``angle_tolerance`` does this per batch (the statistics
+keep accumulating under the unchanged policy until it holds).
+
+Step-based: batches of ``batch_steps`` transitions continue the running episodes
+(:class:`~mbpg.rollout.Sampler` in ``steps=`` mode) and each env's trace carries over between
+batches. A *terminated* step bootstraps with ``V(s') = 0`` (``phi_tilde = 0``); a *truncated* one
+bootstraps with ``phi(s')`` of the true final observation (the time limit is not part of the
+state); either way the trace restarts with the next episode.
+
+Default value features ``phi(s)`` (``value_features=None``), from the policy's flat features
+``x = policy.features(s)`` (the observation, or the one-hot of a Discrete one):
+
+* Box observations: ``[x, x_i x_j (i <= j), 1]`` — quadratic, exact for linear-quadratic problems;
+* Discrete observations: the one-hot ``x`` itself (a tabular value function).
+
+A callable ``value_features(x: ndarray [M, obs_dim]) -> ndarray [M, F]`` replaces them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from gymnasium import spaces
+
+from mbpg.interfaces import StochasticPolicy
+from mbpg.learners.base import (
+    BatchLearner,
+    check_finite,
+    check_positive,
+    check_unit_interval,
+    flat_parameters,
+    require_stochastic,
+    set_flat_parameters,
+)
+from mbpg.learners.scores import per_sample_scores
+from mbpg.rollout import Batch
+
+
+@dataclass(frozen=True)
+class NACConfig:
+    """Configuration of :class:`NAC`."""
+
+    learning_rate: float = 0.1
+    """Actor step ``alpha`` in ``theta += alpha * w`` (``w`` the natural gradient)."""
+    batch_steps: int = 1000
+    """Transitions (summed over the parallel environments) between actor updates."""
+    discount: float = 0.99
+    """Discount ``gamma`` of the critic's Bellman equation."""
+    trace_decay: float = 0.0
+    """``lambda`` of LSTD-Q(lambda): the trace decays by ``gamma * lambda`` per step (0: LSTD-Q(0))."""
+    forgetting: float = 0.0
+    """``beta``: the statistics ``A, b`` and the traces are multiplied by it after each actor
+    update (0: each update uses only the steps since the previous one; 1: never forget)."""
+    ridge: float = 1e-6
+    """Damping added to the step-normalised LSTD matrix, ``(A / n + ridge I)``; never zero."""
+    angle_tolerance: float | None = None
+    """Update the actor only when the angle (radians) between this batch's ``w`` and the previous
+    one is at most this (Table 1's convergence test); None: update after every batch."""
+    num_envs: int = 8
+    """Parallel environments the steps are drawn from."""
+    seed: int = 0
+    """Seeds the environments and the action noise."""
+
+    def __post_init__(self) -> None:
+        check_positive(self, "learning_rate", "ridge")
+        check_positive(self, "batch_steps", "num_envs", integer=True)
+        check_unit_interval(self, "discount", "trace_decay", "forgetting")
+        if self.angle_tolerance is not None and not 0.0 < self.angle_tolerance <= np.pi:
+            raise ValueError(
+                f"NACConfig.angle_tolerance: expected None or an angle in (0, pi] radians, "
+                f"got {self.angle_tolerance!r}"
+            )
+
+
+def quadratic_features(x: np.ndarray) -> np.ndarray:
+    """``[x, x_i x_j for i <= j, 1]`` for ``x [M, n]``: ``[M, n + n(n+1)/2 + 1]``."""
+    x = np.asarray(x, dtype=np.float64)
+    i, j = np.triu_indices(x.shape[1])
+    return np.concatenate([x, x[:, i] * x[:, j], np.ones((len(x), 1))], axis=1)
+
+
+class NAC(BatchLearner):
+    """Step-based Natural Actor-Critic: LSTD-Q(lambda) critic with compatible features, ``theta += alpha w``.
+
+    Args:
+        policy: a :class:`~mbpg.interfaces.StochasticPolicy` (its scores are the critic's features).
+        config: :class:`NACConfig`.
+        value_features: ``x [M, obs_dim] -> [M, F]`` on the policy's flat features (numpy float64);
+            None: quadratic for Box observations, one-hot for Discrete (see the module docstring).
+
+    After each update, :attr:`natural_gradient` holds ``w [D]`` and :attr:`value_weights` ``v [F]``.
+    """
+
+    name = "NAC"
+
+    def __init__(
+        self,
+        policy: StochasticPolicy,
+        config: NACConfig | None = None,
+        *,
+        value_features: Callable[[np.ndarray], np.ndarray] | None = None,
+    ) -> None:
+        config = config or NACConfig()
+        if not isinstance(config, NACConfig):
+            raise TypeError(f"NAC: config expected an NACConfig, got {type(config).__name__}")
+        require_stochastic(policy, self.name)
+        if value_features is not None and not callable(value_features):
+            raise TypeError(
+                f"NAC: value_features expected a callable [M, obs_dim] -> [M, F], got {value_features!r}"
+            )
+        super().__init__(policy, config)
+        self._value_fn = value_features
+        self.num_params = int(flat_parameters(policy).numel())
+        probe = policy.features(_example_observation(policy.observation_space)).detach().double().numpy()
+        self.num_value_features = int(self.value_features(probe).shape[1])
+        dim = self.num_value_features + self.num_params
+        self._A = np.zeros((dim, dim))
+        self._b = np.zeros(dim)
+        self._count = 0.0
+        self._traces = np.zeros((config.num_envs, dim))
+        self._previous_w: np.ndarray | None = None
+        self.natural_gradient = np.zeros(self.num_params)
+        self.value_weights = np.zeros(self.num_value_features)
+
+    def value_features(self, x: np.ndarray) -> np.ndarray:
+        """``phi`` of the policy's flat features ``x [M, obs_dim]``: ``[M, F]`` (float64)."""
+        if self._value_fn is not None:
+            out = np.asarray(self._value_fn(x), dtype=np.float64)
+            if out.ndim != 2 or out.shape[0] != len(x):
+                raise ValueError(f"value_features: expected an array [{len(x)}, F], got shape {out.shape}")
+            return out
+        if isinstance(self._policy.observation_space, spaces.Discrete):
+            return np.asarray(x, dtype=np.float64)
+        return quadratic_features(x)
+
+    def _phi(self, obs: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            x = self._policy.features(torch.as_tensor(obs)).double().numpy()
+        return self.value_features(x)
+
+    def statistics(self, batch: Batch) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+        """LSTD-Q(lambda) sums of ``batch`` added to the forgotten ones: ``(A, b, n, traces [N, F+D])``.
+
+        Pure: the learner's own statistics are not changed (see :meth:`update`).
+        """
+        cfg = self.config
+        T, N = batch.rewards.shape
+        valid = batch.valid
+        F, D = self.num_value_features, self.num_params
+        phi_hat = np.zeros((T, N, F + D))
+        phi_tilde = np.zeros((T, N, F + D))
+        if valid.any():
+            obs, act = batch.obs[valid], batch.actions[valid]
+            psi = per_sample_scores(self._policy, obs, act).double().numpy()  # [M, D]
+            phi_hat[valid] = np.concatenate([self._phi(obs), psi], axis=1)
+            # V(s') = 0 after a terminal state; a truncated step bootstraps from the true last obs.
+            keep = ~batch.terminated[valid]
+            phi_tilde[valid, :F] = self._phi(batch.next_obs[valid]) * keep[:, None]
+        traces = self._traces.copy()
+        if traces.shape[0] != N:
+            traces = np.zeros((N, F + D))
+        traces[batch.starts_fresh] = 0.0  # a fresh sampler or a new episode: no trace to carry
+        decay = cfg.discount * cfg.trace_decay
+        if decay == 0.0:
+            z = phi_hat  # LSTD-Q(0): the trace is the current feature; nothing carries over
+        else:
+            z = np.zeros_like(phi_hat)
+            for t in range(T):
+                # invalid (reset) steps leave the trace as it was; episode ends clear it afterwards
+                v = valid[t]
+                traces[v] = decay * traces[v] + phi_hat[t, v]
+                z[t, v] = traces[v]
+                traces[v & batch.dones[t]] = 0.0
+        diff = phi_hat - cfg.discount * phi_tilde
+        A = self._A + np.einsum("tni,tnj->ij", z, diff)
+        b = self._b + np.einsum("tni,tn->i", z, np.where(valid, batch.rewards, 0.0))
+        return A, b, self._count + float(valid.sum()), traces
+
+    def solve(self, A: np.ndarray, b: np.ndarray, count: float) -> tuple[np.ndarray, np.ndarray]:
+        """Critic weights ``(v [F], w [D])`` from the damped, step-normalised system."""
+        n = max(count, 1.0)
+        sol = np.linalg.solve(A / n + self.config.ridge * np.eye(len(b)), b / n)
+        return sol[: self.num_value_features], sol[self.num_value_features :]
+
+    def update(self, batch: Batch) -> dict[str, float]:
+        cfg = self.config
+        A, b, count, traces = self.statistics(batch)
+        check_finite(self.name, self.iteration, lstd_statistics=np.concatenate([A.ravel(), b]))
+        v, w = self.solve(A, b, count)
+        check_finite(self.name, self.iteration, natural_gradient=w, value_weights=v)
+        theta = flat_parameters(self._policy)
+        new = theta + cfg.learning_rate * torch.as_tensor(w, dtype=theta.dtype)
+        check_finite(self.name, self.iteration, parameters=new)
+        angle = _angle(w, self._previous_w)
+        step = cfg.angle_tolerance is None or angle <= cfg.angle_tolerance
+        # Everything is checked: commit the statistics and the step together.
+        self._A, self._b, self._count, self._traces = A, b, count, traces
+        self._previous_w = w.copy()
+        self.natural_gradient, self.value_weights = w.copy(), v.copy()
+        if step:
+            set_flat_parameters(self._policy, new)
+            beta = cfg.forgetting
+            self._A, self._b, self._count, self._traces = beta * A, beta * b, beta * count, beta * traces
+        ret = batch.episode_returns
+        return {
+            "natural_gradient_norm": float(np.linalg.norm(w)),
+            "angle": angle,
+            "actor_updated": float(step),
+            "critic_steps": count,
+            "return": float(ret.mean()) if len(ret) else float("nan"),
+        }
+
+    def extra_state(self) -> dict[str, Any]:
+        state = {
+            "A": torch.as_tensor(self._A),
+            "b": torch.as_tensor(self._b),
+            "count": torch.tensor(self._count, dtype=torch.float64),
+            "traces": torch.as_tensor(self._traces),
+            "natural_gradient": torch.as_tensor(self.natural_gradient),
+            "value_weights": torch.as_tensor(self.value_weights),
+        }
+        if self._previous_w is not None:
+            state["previous_w"] = torch.as_tensor(self._previous_w)
+        return state
+
+    def load_extra_state(self, state: dict[str, Any]) -> None:
+        self._A = state["A"].numpy().copy()
+        self._b = state["b"].numpy().copy()
+        self._count = float(state["count"])
+        # The restored learner gets a fresh sampler (fresh episodes), so no trace carries over.
+        self._traces = np.zeros_like(state["traces"].numpy())
+        self.natural_gradient = state["natural_gradient"].numpy().copy()
+        self.value_weights = state["value_weights"].numpy().copy()
+        self._previous_w = state["previous_w"].numpy().copy() if "previous_w" in state else None
+
+
+def _angle(w: np.ndarray, previous: np.ndarray | None) -> float:
+    """Angle in radians between ``w`` and ``previous`` (pi when there is none or either is zero)."""
+    if previous is None:
+        return float(np.pi)
+    denom = np.linalg.norm(w) * np.linalg.norm(previous)
+    if denom == 0.0:
+        return float(np.pi)
+    return float(np.arccos(np.clip(w @ previous / denom, -1.0, 1.0)))
+
+
+def _example_observation(space: spaces.Space) -> Any:
+    if isinstance(space, spaces.Discrete):
+        return np.asarray([space.start])
+    return np.clip(np.zeros((1, *space.shape)), space.low, space.high)
