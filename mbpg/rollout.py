@@ -60,6 +60,19 @@ class Episodes:
     def __len__(self) -> int:
         return len(self.lengths)
 
+    @property
+    def live(self) -> np.ndarray:
+        """``[E, L]``: the real steps, and the steps after a terminal state up to the padded end.
+
+        A terminated episode sits in an absorbing zero-reward state: per-step baselines must average
+        over it too. Whether an episode is still running at ``t`` depends on its actions, so a
+        baseline averaged over running episodes only is biased, and with a constant reward
+        (CartPole's +1) it equals the reward and cancels every term of GPOMDP. Steps after a
+        truncation are unknown, not absorbing, and stay out.
+        """
+        after = np.arange(self.mask.shape[1])[None, :] >= self.lengths[:, None]
+        return self.mask | (self.terminated[:, None] & after)
+
     def returns(self, discount: float = 1.0) -> np.ndarray:
         """Discounted return of each episode from its first step: ``[E]``."""
         powers = discount ** np.arange(self.rewards.shape[1])
@@ -72,7 +85,8 @@ class Batch:
 
     * ``obs``, ``next_obs`` — ``[T, N, *obs_shape]``; ``next_obs`` is the true next observation,
       also at episode ends (the final one, not the reset one), so truncated episodes bootstrap right;
-    * ``actions [T, N, *act_shape]`` as sampled; ``rewards [T, N]`` (float64);
+    * ``actions [T, N, *act_shape]`` as sampled (Discrete actions as indices from 0, whatever the
+      space's ``start``, as the policies' distributions index them); ``rewards [T, N]`` (float64);
     * ``terminated``, ``truncated``, ``valid`` — ``[T, N]`` bool; ``valid`` is False for steps an
       environment took after delivering its quota of episodes (``episodes=`` mode);
     * ``log_probs [T, N]`` of the actions under the collecting policy (NaN unless StochasticPolicy);
@@ -329,6 +343,7 @@ class Sampler:
         done_count = np.zeros(self.num_envs, dtype=np.int64)
         active = quota > 0 if quota is not None else np.ones(self.num_envs, dtype=bool)
         low, high = self._clip_bounds()
+        start = int(getattr(self.action_space, "start", 0)) if isinstance(self.action_space, spaces.Discrete) else 0
 
         cols: dict[str, list[np.ndarray]] = {
             k: [] for k in ("obs", "act", "rew", "next", "term", "trunc", "valid", "logp")
@@ -343,7 +358,12 @@ class Sampler:
                 break
             obs = self._obs
             action, logp = self._actions(policy, obs, deterministic)
-            env_action = np.clip(action, low, high) if low is not None else action
+            if low is not None:
+                env_action = np.clip(action, low, high)
+            elif start:  # Discrete(n, start): the batch keeps indices from 0, the env wants start..
+                env_action, action = action, action - start
+            else:
+                env_action = action
             next_obs, reward, terminated, truncated, info = self.env.step(env_action)
             next_obs = self._checked_obs(next_obs)
             reward = np.asarray(reward, dtype=np.float64)

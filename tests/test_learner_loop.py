@@ -126,3 +126,20 @@ def test_learning_moves_the_gain_towards_riccati():
     gain = learner.policy.gain  # W = -K
     assert abs(gain[0, 0] + K[0, 0]) < abs(0.0 + K[0, 0]) / 2
     assert np.isfinite(gain).all()
+
+
+def test_gpomdp_per_step_baselines_keep_the_signal_of_constant_rewards():
+    # CartPole pays +1 a step: the information is in how long an episode lives. A per-step baseline
+    # over running episodes only equals the reward and cancels every term; over running and
+    # terminated (absorbing) episodes it does not.
+    from mbpg.policies import SoftmaxPolicy
+
+    env = gym.make("CartPole-v1")
+    for baseline in ("average", "time", "optimal"):
+        pol = SoftmaxPolicy(env.observation_space, env.action_space)
+        learner = GPOMDP(pol, LikelihoodRatioConfig(baseline=baseline, batch_episodes=16, seed=0))
+        from mbpg.rollout import Sampler
+
+        batch = Sampler("CartPole-v1", num_envs=4, seed=0).sample(pol, episodes=16)
+        g, _ = learner.gradient(batch)
+        assert float(g.norm()) > 1e-3, baseline

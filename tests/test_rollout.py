@@ -151,3 +151,28 @@ def test_next_step_autoreset_marks_reset_steps_invalid():
     np.testing.assert_allclose(eps.last_obs[:, 0], [2, 2])
     episodes = sampler.sample(ConstantPolicy([0.0]), episodes=3)
     assert episodes.num_episodes == 3 and episodes.num_steps == 6
+
+
+def test_discrete_actions_with_a_start_are_stored_as_indices_from_zero():
+    import torch
+
+    from mbpg.policies import SoftmaxPolicy
+
+    class Shifted(gym.Env):
+        observation_space = spaces.Discrete(1)
+        action_space = spaces.Discrete(2, start=5)
+
+        def reset(self, *, seed=None, options=None):
+            super().reset(seed=seed)
+            return 0, {}
+
+        def step(self, action):
+            assert action in (5, 6), action
+            return 0, float(action), True, False, {}
+
+    pol = SoftmaxPolicy(Shifted.observation_space, Shifted.action_space)
+    batch = collect(pol, Shifted(), episodes=20, seed=0)
+    assert set(np.unique(batch.actions)) <= {0, 1}
+    np.testing.assert_allclose(batch.rewards[batch.valid], batch.actions[batch.valid] + 5)
+    lp = pol.log_prob(torch.as_tensor(batch.obs[batch.valid]), torch.as_tensor(batch.actions[batch.valid]))
+    np.testing.assert_allclose(lp.detach().numpy(), batch.log_probs[batch.valid])

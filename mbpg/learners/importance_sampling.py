@@ -16,9 +16,9 @@ importance sampling, Veach & Guibas 1995; the poster's ``q_theta^h`` over the hi
 
 The dynamics cancel in every ratio and the mixture does not depend on ``theta``, so
 ``grad w_it = w_it C_it``. With only the current batch ``w = 1`` and ``g`` is GPOMDP's estimate
-(:class:`mbpg.learners.likelihood_ratio.GPOMDP`): always without a baseline, and with the optimal
-baseline while no episode terminates early (a terminated episode stays in the baseline's averages
-in its absorbing zero-reward state, see ``_live``; GPOMDP's per-step baselines leave it out).
+(:class:`mbpg.learners.likelihood_ratio.GPOMDP`), with or without the optimal baseline: both keep
+a terminated episode in the baseline's averages in its absorbing zero-reward state
+(:attr:`mbpg.rollout.Episodes.live`).
 Each weight is at most ``N / n_j`` on the episodes of batch ``j`` at ``theta = theta_j``, which
 the plain (one-policy) ratios are not.
 
@@ -31,7 +31,9 @@ and ``d/db = -2 E[w^2 C_h^2 (rho - b)] = 0`` gives
     b_th = E[w_t^2 C_th^2 rho_t] / E[w_t^2 C_th^2]
 
 (ignoring covariances between steps, as Eq. 13 does). With ``w = 1`` it is GPOMDP's optimal
-baseline. Estimated from the same samples it adds an O(1/N) bias, as the on-policy one does.
+baseline. It is computed leave-one-out (episode ``i``'s from the other episodes), as GPOMDP's:
+exactly unbiased on one batch; across several behaviour policies an O(1/N) bias remains, since only
+the sum over all episodes of ``w C`` has zero mean, not each episode's term.
 
 Effective sample size (Kong 1992; Liu 2008, Sec. 2.5, the poster's ref. [5]) of the
 whole-episode weights, ``ESS = (sum_i w_i)^2 / sum_i w_i^2``: when ``ESS / N`` falls below
@@ -54,6 +56,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from mbpg import estimators as est
 from mbpg.interfaces import StochasticPolicy
 from mbpg.learners.base import (
     BatchLearner,
@@ -233,18 +236,8 @@ class ImportanceSampledPG(BatchLearner):
         self._counts.pop(0)
 
     def _live(self) -> torch.Tensor:
-        """``[E, L]``: real steps, and the steps after a terminal state.
-
-        A terminated episode sits in an absorbing zero-reward state until the padded end. Those
-        steps carry no reward, but the baseline term ``-w C b_t`` must include them: the baseline
-        has zero mean only over all episodes, ``E[w C_t] = 0``, not over the episodes still running
-        at ``t`` (whether an episode runs depends on its actions). Averaging the per-step baseline
-        over running episodes only makes it equal ``rho_t`` whenever the reward is constant
-        (CartPole's +1) and cancels every term.
-        """
-        ep = self._episodes
-        after = np.arange(ep.mask.shape[1])[None, :] >= ep.lengths[:, None]
-        return torch.as_tensor(ep.mask | (ep.terminated[:, None] & after))
+        """``[E, L]``: :attr:`mbpg.rollout.Episodes.live` of the stored episodes."""
+        return torch.as_tensor(self._episodes.live)
 
     def importance_weights(self) -> torch.Tensor:
         """Per-decision mixture weights ``w_it`` at the current theta, zero off :meth:`_live`: ``[E, L]``.
@@ -278,11 +271,11 @@ class ImportanceSampledPG(BatchLearner):
         rho = torch.as_tensor(ep.rewards).double() * powers * mask  # gamma^t r_t, zero on padding
         cum = episode_scores(self._policy, ep).double().cumsum(dim=1)  # C_it [E, L, D], frozen after the end
         if self.config.baseline == "optimal":
-            sq = (w**2)[..., None] * cum**2  # zero where w = 0: padding of episodes that did not terminate
-            den, num = sq.sum(dim=0), (sq * rho[..., None]).sum(dim=0)
-            b = torch.where(den > 0, num / torch.where(den > 0, den, 1.0), 0.0)  # [L, D]
+            sq = ((w**2)[..., None] * cum**2).numpy()  # zero where w = 0: padding of unterminated episodes
+            # Leave-one-out, as GPOMDP's: episode i's baseline from the others, [E, L, D].
+            b = torch.as_tensor(est.leave_one_out_ratio(sq * rho[..., None].numpy(), sq, 0.0))
         else:
-            b = torch.zeros(1, cum.shape[2], dtype=torch.float64)
+            b = torch.zeros(1, 1, cum.shape[2], dtype=torch.float64)
         g = (w[..., None] * cum * (rho[..., None] - b)).sum(dim=(0, 1)) / len(ep)
         return g, {"truncated_fraction": truncated, "estimated_return": float((w * rho).sum() / len(ep))}
 

@@ -100,14 +100,16 @@ class _LikelihoodRatio(BatchLearner):
         """The gradient estimate ``g [D]`` of ``J`` from a batch of complete episodes."""
         episodes = batch.episodes()
         scores = episode_scores(self._policy, episodes)  # [E, L, D]
-        g, info = self.estimate(scores.double().numpy(), episodes.rewards, episodes.mask)
+        g, info = self.estimate(scores.double().numpy(), episodes.rewards, episodes.live)
         return torch.as_tensor(g), info
 
     @abc.abstractmethod
     def estimate(self, scores: np.ndarray, rewards: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, dict]:
         """``(g [D], figures)`` from per-step scores ``[E, L, D]``, rewards ``[E, L]``, mask ``[E, L]``.
 
-        Baselines are leave-one-out (each episode's from the other episodes), so ``g`` is unbiased.
+        ``mask`` should be :attr:`Episodes.live` (real steps plus the absorbing steps after a
+        terminal state), over which the per-step baselines average. Baselines are leave-one-out
+        (each episode's from the other episodes), so ``g`` is unbiased.
         """
 
     def update(self, batch: Batch) -> dict[str, float]:

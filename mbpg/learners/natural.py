@@ -233,7 +233,7 @@ class NaturalPG(BatchLearner):
         episodes = batch.episodes()
         scores = episode_scores(self._policy, episodes).double()  # [E, L, D]
         # GPOMDP's estimator on the scores already computed (one score pass serves g and F).
-        g_np, info = self._vanilla.estimate(scores.numpy(), episodes.rewards, episodes.mask)
+        g_np, info = self._vanilla.estimate(scores.numpy(), episodes.rewards, episodes.live)
         g = torch.as_tensor(g_np)
         weights = step_weights(episodes, cfg.discount, cfg.fisher)
         d, fvp, lam = solve_natural(
