@@ -343,7 +343,7 @@ class Sampler:
         done_count = np.zeros(self.num_envs, dtype=np.int64)
         active = quota > 0 if quota is not None else np.ones(self.num_envs, dtype=bool)
         low, high = self._clip_bounds()
-        start = int(getattr(self.action_space, "start", 0)) if isinstance(self.action_space, spaces.Discrete) else 0
+        start = int(self.action_space.start) if isinstance(self.action_space, spaces.Discrete) else 0
 
         cols: dict[str, list[np.ndarray]] = {
             k: [] for k in ("obs", "act", "rew", "next", "term", "trunc", "valid", "logp")

@@ -99,6 +99,16 @@ def reinforce(env: gym.Env, seed: int) -> Any:
     return Reinforce(_linear_stochastic(env), cfg)
 
 
+def importance_sampled(env: gym.Env, seed: int) -> Any:
+    """Importance-sampled GPOMDP reusing past batches (the CartPole benchmark's tuned settings)."""
+    from mbpg.learners import ImportanceSampledPG, ImportanceSampledPGConfig
+
+    cfg = ImportanceSampledPGConfig(
+        learning_rate=0.4, optimizer="adam", steps_per_batch=3, discount=_discount(env), seed=seed
+    )
+    return ImportanceSampledPG(_linear_stochastic(env), cfg)
+
+
 def natural_pg(env: gym.Env, seed: int) -> Any:
     """The natural policy gradient with a KL-bounded step on a linear policy."""
     from mbpg.learners import NaturalPG, NaturalPGConfig
@@ -192,6 +202,7 @@ ENTRIES: dict[str, Callable[[gym.Env, int], Any]] = {
     "lqr": lqr_optimal,
     "gpomdp": gpomdp,
     "reinforce": reinforce,
+    "is-pg": importance_sampled,
     "npg": natural_pg,
     "enac": enac,
     "nac": nac,

@@ -12,6 +12,7 @@ KohlStone                  Kohl & Stone 2004 finite differences            deter
 PGPE                       parameter-exploring policy gradients            deterministic
 NES, SeparableNES          natural evolution strategies (xNES, SNES)       deterministic
 Reinforce, GPOMDP          likelihood-ratio gradients with baselines       stochastic
+ImportanceSampledPG        reuses past batches by importance weights       stochastic
 NaturalPG                  natural policy gradient, KL-bounded step        stochastic
 ENAC                       episodic natural actor-critic                   stochastic
 NAC                        natural actor-critic, LSTD-Q(lambda) critic     stochastic
@@ -32,6 +33,7 @@ from mbpg.learners.finite_difference import (
     KohlStone,
     KohlStoneConfig,
 )
+from mbpg.learners.importance_sampling import ImportanceSampledPG, ImportanceSampledPGConfig
 from mbpg.learners.likelihood_ratio import GPOMDP, LikelihoodRatioConfig, Reinforce
 from mbpg.learners.nac import NAC, NACConfig
 from mbpg.learners.natural import NaturalPG, NaturalPGConfig
@@ -62,6 +64,8 @@ __all__ = [
     "FiniteDifference",
     "FiniteDifferenceConfig",
     "GPOMDPConfig",
+    "ImportanceSampledPG",
+    "ImportanceSampledPGConfig",
     "KohlStone",
     "KohlStoneConfig",
     "LikelihoodRatioConfig",
