@@ -43,8 +43,7 @@ def resolve_dtype(dtype: Any) -> torch.dtype:
         return _DTYPES[dtype]
     except (KeyError, TypeError):
         raise ValueError(
-            "dtype: expected torch.float32 or torch.float64 (or 'float32', 'float64'), "
-            f"got {dtype!r}"
+            f"dtype: expected torch.float32 or torch.float64 (or 'float32', 'float64'), got {dtype!r}"
         ) from None
 
 
@@ -74,8 +73,7 @@ def check_hidden_sizes(hidden_sizes: Any) -> tuple[int, ...]:
     )
     if not ok:
         raise ValueError(
-            "hidden_sizes: expected a sequence of positive integers such as (64, 64), "
-            f"got {hidden_sizes!r}"
+            f"hidden_sizes: expected a sequence of positive integers such as (64, 64), got {hidden_sizes!r}"
         )
     return tuple(int(h) for h in hidden_sizes)
 
@@ -87,8 +85,7 @@ def resolve_activation(activation: Any) -> type[nn.Module]:
     if isinstance(activation, type) and issubclass(activation, nn.Module):
         return activation
     raise ValueError(
-        f"activation: expected one of {sorted(ACTIVATIONS)} or an nn.Module class, "
-        f"got {activation!r}"
+        f"activation: expected one of {sorted(ACTIVATIONS)} or an nn.Module class, got {activation!r}"
     )
 
 
@@ -97,13 +94,10 @@ def initial_log_std(std: Any, act_dim: int, *, dtype: torch.dtype) -> torch.Tens
     try:
         arr = np.asarray(std, dtype=np.float64)
     except (TypeError, ValueError):
-        raise ValueError(
-            f"std: expected a positive number or {act_dim} of them, got {std!r}"
-        ) from None
+        raise ValueError(f"std: expected a positive number or {act_dim} of them, got {std!r}") from None
     if arr.shape not in ((), (act_dim,)):
         raise ValueError(
-            f"std: expected a positive scalar or an array of shape ({act_dim},), "
-            f"got shape {arr.shape}"
+            f"std: expected a positive scalar or an array of shape ({act_dim},), got shape {arr.shape}"
         )
     if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
         raise ValueError(f"std: expected positive finite values, got {std!r}")
@@ -195,11 +189,64 @@ def as_matrix(value: Any, shape: tuple[int, ...], *, name: str) -> np.ndarray:
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
-        raise ValueError(
-            f"{name}: expected a numeric array of shape {shape}, got {value!r}"
-        ) from None
+        raise ValueError(f"{name}: expected a numeric array of shape {shape}, got {value!r}") from None
     if arr.shape != shape:
         raise ValueError(f"{name}: expected shape {shape}, got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name}: expected finite values, got {arr!r}")
     return arr
+
+
+class GaussianHead:
+    """``distribution``, ``mode``, ``sample`` and ``sample_and_log_prob`` of a diagonal Gaussian
+    policy, from its ``_mean_std(obs) -> (mean [B, act_dim], std [B, act_dim])`` and ``log_std``.
+
+    Mixed into the Gaussian policies ahead of :class:`~mbpg.interfaces.StochasticPolicy`, so the
+    distribution code is written once; each policy keeps only how it computes the mean.
+    """
+
+    @property
+    def std(self) -> np.ndarray:
+        """``sigma`` as a numpy array ``[act_dim]``."""
+        return self.log_std.detach().exp().cpu().numpy().astype(np.float64)
+
+    def distribution(self, obs: Any) -> Independent:
+        """``N(mean(s), diag(sigma^2))`` over actions ``[B, act_dim]``; ``log_prob -> [B]``."""
+        return gaussian(*self._mean_std(obs))
+
+    def mode(self, obs: Any) -> torch.Tensor:
+        """The mean action: ``[B, act_dim]``."""
+        return self._mean_std(obs)[0]
+
+    def sample(self, obs: Any, *, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Reparameterised sample ``mean + sigma * eps``, ``eps ~ N(0, I)`` from ``generator``."""
+        mean, std = self._mean_std(obs)
+        return mean + std * standard_normal(mean, generator)
+
+    def sample_and_log_prob(
+        self, obs: Any, *, generator: torch.Generator | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(actions [B, act_dim], log_prob [B])`` from one forward pass."""
+        return gaussian_sample_and_log_prob(*self._mean_std(obs), generator)
+
+
+class CategoricalHead:
+    """The same four methods for a categorical policy, from its ``logits(obs) -> [B, n]``."""
+
+    def distribution(self, obs: Any) -> Categorical:
+        """``Categorical`` over indices ``0..n-1``; ``log_prob(actions [B]) -> [B]``."""
+        return categorical(self.logits(obs))
+
+    def mode(self, obs: Any) -> torch.Tensor:
+        """The most likely action index: ``[B]`` (ties go to the lowest index)."""
+        return self.logits(obs).argmax(dim=-1)
+
+    def sample(self, obs: Any, *, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Action indices ``[B]`` drawn with ``generator``."""
+        return categorical_sample(self.logits(obs), generator)
+
+    def sample_and_log_prob(
+        self, obs: Any, *, generator: torch.Generator | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(actions [B], log_prob [B])`` from one forward pass."""
+        return categorical_sample_and_log_prob(self.logits(obs), generator)

@@ -26,27 +26,22 @@ import numpy as np
 import torch
 from gymnasium import spaces
 from torch import nn
-from torch.distributions import Categorical, Independent
 
 from mbpg.interfaces import DeterministicPolicy, StochasticPolicy
 from mbpg.policies._common import (
+    CategoricalHead,
+    GaussianHead,
     as_matrix,
     box_bounds,
-    categorical,
-    categorical_sample,
-    categorical_sample_and_log_prob,
-    gaussian,
-    gaussian_sample_and_log_prob,
     initial_log_std,
     require_box_actions,
     require_discrete_actions,
     resolve_dtype,
-    standard_normal,
 )
 from mbpg.spaces import flat_dim, obs_to_tensor
 
 
-class LinearGaussianPolicy(StochasticPolicy):
+class LinearGaussianPolicy(GaussianHead, StochasticPolicy):
     """``a ~ N(W phi(s) (+ b), diag(sigma^2))`` with a learnable, state-independent ``log sigma``.
 
     ``phi(s)`` is the flattened Box observation, or the one-hot of a Discrete one (a tabular
@@ -107,40 +102,12 @@ class LinearGaussianPolicy(StochasticPolicy):
         with torch.no_grad():
             self.linear.weight.copy_(torch.as_tensor(arr, dtype=self.linear.weight.dtype))
 
-    @property
-    def std(self) -> np.ndarray:
-        """``sigma`` as a numpy array ``[act_dim]``."""
-        return self.log_std.detach().exp().cpu().numpy().astype(np.float64)
-
     def _mean_std(self, obs: Any) -> tuple[torch.Tensor, torch.Tensor]:
         mean = self.linear(self.features(obs))
         return mean, self.log_std.exp().expand_as(mean)
 
-    def distribution(self, obs: Any) -> Independent:
-        """``N(W phi(s), diag(sigma^2))`` over actions ``[B, act_dim]``; ``log_prob -> [B]``."""
-        mean, std = self._mean_std(obs)
-        return gaussian(mean, std)
 
-    def mode(self, obs: Any) -> torch.Tensor:
-        """The mean ``W phi(s)``: ``[B, act_dim]``."""
-        return self._mean_std(obs)[0]
-
-    def sample(self, obs: Any, *, generator: torch.Generator | None = None) -> torch.Tensor:
-        """Reparameterised sample ``W phi(s) + sigma * eps``, ``eps ~ N(0, I)``: ``[B, act_dim]``.
-
-        ``generator`` makes it reproducible (torch's global generator when None).
-        """
-        mean, std = self._mean_std(obs)
-        return mean + std * standard_normal(mean, generator)
-
-    def sample_and_log_prob(
-        self, obs: Any, *, generator: torch.Generator | None = None
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(actions [B, act_dim], log_prob [B])`` from one forward pass."""
-        return gaussian_sample_and_log_prob(*self._mean_std(obs), generator)
-
-
-class SoftmaxPolicy(StochasticPolicy):
+class SoftmaxPolicy(CategoricalHead, StochasticPolicy):
     """``pi(a|s) = softmax_a(theta_a^T f(phi(s)) (+ b_a))`` over Discrete actions.
 
     ``phi(s)`` is the flattened Box observation or the one-hot of a Discrete one; with a Discrete
@@ -201,8 +168,7 @@ class SoftmaxPolicy(StochasticPolicy):
         if not isinstance(out, torch.Tensor) or out.ndim != 2 or out.shape[0] != 1:
             shape = tuple(out.shape) if isinstance(out, torch.Tensor) else type(out).__name__
             raise ValueError(
-                f"features: expected a tensor [B, F] for input [B, {self.obs_dim}], "
-                f"got {shape} for B = 1"
+                f"features: expected a tensor [B, F] for input [B, {self.obs_dim}], got {shape} for B = 1"
             )
         return int(out.shape[1])
 
@@ -225,32 +191,13 @@ class SoftmaxPolicy(StochasticPolicy):
         out = self.feature_fn(x)
         if out.shape != (x.shape[0], self.num_features):
             raise ValueError(
-                f"features: expected output shape {(x.shape[0], self.num_features)}, "
-                f"got {tuple(out.shape)}"
+                f"features: expected output shape {(x.shape[0], self.num_features)}, got {tuple(out.shape)}"
             )
         return out.to(x.dtype)
 
     def logits(self, obs: Any) -> torch.Tensor:
         """Action preferences ``theta f(phi(s))``: ``[B, n_actions]``."""
         return self.linear(self.feature_vector(obs))
-
-    def distribution(self, obs: Any) -> Categorical:
-        """``Categorical`` over indices ``0..n-1``; ``log_prob(actions [B]) -> [B]``."""
-        return categorical(self.logits(obs))
-
-    def mode(self, obs: Any) -> torch.Tensor:
-        """The most preferred action index: ``[B]`` (ties go to the lowest index)."""
-        return self.logits(obs).argmax(dim=-1)
-
-    def sample(self, obs: Any, *, generator: torch.Generator | None = None) -> torch.Tensor:
-        """Action indices ``[B]`` drawn with ``generator``."""
-        return categorical_sample(self.logits(obs), generator)
-
-    def sample_and_log_prob(
-        self, obs: Any, *, generator: torch.Generator | None = None
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(actions [B], log_prob [B])`` from one forward pass."""
-        return categorical_sample_and_log_prob(self.logits(obs), generator)
 
 
 class LinearFeedbackPolicy(DeterministicPolicy):

@@ -16,33 +16,27 @@ from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
 import torch
 from gymnasium import spaces
 from torch import nn
-from torch.distributions import Categorical, Independent
 
 from mbpg.interfaces import DeterministicPolicy, StochasticPolicy
 from mbpg.policies._common import (
+    CategoricalHead,
+    GaussianHead,
     box_bounds,
-    categorical,
-    categorical_sample,
-    categorical_sample_and_log_prob,
     check_hidden_sizes,
-    gaussian,
-    gaussian_sample_and_log_prob,
     initial_log_std,
     mlp,
     require_box_actions,
     require_discrete_actions,
     resolve_activation,
     resolve_dtype,
-    standard_normal,
 )
 from mbpg.spaces import flat_dim
 
 
-class GaussianMLPPolicy(StochasticPolicy):
+class GaussianMLPPolicy(GaussianHead, StochasticPolicy):
     """``a ~ N(mu_w(s), diag(sigma^2))``, ``mu_w`` an MLP, ``log sigma`` state-independent.
 
     Args:
@@ -72,9 +66,7 @@ class GaussianMLPPolicy(StochasticPolicy):
         dtype: Any = torch.float32,
     ) -> None:
         super().__init__(observation_space, action_space)
-        require_box_actions(
-            action_space, policy="GaussianMLPPolicy", instead="CategoricalMLPPolicy"
-        )
+        require_box_actions(action_space, policy="GaussianMLPPolicy", instead="CategoricalMLPPolicy")
         dtype = resolve_dtype(dtype)
         self.act_dim = flat_dim(action_space)
         self.mean_net = mlp(
@@ -91,37 +83,12 @@ class GaussianMLPPolicy(StochasticPolicy):
         else:
             self.register_buffer("log_std", log_std)
 
-    @property
-    def std(self) -> np.ndarray:
-        """``sigma`` as a numpy array ``[act_dim]``."""
-        return self.log_std.detach().exp().cpu().numpy().astype(np.float64)
-
     def _mean_std(self, obs: Any) -> tuple[torch.Tensor, torch.Tensor]:
         mean = self.mean_net(self.features(obs))
         return mean, self.log_std.exp().expand_as(mean)
 
-    def distribution(self, obs: Any) -> Independent:
-        """``N(mu_w(s), diag(sigma^2))`` over actions ``[B, act_dim]``; ``log_prob -> [B]``."""
-        mean, std = self._mean_std(obs)
-        return gaussian(mean, std)
 
-    def mode(self, obs: Any) -> torch.Tensor:
-        """The mean ``mu_w(s)``: ``[B, act_dim]``."""
-        return self._mean_std(obs)[0]
-
-    def sample(self, obs: Any, *, generator: torch.Generator | None = None) -> torch.Tensor:
-        """Reparameterised sample ``mu_w(s) + sigma * eps``: ``[B, act_dim]``."""
-        mean, std = self._mean_std(obs)
-        return mean + std * standard_normal(mean, generator)
-
-    def sample_and_log_prob(
-        self, obs: Any, *, generator: torch.Generator | None = None
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(actions [B, act_dim], log_prob [B])`` from one forward pass."""
-        return gaussian_sample_and_log_prob(*self._mean_std(obs), generator)
-
-
-class CategoricalMLPPolicy(StochasticPolicy):
+class CategoricalMLPPolicy(CategoricalHead, StochasticPolicy):
     """``pi(.|s) = softmax(f_w(s))`` over Discrete actions, ``f_w`` an MLP of logits.
 
     Args:
@@ -162,24 +129,6 @@ class CategoricalMLPPolicy(StochasticPolicy):
     def logits(self, obs: Any) -> torch.Tensor:
         """``f_w(s)``: ``[B, n_actions]``."""
         return self.logits_net(self.features(obs))
-
-    def distribution(self, obs: Any) -> Categorical:
-        """``Categorical`` over indices ``0..n-1``; ``log_prob(actions [B]) -> [B]``."""
-        return categorical(self.logits(obs))
-
-    def mode(self, obs: Any) -> torch.Tensor:
-        """The most likely action index: ``[B]``."""
-        return self.logits(obs).argmax(dim=-1)
-
-    def sample(self, obs: Any, *, generator: torch.Generator | None = None) -> torch.Tensor:
-        """Action indices ``[B]`` drawn with ``generator``."""
-        return categorical_sample(self.logits(obs), generator)
-
-    def sample_and_log_prob(
-        self, obs: Any, *, generator: torch.Generator | None = None
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(actions [B], log_prob [B])`` from one forward pass."""
-        return categorical_sample_and_log_prob(self.logits(obs), generator)
 
 
 class DeterministicMLPPolicy(DeterministicPolicy):

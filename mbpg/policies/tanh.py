@@ -169,9 +169,7 @@ class TanhGaussianPolicy(StochasticPolicy):
         dtype: Any = torch.float32,
     ) -> None:
         super().__init__(observation_space, action_space)
-        require_box_actions(
-            action_space, policy="TanhGaussianPolicy", instead="CategoricalMLPPolicy"
-        )
+        require_box_actions(action_space, policy="TanhGaussianPolicy", instead="CategoricalMLPPolicy")
         low, high = box_bounds(action_space, dtype=torch.float64)
         if not (torch.isfinite(low).all() and torch.isfinite(high).all() and (low < high).all()):
             raise ValueError(
