@@ -1,4 +1,4 @@
-"""The main job: learners against the Riccati-optimal controller on the cart-pole LQR, on one plot."""
+"""The main job: vanilla and natural policy gradients against the Riccati-optimal controller, one plot."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from mbpg import zoo
 from mbpg.experiment import Comparison, compare
 
 DEMO_ENV = "mbpg/LinearQuadratic-v0"
-DEMO_ENTRIES = ("lqr", "gpomdp", "reinforce")
+DEMO_ENTRIES = ("lqr", "gpomdp", "reinforce", "enac", "nac")
 
 
 def run_demo(
@@ -21,7 +21,7 @@ def run_demo(
     progress: bool = True,
     env_kwargs: dict | None = None,
 ) -> Comparison:
-    """Compare policy-gradient learners with the optimal LQR on the scalar LQ problem.
+    """Compare GPOMDP, REINFORCE, eNAC and NAC with the optimal LQR on the scalar LQ problem.
 
     Writes ``curves.csv``, ``summary.json`` and ``curves.png`` into ``out_dir``.
     """
@@ -30,7 +30,7 @@ def run_demo(
         entries,
         DEMO_ENV,
         seeds=seeds,
-        budget=budget or 40_000,
+        budget=budget or 20_000,
         eval_episodes=20,
         env_kwargs=env_kwargs or {"preset": "scalar"},
         runner=runner,
