@@ -160,6 +160,34 @@ def separable_nes(env: gym.Env, seed: int) -> Any:
     return SeparableNES(_linear_deterministic(env), NESConfig(seed=seed))
 
 
+def qac(env: gym.Env, seed: int) -> Any:
+    """Action-value actor-critic with a linear compatible critic on a linear policy."""
+    from mbpg.learners import QAC, QACConfig
+
+    # Small steps: with linear critic features [s, 1] the config's defaults diverged on the LQ problem.
+    cfg = QACConfig(actor_learning_rate=3e-4, critic_learning_rate=3e-3, discount=_discount(env), seed=seed)
+    return QAC(_linear_stochastic(env), cfg)
+
+
+def td_actor_critic(env: gym.Env, seed: int) -> Any:
+    """TD(lambda) actor-critic with eligibility traces on a linear policy."""
+    from mbpg.learners import TDActorCritic, TDActorCriticConfig
+
+    cfg = TDActorCriticConfig(
+        actor_learning_rate=1e-3, critic_learning_rate=1e-2, discount=_discount(env), seed=seed
+    )
+    return TDActorCritic(_linear_stochastic(env), cfg)
+
+
+def copdac_q(env: gym.Env, seed: int) -> Any:
+    """Compatible off-policy deterministic actor-critic on u = -Kx (Box actions)."""
+    from mbpg.learners import COPDACQ, COPDACQConfig
+    from mbpg.policies import LinearFeedbackPolicy
+
+    policy = LinearFeedbackPolicy(env.observation_space, env.action_space, clip=True)
+    return COPDACQ(policy, COPDACQConfig(discount=_discount(env), seed=seed))
+
+
 def ppo(env: gym.Env, seed: int) -> Any:
     """PPO with Stable-Baselines3's defaults on a 64-64 MLP policy."""
     from mbpg.learners import PPO, PPOConfig
@@ -211,6 +239,9 @@ ENTRIES: dict[str, Callable[[gym.Env, int], Any]] = {
     "pgpe": pgpe,
     "nes": nes,
     "snes": separable_nes,
+    "qac": qac,
+    "td-ac": td_actor_critic,
+    "copdac-q": copdac_q,
     "a2c": a2c,
     "trpo": trpo,
     "ppo": ppo,

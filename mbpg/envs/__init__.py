@@ -14,6 +14,7 @@ from __future__ import annotations
 import gymnasium as gym
 
 from mbpg.envs.cartpole import NACCartPoleEnv
+from mbpg.envs.continuous_bandit import ContinuousBanditEnv, ContinuousBanditVectorEnv
 from mbpg.envs.gridworld import AliasedGridworldEnv
 from mbpg.envs.linear_quadratic import (
     PRESETS,
@@ -52,6 +53,11 @@ _ENVS = {
         None,
         "Peters & Schaal's nonlinear cart-pole, 60 Hz, continuous force, quadratic cost",
     ),
+    "mbpg/ContinuousBandit-v0": (
+        "mbpg.envs.continuous_bandit:ContinuousBanditEnv",
+        "mbpg.envs.continuous_bandit:ContinuousBanditVectorEnv",
+        "Silver et al. 2014's continuous bandit: one step, cost (a - a*)'C(a - a*), a* = 4*1",
+    ),
 }
 
 
@@ -77,6 +83,8 @@ def register_all() -> None:
 register_all()
 
 __all__ = [
+    "ContinuousBanditEnv",
+    "ContinuousBanditVectorEnv",
     "PRESETS",
     "AliasedGridworldEnv",
     "LQProblem",

@@ -16,15 +16,19 @@ ImportanceSampledPG        reuses past batches by importance weights       stoch
 NaturalPG                  natural policy gradient, KL-bounded step        stochastic
 ENAC                       episodic natural actor-critic                   stochastic
 NAC                        natural actor-critic, LSTD-Q(lambda) critic     stochastic
+QAC                        action-value actor-critic, linear TD(0) critic  stochastic
+TDActorCritic              TD-error actor-critic, TD(lambda) traces        stochastic
 A2C                        synchronous advantage actor-critic              stochastic
 TRPO                       trust-region policy optimisation                stochastic
 PPO                        proximal policy optimisation (clip)             stochastic
 DDPG, TD3                  deterministic policy gradients, replay          deterministic
+COPDACQ                    compatible off-policy deterministic AC (linear) deterministic
 =========================  ==============================================  =====================
 """
 
 from mbpg.learners.a2c import A2C, A2CConfig
 from mbpg.learners.base import BatchLearner, NonFiniteUpdateError
+from mbpg.learners.copdac import COPDACQ, COPDACQConfig
 from mbpg.learners.ddpg import DDPG, TD3, DDPGConfig, TD3Config
 from mbpg.learners.enac import ENAC, ENACConfig
 from mbpg.learners.finite_difference import (
@@ -40,6 +44,8 @@ from mbpg.learners.natural import NaturalPG, NaturalPGConfig
 from mbpg.learners.nes import NES, NESConfig, SeparableNES
 from mbpg.learners.pgpe import PGPE, PGPEConfig
 from mbpg.learners.ppo import PPO, PPOConfig
+from mbpg.learners.qac import QAC, QACConfig
+from mbpg.learners.td_actor_critic import TDActorCritic, TDActorCriticConfig
 from mbpg.learners.trpo import TRPO, TRPOConfig
 
 ReinforceConfig = LikelihoodRatioConfig
@@ -48,6 +54,8 @@ SeparableNESConfig = NESConfig
 
 __all__ = [
     "A2C",
+    "COPDACQ",
+    "QAC",
     "DDPG",
     "ENAC",
     "NAC",
@@ -58,6 +66,7 @@ __all__ = [
     "TD3",
     "TRPO",
     "A2CConfig",
+    "COPDACQConfig",
     "BatchLearner",
     "DDPGConfig",
     "ENACConfig",
@@ -76,10 +85,13 @@ __all__ = [
     "NonFiniteUpdateError",
     "PGPEConfig",
     "PPOConfig",
+    "QACConfig",
     "Reinforce",
     "ReinforceConfig",
     "SeparableNES",
     "SeparableNESConfig",
     "TD3Config",
+    "TDActorCritic",
+    "TDActorCriticConfig",
     "TRPOConfig",
 ]
