@@ -260,7 +260,11 @@ def test_training_continues_identically_after_a_load(name, tmp_path):
     def small(learner):
         # Shorter batches than the zoo's defaults keep the test fast; the mechanism is the same.
         cfg = learner.config
-        sizes = {k: v for k, v in (("n_steps", 64), ("batch_size", 32), ("learning_starts", 100)) if hasattr(cfg, k)}
+        sizes = {
+            k: v
+            for k, v in (("n_steps", 64), ("batch_size", 32), ("learning_starts", 100))
+            if hasattr(cfg, k)
+        }
         learner.config = dataclasses.replace(cfg, **sizes)
         return learner
 

@@ -172,7 +172,9 @@ def test_leave_one_out_baselines_by_hand():
     np.testing.assert_allclose(est.average_baseline(returns, leave_one_out=True), [7.5, 6.0, 4.5])
     scores = np.array([[1.0], [2.0], [0.0]])
     # episode 0: (4*6 + 0*9)/(4 + 0) = 6; episode 1: (1*3)/1 = 3; episode 2: (3 + 24)/5 = 5.4
-    np.testing.assert_allclose(est.optimal_baseline(scores, returns, leave_one_out=True), [[6.0], [3.0], [5.4]])
+    np.testing.assert_allclose(
+        est.optimal_baseline(scores, returns, leave_one_out=True), [[6.0], [3.0], [5.4]]
+    )
     q = np.array([[3.0, 2.0], [5.0, 4.0]])
     mask = np.array([[True, True], [True, False]])
     # episode 1 has no other alive episode at t=1 -> 0 (it is padding there anyway)
