@@ -64,6 +64,9 @@ class _TorchPolicy(nn.Module):
         self.observation_space = observation_space
         self.action_space = action_space
         self.obs_dim = flat_dim(observation_space)
+        # Optional running normalisation of observations (mbpg.normalization), inside the policy so
+        # that it is saved with it and every user of the policy sees what training saw.
+        self.obs_normalizer: nn.Module | None = None
 
     def features(self, obs: Any) -> torch.Tensor:
         """Observations (numpy or torch, single or batched) as a float tensor ``[B, obs_dim]``.
@@ -79,7 +82,8 @@ class _TorchPolicy(nn.Module):
             and obs.shape[-1] == self.obs_dim
         ):
             return obs.to(self._dtype())
-        return obs_to_tensor(self.observation_space, obs, dtype=self._dtype())[0]
+        x = obs_to_tensor(self.observation_space, obs, dtype=self._dtype())[0]
+        return x if self.obs_normalizer is None else self.obs_normalizer(x)
 
     def _dtype(self) -> torch.dtype:
         # Cached: walking the parameters on every call cost more than the forward pass of a small

@@ -131,3 +131,38 @@ def test_checkpoint_restores_policy_critic_and_optimiser(cls, cfg, tmp_path):
     b.load(tmp_path / "a.pt")
     assert torch.equal(params(a.policy), params(b.policy)) and torch.equal(params(a.critic), params(b.critic))
     assert b.total_steps == a.total_steps and b.iteration == a.iteration
+
+
+def test_running_normalizer_matches_numpy_over_several_batches():
+    from mbpg.normalization import RunningNormalizer
+
+    rng = np.random.default_rng(0)
+    data = rng.normal(3.0, 2.0, size=(100, 3))
+    norm = RunningNormalizer(3)
+    for chunk in np.array_split(data, 7):
+        norm.update(chunk)
+    np.testing.assert_allclose(norm.mean.numpy(), data.mean(0), atol=1e-12)
+    np.testing.assert_allclose(norm.var.numpy(), data.var(0), atol=1e-12)
+    y = norm(torch.as_tensor(data)).numpy()
+    np.testing.assert_allclose(y.mean(0), 0.0, atol=1e-9)
+
+
+def test_ppo_observation_normalisation_lives_in_the_policy_and_its_checkpoint(tmp_path):
+    env = gym.make("Pendulum-v1")
+    torch.manual_seed(0)
+    policy = GaussianMLPPolicy(env.observation_space, env.action_space)
+    cfg = PPOConfig(n_steps=128, batch_size=64, n_epochs=1, normalize_observation=True, normalize_reward=True)
+    learner = PPO(policy, cfg)
+    learner.learn("Pendulum-v1", total_steps=256, progress=False)
+    norm = policy.obs_normalizer
+    assert norm is not None and float(norm.count) == 256
+    assert learner.critic.normalizer is norm  # shared, not a copy
+    # Evaluation sees the normalised inputs: the policy's features are normalised observations.
+    obs = np.array([1.0, 0.0, 0.5])
+    expected = np.clip((obs - norm.mean.numpy()) / np.sqrt(norm.var.numpy() + 1e-8), -10, 10)
+    np.testing.assert_allclose(policy.features(obs).detach().numpy()[0], expected, rtol=1e-5)
+    learner.save(tmp_path / "ck.pt")
+    other = PPO(GaussianMLPPolicy(env.observation_space, env.action_space), cfg)
+    other.load(tmp_path / "ck.pt")
+    assert torch.equal(other.policy.obs_normalizer.mean, norm.mean)
+    assert other.reward_scaler.stats.count == learner.reward_scaler.stats.count

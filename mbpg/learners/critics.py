@@ -26,7 +26,11 @@ def _activation(name: str) -> type[nn.Module]:
 
 
 class ValueNetwork(nn.Module):
-    """``V(s)``: observations (numpy or torch, ``[B, ...]``) -> values ``[B]``."""
+    """``V(s)``: observations (numpy or torch, ``[B, ...]``) -> values ``[B]``.
+
+    ``normalizer`` (a module on ``[B, obs_dim]``, e.g. the policy's ``obs_normalizer``) is applied to
+    the inputs; it is shared, not copied, so actor and critic see the same normalised observations.
+    """
 
     def __init__(
         self,
@@ -35,9 +39,11 @@ class ValueNetwork(nn.Module):
         hidden_sizes: Any = (64, 64),
         activation: str = "tanh",
         dtype: Any = torch.float32,
+        normalizer: nn.Module | None = None,
     ) -> None:
         super().__init__()
         self.observation_space = observation_space
+        self.normalizer = normalizer
         self.net = mlp(
             flat_dim(observation_space),
             check_hidden_sizes(hidden_sizes),
@@ -49,7 +55,10 @@ class ValueNetwork(nn.Module):
 
     def forward(self, obs: Any) -> torch.Tensor:
         dtype = self.net[0].weight.dtype
-        return self.net(obs_to_tensor(self.observation_space, obs, dtype=dtype)[0]).squeeze(-1)
+        x = obs_to_tensor(self.observation_space, obs, dtype=dtype)[0]
+        if self.normalizer is not None:
+            x = self.normalizer(x)
+        return self.net(x).squeeze(-1)
 
 
 class QNetwork(nn.Module):

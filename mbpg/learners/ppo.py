@@ -18,6 +18,7 @@ gradient refuses the whole update: policy, critic and optimiser are restored to 
 from __future__ import annotations
 
 import copy
+import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
@@ -33,6 +34,7 @@ from mbpg.learners.base import (
     require_stochastic,
 )
 from mbpg.learners.critics import ValueNetwork, gae_from_critic
+from mbpg.normalization import ReturnScaler, attach_observation_normalizer
 from mbpg.rollout import Batch
 
 
@@ -72,6 +74,10 @@ class PPOConfig:
     """Stop the epochs of an update early once ``approx_kl`` exceeds ``1.5 * target_kl``."""
     value_hidden_sizes: tuple[int, ...] = (64, 64)
     """Hidden layers of the critic ``V(s)``."""
+    normalize_observation: bool = False
+    """Running observation normalisation, kept in the policy (:mod:`mbpg.normalization`)."""
+    normalize_reward: bool = False
+    """Scale rewards by the running std of the discounted return (the batch only, not the env)."""
     seed: int = 0
     """Seeds environments, action noise and minibatch shuffling."""
 
@@ -100,8 +106,15 @@ class PPO(BatchLearner):
         require_stochastic(policy, self.name)
         super().__init__(policy, config)
         dtype = next(policy.parameters()).dtype
+        normalizer = attach_observation_normalizer(policy) if config.normalize_observation else None
         self.critic = ValueNetwork(
-            policy.observation_space, hidden_sizes=config.value_hidden_sizes, dtype=dtype
+            policy.observation_space,
+            hidden_sizes=config.value_hidden_sizes,
+            dtype=dtype,
+            normalizer=normalizer,
+        )
+        self.reward_scaler = (
+            ReturnScaler(config.num_envs, discount=config.discount) if config.normalize_reward else None
         )
         self.optimizer = torch.optim.Adam(
             list(policy.parameters()) + list(self.critic.parameters()),
@@ -116,6 +129,13 @@ class PPO(BatchLearner):
 
     def update(self, batch: Batch) -> dict[str, float]:
         cfg = self.config
+        if self._policy.obs_normalizer is not None:
+            # Statistics move between batches only: within an update, old and new log-probs (and the
+            # values behind the advantages) see the same inputs.
+            self._policy.obs_normalizer.update(batch.obs[batch.valid])
+        if self.reward_scaler is not None:
+            scaled = self.reward_scaler.scale(batch.rewards, batch.dones, batch.valid)
+            batch = dataclasses.replace(batch, rewards=scaled)
         adv, ret, values = gae_from_critic(
             self.critic, batch, discount=cfg.discount, gae_lambda=cfg.gae_lambda
         )
@@ -212,13 +232,18 @@ class PPO(BatchLearner):
         }
 
     def extra_state(self) -> dict[str, Any]:
-        return {
+        state = {
             "critic": self.critic.state_dict(),
             "optimizer": self.optimizer.state_dict(),
             "generator": self.generator.get_state(),
         }
+        if self.reward_scaler is not None:
+            state["reward_scaler"] = self.reward_scaler.state()
+        return state
 
     def load_extra_state(self, state: dict[str, Any]) -> None:
         self.critic.load_state_dict(state["critic"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.generator.set_state(state["generator"])
+        if self.reward_scaler is not None:
+            self.reward_scaler.load_state(state["reward_scaler"])
