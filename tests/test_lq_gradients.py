@@ -189,7 +189,7 @@ def shared(request):
     return problem, policy, batches, scores, oracle
 
 
-def _within_standard_errors(samples: np.ndarray, exact: np.ndarray, k: float = 4.0) -> None:
+def assert_within_standard_errors(samples: np.ndarray, exact: np.ndarray, k: float = 4.0) -> None:
     mean = samples.mean(axis=0)
     se = samples.std(axis=0, ddof=1) / np.sqrt(len(samples))
     assert np.all(np.abs(mean - exact) < k * se), (mean, exact, se)
@@ -212,10 +212,10 @@ def test_fisher_matches_monte_carlo_of_the_scores(shared):
         trajectory.append(np.einsum("eld,elk->edk", sc, sc).reshape(len(sc), -1))
         total = sc.sum(axis=1)
         summed.append(np.einsum("ed,ek->edk", total, total).reshape(len(sc), -1))
-    _within_standard_errors(np.concatenate(discounted), oracle.fisher.reshape(-1))
-    _within_standard_errors(np.concatenate(trajectory), oracle.trajectory_fisher.reshape(-1))
+    assert_within_standard_errors(np.concatenate(discounted), oracle.fisher.reshape(-1))
+    assert_within_standard_errors(np.concatenate(trajectory), oracle.trajectory_fisher.reshape(-1))
     # The Fisher of the trajectory distribution, E[grad log p(tau) grad log p(tau)']: cross terms vanish.
-    _within_standard_errors(np.concatenate(summed), oracle.trajectory_fisher.reshape(-1))
+    assert_within_standard_errors(np.concatenate(summed), oracle.trajectory_fisher.reshape(-1))
 
 
 ESTIMATORS = [(Reinforce, b) for b in ("none", "average", "optimal")] + [
@@ -235,7 +235,7 @@ def _estimates(shared, learner_cls, baseline) -> np.ndarray:
     ("learner_cls", "baseline"), ESTIMATORS, ids=[f"{c.name}-{b}" for c, b in ESTIMATORS]
 )
 def test_estimator_is_unbiased_for_the_exact_gradient(shared, learner_cls, baseline):
-    _within_standard_errors(_estimates(shared, learner_cls, baseline), shared[4].gradient)
+    assert_within_standard_errors(_estimates(shared, learner_cls, baseline), shared[4].gradient)
 
 
 def _gpomdp_terms(sc, episodes, discount, baseline) -> np.ndarray:

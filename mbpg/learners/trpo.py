@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 import torch
-from torch.distributions import kl_divergence
+from torch.distributions import Categorical, Independent, Normal, kl_divergence
 
 from mbpg.interfaces import StochasticPolicy
 from mbpg.learners.base import (
@@ -35,6 +35,9 @@ from mbpg.learners.base import (
 from mbpg.learners.critics import ValueNetwork, gae_from_critic
 from mbpg.learners.linalg import conjugate_gradient
 from mbpg.rollout import Batch
+
+# Distributions whose KL divergence torch has in closed form (Independent(Normal) for the Gaussians).
+CLOSED_FORM_KL = (Categorical, Independent, Normal)
 
 
 @dataclass(frozen=True)
@@ -101,12 +104,12 @@ def mean_kl(
     actions: torch.Tensor,
     logp_old: torch.Tensor,
 ) -> torch.Tensor:
-    """``mean KL(old || new)``: closed form where torch has one, else the sample estimate
-    ``E_old[log old(a) - log new(a)]`` over the batch's own actions (drawn from ``old``)."""
-    try:
+    """``mean KL(old || new)``: closed form for the Gaussian and categorical policies, else the
+    sample estimate ``E_old[log old(a) - log new(a)]`` over the batch's own actions (drawn from
+    ``old``; the tanh-squashed Gaussian has no closed form)."""
+    if type(old) is type(new) and isinstance(old, CLOSED_FORM_KL):
         return kl_divergence(old, new).mean()
-    except NotImplementedError:
-        return (logp_old - new.log_prob(actions)).mean()
+    return (logp_old - new.log_prob(actions)).mean()
 
 
 class TRPO(BatchLearner):
