@@ -130,8 +130,10 @@ class TrainResult:
 class PlanResult:
     """One plan from a :class:`~mbpg.interfaces.Planner`.
 
-    * ``actions`` — ``[H, act_dim]`` planned actions (the first is applied);
-    * ``states`` — ``[H + 1, state_dim]`` predicted states, the first the current one;
+    * ``actions`` — ``[H, act_dim]`` planned actions (the first is applied), or ``[H]`` action
+      indices for a Discrete action space (MCTS's principal variation);
+    * ``states`` — ``[H + 1, state_dim]`` predicted states, the first the current one (``[0, 0]``
+      where states are not vectors, as for board games);
     * ``cost`` — the objective value of the plan;
     * ``success`` and ``status`` — the solver's verdict in its own words (ipopt's status string);
     * ``fallback`` — which fallback produced ``actions`` when the solver failed (``""`` if none).
