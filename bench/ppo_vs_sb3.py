@@ -1,9 +1,10 @@
-"""PPO (and A2C when available) on CartPole-v1: mbpg against Stable-Baselines3, same settings, one run.
+"""PPO and A2C on CartPole-v1: mbpg against Stable-Baselines3, same settings, one run.
 
-Both use SB3's PPO defaults (n_steps 2048, batch 64, 10 epochs, lr 3e-4, gamma 0.99, GAE 0.95,
-clip 0.2, separate 64-64 tanh actor and critic, Adam eps 1e-5), torch pinned to one thread, the
-same number of environments, and each seed's final policy evaluated deterministically on 20
-episodes. Prints env-steps per second and final returns side by side, with the ratio.
+Both use SB3's defaults (PPO: n_steps 2048, batch 64, 10 epochs, lr 3e-4, gamma 0.99, GAE 0.95,
+clip 0.2, Adam eps 1e-5; A2C: n_steps 5, RMSprop lr 7e-4; separate 64-64 tanh actor and critic),
+torch pinned to one thread, the same number of environments, and each seed's final policy
+evaluated deterministically on 20 episodes. Prints env-steps per second and final returns side by
+side, with the ratio.
 
     .venv/bin/python bench/ppo_vs_sb3.py            # 3 seeds, 51,200 steps, 1 and 4 envs
     .venv/bin/python bench/ppo_vs_sb3.py --quick    # 1 seed, 20,480 steps, 1 env
@@ -19,15 +20,18 @@ import gymnasium as gym
 import torch
 
 import mbpg
-from mbpg.learners.ppo import PPO, PPOConfig
+from mbpg.learners import A2C, PPO, A2CConfig, PPOConfig
 from mbpg.policies import CategoricalMLPPolicy
 
 
-def run_mbpg(seed: int, steps: int, num_envs: int) -> tuple[float, float]:
+def run_mbpg(algo: str, seed: int, steps: int, num_envs: int) -> tuple[float, float]:
     torch.manual_seed(seed)
     env = gym.make("CartPole-v1")
     policy = CategoricalMLPPolicy(env.observation_space, env.action_space)
-    learner = PPO(policy, PPOConfig(seed=seed, num_envs=num_envs, n_steps=2048 // num_envs))
+    if algo == "PPO":
+        learner = PPO(policy, PPOConfig(seed=seed, num_envs=num_envs, n_steps=2048 // num_envs))
+    else:
+        learner = A2C(policy, A2CConfig(seed=seed, num_envs=num_envs))
     t0 = time.perf_counter()
     result = learner.learn("CartPole-v1", total_steps=steps, progress=False)
     rate = result.total_steps / (time.perf_counter() - t0)
@@ -35,13 +39,14 @@ def run_mbpg(seed: int, steps: int, num_envs: int) -> tuple[float, float]:
     return rate, ret
 
 
-def run_sb3(seed: int, steps: int, num_envs: int) -> tuple[float, float]:
-    from stable_baselines3 import PPO as SB3PPO
+def run_sb3(algo: str, seed: int, steps: int, num_envs: int) -> tuple[float, float]:
+    import stable_baselines3
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.evaluation import evaluate_policy
 
     venv = make_vec_env("CartPole-v1", n_envs=num_envs, seed=seed)
-    model = SB3PPO("MlpPolicy", venv, n_steps=2048 // num_envs, seed=seed, device="cpu", verbose=0)
+    kwargs = {"n_steps": 2048 // num_envs} if algo == "PPO" else {}
+    model = getattr(stable_baselines3, algo)("MlpPolicy", venv, seed=seed, device="cpu", verbose=0, **kwargs)
     t0 = time.perf_counter()
     model.learn(total_timesteps=steps)
     rate = model.num_timesteps / (time.perf_counter() - t0)
@@ -63,14 +68,14 @@ def main() -> None:
     env_counts = (1,) if args.quick else (1, 4)
 
     rows = []
-    for num_envs in env_counts:
-        ours = [run_mbpg(s, steps, num_envs) for s in seeds]
-        theirs = [run_sb3(s, steps, num_envs) for s in seeds]
+    for algo, num_envs in [(a, n) for a in ("PPO", "A2C") for n in env_counts]:
+        ours = [run_mbpg(algo, s, steps, num_envs) for s in seeds]
+        theirs = [run_sb3(algo, s, steps, num_envs) for s in seeds]
         r_ours = statistics.median(r for r, _ in ours)
         r_theirs = statistics.median(r for r, _ in theirs)
         rows.append(
             (
-                f"PPO, {num_envs} env",
+                f"{algo}, {num_envs} env",
                 r_ours,
                 r_theirs,
                 r_ours / r_theirs,
