@@ -16,7 +16,7 @@ import mbpg
 import planners
 from mbpg import zoo
 from mbpg.interfaces import capabilities
-from mbpg.models import CartPoleModel, LinearModel, MujocoModel, PendulumModel
+from mbpg.models import CartPoleModel, GymCartPoleModel, LinearModel, MujocoModel, PendulumModel
 from mbpg.policies import (
     CategoricalMLPPolicy,
     DeterministicMLPPolicy,
@@ -80,6 +80,7 @@ MODELS = {
     "linear": lambda: LinearModel(np.array([[1.0, 0.1], [0.0, 1.0]]), np.array([[0.0], [0.1]])),
     "cartpole": lambda: CartPoleModel(),
     "pendulum": lambda: PendulumModel(),
+    "gym-cartpole": lambda: GymCartPoleModel(continuous=True),
     "mujoco-inverted-pendulum": lambda: MujocoModel.from_env(
         gym.make("InvertedPendulum-v5"), linearize_integrator="euler"
     ),

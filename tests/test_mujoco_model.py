@@ -180,3 +180,66 @@ def test_linearize_refuses_free_joints_and_bare_model_observes_its_state():
     np.testing.assert_array_equal(model.state_from_obs(state), state)
     falling = model.step(state, np.zeros(0))
     assert falling[9] < 0  # gravity: the z velocity becomes negative
+
+
+def test_inverted_pendulum_reward_equals_the_envs(pendulum_env):
+    model = MujocoModel.from_env(pendulum_env)
+    assert "reward" in capabilities(model) and model.reward_env == "InvertedPendulum-v5"
+    env = pendulum_env.unwrapped
+    rng = np.random.default_rng(4)
+    pendulum_env.reset(seed=4)
+    rewards, states, actions, nexts = [], [], [], []
+    for _ in range(40):
+        # Angles on both sides of the 0.2 rad termination bound.
+        qpos, qvel = rng.uniform(-0.3, 0.3, 2), rng.uniform(-2.0, 2.0, 2)
+        env.set_state(qpos, qvel)
+        action = rng.uniform(-3.0, 3.0, 1)
+        obs, reward, terminated, *_ = pendulum_env.step(action)
+        state = np.concatenate([qpos, qvel])
+        assert model.reward(state, action, obs) == reward == float(not terminated)
+        assert model.reward(state, action) == reward  # next state computed by step
+        rewards.append(reward), states.append(state), actions.append(action), nexts.append(obs)
+    assert 0 < sum(rewards) < 40  # both outcomes were exercised
+    batched = model.reward(np.stack(states), np.stack(actions), np.stack(nexts))
+    np.testing.assert_array_equal(batched, rewards)
+    # A non-finite next state (a flagged step) is terminated: reward 0.
+    assert model.reward(np.zeros(4), np.zeros(1), np.array([0.0, np.nan, 0.0, 0.0])) == 0.0
+
+
+def test_halfcheetah_reward_equals_the_envs(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo logs a deprecation in HalfCheetah's XML to MUJOCO_LOG.TXT
+    env = gym.make("HalfCheetah-v5", ctrl_cost_weight=0.3, forward_reward_weight=2.0)
+    model = MujocoModel.from_env(env)
+    assert model.reward_env == "HalfCheetah-v5"
+    env.reset(seed=5)
+    data = env.unwrapped.data
+    rng = np.random.default_rng(5)
+    rows = []
+    for _ in range(20):
+        state = np.concatenate([data.qpos, data.qvel])
+        # Past ctrlrange [-1, 1]: the control cost is of the action as given, MuJoCo clamps ctrl.
+        action = rng.uniform(-1.5, 1.5, 6)
+        _, reward, *_ = env.step(action)
+        next_state = np.concatenate([data.qpos, data.qvel])
+        assert model.reward(state, action, next_state) == pytest.approx(reward, rel=0, abs=1e-12)
+        # From the model's own step: the contact solver's warm start moves the last bits of qpos.
+        assert model.reward(state, action) == pytest.approx(reward, rel=0, abs=1e-6)
+        rows.append((state, action, next_state, reward))
+    states, actions, nexts, rewards = (np.stack(c) for c in zip(*rows, strict=True))
+    np.testing.assert_allclose(model.reward(states, actions, nexts), rewards, rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match="next_state: expected"):
+        model.reward(states, actions, nexts[:, :5])
+    env.close()
+
+
+def test_reward_is_absent_with_a_clear_reason_where_unknown(euler_model, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert "reward" not in capabilities(euler_model)
+    with pytest.raises(AttributeError, match="bare mujoco.MjModel has no reward"):
+        euler_model.reward(np.zeros(4), np.zeros(1), np.zeros(4))
+    env = gym.make("InvertedDoublePendulum-v5")
+    model = MujocoModel.from_env(env)
+    assert "reward" not in capabilities(model) and model.reward_env is None
+    with pytest.raises(AttributeError, match=r"InvertedDoublePendulum-v5 is not implemented.*HalfCheetah-v5"):
+        model.reward(np.zeros(6), np.zeros(1), np.zeros(6))
+    env.close()

@@ -31,6 +31,21 @@ raises, naming the integrator, unless ``linearize_integrator=`` names a supporte
 (``"euler"``, ``"implicit"``, ``"implicitfast"``): then A and B are the Jacobians of *that*
 integrator's step, a different discretisation than the one ``step`` (and the env) uses; the model
 records it in :attr:`MujocoModel.linearization_integrator`.
+
+Rewards. Made with :meth:`MujocoModel.from_env` for an environment whose reward is a function of
+``(state, action, next_state)`` and is implemented here (:data:`REWARD_ENVS`), the model has
+``reward(state, action, next_state) -> [B]``, the env's own formula with the env's weights:
+
+* InvertedPendulum-v5: ``1`` while the next state is finite and ``|qpos[1]| <= 0.2`` (the pole's
+  hinge angle), else ``0`` (the env terminates there);
+* HalfCheetah-v5: ``forward_reward_weight (qpos'[0] - qpos[0]) / dt - ctrl_cost_weight |u|^2`` with
+  ``dt = timestep * frame_skip``; ``qpos[0]`` (the x position the observation leaves out) is in the
+  state, and the control cost is of the action as given, before MuJoCo clamps it to ``ctrlrange``,
+  as in the env.
+
+For any other environment (or a bare ``MjModel``) the model has no ``reward`` attribute, so
+``capabilities(model)`` does not list it, and ``model.reward`` raises an ``AttributeError`` that
+names the environment and the supported ones.
 """
 
 from __future__ import annotations
@@ -54,6 +69,38 @@ _WARNING_NAMES = [
     mujoco.mjtWarning(i).name.removeprefix("mjWARN_") for i in range(int(mujoco.mjtWarning.mjNWARNING))
 ]
 ON_WARNING = ("raise", "nan")
+
+
+def _inverted_pendulum_v5_reward(model: MujocoModel, env: Any) -> Any:
+    """inverted_pendulum_v5.py: ``reward = int(not terminated)``, ``terminated`` on the new observation."""
+
+    def reward(state: np.ndarray, action: np.ndarray, next_state: np.ndarray) -> np.ndarray:
+        alive = np.isfinite(next_state).all(-1) & ~(np.abs(next_state[:, 1]) > 0.2)
+        return alive.astype(np.float64)
+
+    return reward
+
+
+def _half_cheetah_v5_reward(model: MujocoModel, env: Any) -> Any:
+    """half_cheetah_v5.py: forward velocity of ``qpos[0]`` over the frame-skipped step, minus control cost."""
+    forward_weight = float(env._forward_reward_weight)
+    ctrl_weight = float(env._ctrl_cost_weight)
+    dt = model.model.opt.timestep * model.frame_skip  # the env's dt property, computed the same way
+
+    def reward(state: np.ndarray, action: np.ndarray, next_state: np.ndarray) -> np.ndarray:
+        x_velocity = (next_state[:, 0] - state[:, 0]) / dt
+        return forward_weight * x_velocity - ctrl_weight * np.sum(np.square(action), axis=-1)
+
+    return reward
+
+
+#: gymnasium env modules whose reward :class:`MujocoModel` implements -> (env name, reward builder).
+_REWARD_BUILDERS = {
+    "gymnasium.envs.mujoco.inverted_pendulum_v5": ("InvertedPendulum-v5", _inverted_pendulum_v5_reward),
+    "gymnasium.envs.mujoco.half_cheetah_v5": ("HalfCheetah-v5", _half_cheetah_v5_reward),
+}
+#: The environments whose reward :meth:`MujocoModel.from_env` attaches to the model.
+REWARD_ENVS = tuple(name for name, _ in _REWARD_BUILDERS.values())
 
 
 class UnstableSimulationError(FloatingPointError):
@@ -133,6 +180,9 @@ class MujocoModel:
         #: Per row of the last :meth:`step`: ``""`` or the MuJoCo warnings raised there.
         self.last_warnings: tuple[str, ...] = ()
         self._obs_env: Any = None
+        #: The environment whose reward the model has (see the module docstring), or ``None``.
+        self.reward_env: str | None = None
+        self._no_reward = "a bare mujoco.MjModel has no reward; build the model with MujocoModel.from_env"
         # Bound per instance (not class methods) so that from_env can leave out what the env's
         # observation does not support and capabilities(model) reports it truthfully.
         self.observe = self._identity
@@ -165,7 +215,26 @@ class MujocoModel:
             self.observe = self._env_observe
             if self._observation_is_state(np.random.default_rng(0)):
                 self.state_from_obs = self._identity
+        module = type(base).__module__
+        env_name = getattr(spec, "id", None) or f"{type(base).__name__} ({module})"
+        if module in _REWARD_BUILDERS:
+            self.reward_env, build = _REWARD_BUILDERS[module]
+            self._reward_fn = build(self, base)
+            self.reward = self._reward
+        else:
+            self._no_reward = (
+                f"the reward of {env_name} is not implemented in MujocoModel; it is known for "
+                f"{list(REWARD_ENVS)}"
+            )
         return self
+
+    def __getattr__(self, name: str) -> Any:
+        # Only reached for attributes not set: say why there is no reward, as an AttributeError so
+        # that getattr(model, "reward", None) (and capabilities) still sees no reward.
+        if name == "reward":
+            reason = self.__dict__.get("_no_reward", "no reward function")
+            raise AttributeError(f"MujocoModel has no reward: {reason}")
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
 
     def __repr__(self) -> str:
         return (
@@ -288,6 +357,26 @@ class MujocoModel:
                     )
             A_out[i], B_out[i] = A, B
         return unbatch(A_out, batched), unbatch(B_out, batched)
+
+    def _reward(self, state: Any, action: Any, next_state: Any = None) -> Any:
+        """The env's reward ``[B]`` (or a float) of ``state``, ``action`` and ``next_state`` (``[B, n]``).
+
+        ``next_state=None`` computes it with :meth:`step` (which raises, or gives NaN rows, on
+        MuJoCo warnings as configured).
+        """
+        x, u, batched = self._check_inputs(state, action)
+        if next_state is None:
+            nxt = self.step(x, u)
+        else:
+            nxt = np.asarray(next_state, dtype=np.float64)
+            if nxt.shape != np.shape(state):
+                raise ValueError(
+                    f"next_state: expected the shape of state {tuple(np.shape(state))}, got shape "
+                    f"{tuple(np.shape(next_state))}"
+                )
+            nxt = nxt.reshape(x.shape)
+        out = self._reward_fn(x, u, nxt)
+        return out if batched else float(out[0])
 
     def _identity(self, value: Any) -> np.ndarray:
         """The observation is the state (and back): a float64 copy, shape-checked."""
