@@ -16,7 +16,16 @@ import mbpg
 import planners
 from mbpg import zoo
 from mbpg.interfaces import capabilities
-from mbpg.models import CartPoleModel, GymCartPoleModel, LinearModel, MujocoModel, PendulumModel
+from mbpg.models import (
+    CartPoleModel,
+    EnsembleModel,
+    GymCartPoleModel,
+    LinearModel,
+    LinearRegressionModel,
+    MujocoModel,
+    PendulumModel,
+    Transitions,
+)
 from mbpg.policies import (
     CategoricalMLPPolicy,
     DeterministicMLPPolicy,
@@ -76,7 +85,17 @@ def test_policy_contract(name):
         torch.testing.assert_close(lp2, policy.log_prob(x, a2))
 
 
+def _fitted(model):
+    rng = np.random.default_rng(0)
+    x, u = rng.normal(size=(400, 2)), rng.normal(size=(400, 1))
+    nxt = LinearModel(np.array([[1.0, 0.1], [0.0, 1.0]]), np.array([[0.0], [0.1]])).step(x, u)
+    model.fit(Transitions(x, u, nxt), **({"epochs": 2} if isinstance(model, EnsembleModel) else {}))
+    return model
+
+
 MODELS = {
+    "linear-regression": lambda: _fitted(LinearRegressionModel()),
+    "ensemble": lambda: _fitted(EnsembleModel(2, 1, ensemble_size=2, hidden_sizes=(16,))),
     "linear": lambda: LinearModel(np.array([[1.0, 0.1], [0.0, 1.0]]), np.array([[0.0], [0.1]])),
     "cartpole": lambda: CartPoleModel(),
     "pendulum": lambda: PendulumModel(),
@@ -92,19 +111,27 @@ def test_dynamics_model_contract(name):
     model = MODELS[name]()
     assert isinstance(model, mbpg.DynamicsModel)
     caps = capabilities(model)
-    assert "linearize" in caps
     rng = np.random.default_rng(0)
     x = rng.normal(size=(4, model.state_dim)) * 0.1
     u = rng.normal(size=(4, model.action_dim))
     nxt = model.step(x, u)
-    assert isinstance(nxt, np.ndarray) and nxt.shape == x.shape
+    assert isinstance(nxt, np.ndarray) and nxt.shape == x.shape and np.isfinite(nxt).all()
     # numpy and torch agree, batch and single agree
     if "torch_step" in caps:
         nxt_t = model.torch_step(torch.as_tensor(x), torch.as_tensor(u))
-        np.testing.assert_allclose(nxt_t.numpy(), nxt, atol=1e-12)
-    np.testing.assert_allclose(model.step(x[0], u[0]), nxt[0], atol=1e-12)
-    A, B = model.linearize(x[0], u[0])
-    assert A.shape == (model.state_dim, model.state_dim) and B.shape == (model.state_dim, model.action_dim)
+        np.testing.assert_allclose(
+            nxt_t.detach().numpy(), nxt, atol=1e-12 if nxt_t.dtype == torch.float64 else 1e-5
+        )
+    np.testing.assert_allclose(model.step(x[0], u[0]), nxt[0], atol=1e-6)
+    if "linearize" in caps:
+        A, B = model.linearize(x[0], u[0])
+        assert A.shape == (model.state_dim, model.state_dim) and B.shape == (
+            model.state_dim,
+            model.action_dim,
+        )
+    if "predict" in caps:
+        mean, var = model.predict(x, u)
+        assert mean.shape == x.shape and var.shape == x.shape and np.all(np.asarray(var) >= 0)
 
 
 # Every learner, through its zoo factory (the defaults a user gets), on the scalar LQ problem.

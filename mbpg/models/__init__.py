@@ -3,10 +3,13 @@
 Known: :class:`LinearModel`, :class:`CartPoleModel` (the NAC cart-pole), :class:`GymCartPoleModel`
 (gymnasium's CartPole-v1 exactly), :class:`PendulumModel`
 (gymnasium's Pendulum-v1 exactly) and :class:`MujocoModel` (any MuJoCo environment's simulator).
+Learned: :class:`LinearRegressionModel` (ridge least squares) and :class:`EnsembleModel`
+(probabilistic MLP ensemble, PETS/MBPO style), fitted on :class:`Transitions`.
 """
 
 from mbpg.models.cartpole import NAC_ACTION_COST, NAC_STATE_COST, CartPoleModel
 from mbpg.models.gym_cartpole import GymCartPoleModel
+from mbpg.models.learned import EnsembleModel, FitMetrics, LinearRegressionModel, Transitions
 from mbpg.models.linear import LinearModel
 from mbpg.models.model_env import ModelEnv
 from mbpg.models.mujoco_model import MujocoModel, UnstableSimulationError
@@ -16,10 +19,14 @@ __all__ = [
     "NAC_ACTION_COST",
     "NAC_STATE_COST",
     "CartPoleModel",
+    "EnsembleModel",
+    "FitMetrics",
     "GymCartPoleModel",
     "LinearModel",
+    "LinearRegressionModel",
     "ModelEnv",
     "MujocoModel",
     "PendulumModel",
+    "Transitions",
     "UnstableSimulationError",
 ]

@@ -1,0 +1,701 @@
+"""Learned dynamics models: least-squares linear regression and a probabilistic MLP ensemble.
+
+* :class:`LinearRegressionModel` — ``x' = A x + B u + c`` by ridge least squares (system
+  identification, e.g. for LQR on a learned model). ``predict`` returns the ordinary-least-squares
+  predictive variance ``sigma_j^2 (1 + phi' (Phi' Phi + lambda I)^-1 phi)`` per state dimension.
+* :class:`EnsembleModel` — the probabilistic ensemble of PETS (Chua, Calandra, McAllister & Levine
+  2018, "Deep RL in a handful of trials using probabilistic dynamics models", NeurIPS) as used by
+  MBPO (Janner et al. 2019): ``E`` MLPs with Gaussian heads trained on bootstrapped data by the
+  Gaussian negative log-likelihood (PETS Eq. 1), predicting the state difference ``x' - x`` from
+  normalised inputs, with the log-variance softly bounded between learned limits (PETS App. A.1)
+  and holdout-based early stopping.
+
+Both fit on :class:`Transitions` and return :class:`FitMetrics`. ``holdout_normalised_mse`` is on
+state *differences*: ``mean_j E[(d_hat_j - d_j)^2] / Var(d_j)`` over the holdout, i.e. ``1 - R^2``
+of the one-step change (the next state itself is close to the state, so its MSE normalised by the
+next-state variance would look good for any model that predicts ``x' = x``).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from mbpg.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from mbpg.models.linear import check_pair, unbatch
+
+# Standard deviations below this are taken as 1 in normalisation (a constant input dimension).
+_MIN_STD = 1e-12
+
+
+def _as_2d(value: Any, *, name: str) -> np.ndarray:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim == 1:
+        arr = arr.reshape(-1, 1)
+    if arr.ndim != 2:
+        raise ValueError(f"{name}: expected shape [N, dim], got shape {arr.shape}")
+    return arr
+
+
+@dataclass(frozen=True)
+class Transitions:
+    """A set of one-step transitions ``(s, a, s')`` (and optionally ``r``), float64.
+
+    Attributes:
+        states: ``[N, n]``.
+        actions: ``[N, m]`` (a 1-d ``[N]`` is taken as ``[N, 1]``).
+        next_states: ``[N, n]``.
+        rewards: ``[N]`` or None.
+    """
+
+    states: np.ndarray
+    actions: np.ndarray
+    next_states: np.ndarray
+    rewards: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        states = _as_2d(self.states, name="states")
+        actions = _as_2d(self.actions, name="actions")
+        next_states = _as_2d(self.next_states, name="next_states")
+        n = states.shape[0]
+        if actions.shape[0] != n:
+            raise ValueError(f"actions: expected {n} rows (as states), got shape {actions.shape}")
+        if next_states.shape != states.shape:
+            raise ValueError(
+                f"next_states: expected shape {states.shape} (as states), got {next_states.shape}"
+            )
+        rewards = self.rewards
+        if rewards is not None:
+            rewards = np.asarray(rewards, dtype=np.float64)
+            if rewards.shape != (n,):
+                raise ValueError(f"rewards: expected shape ({n},), got {rewards.shape}")
+        for name, arr in (
+            ("states", states),
+            ("actions", actions),
+            ("next_states", next_states),
+            ("rewards", rewards),
+        ):
+            if arr is not None and not np.isfinite(arr).all():
+                bad = int((~np.isfinite(arr)).reshape(len(arr), -1).any(-1).sum())
+                raise ValueError(
+                    f"{name}: expected finite values, got NaN or inf in {bad} of {len(arr)} rows"
+                )
+        object.__setattr__(self, "states", states)
+        object.__setattr__(self, "actions", actions)
+        object.__setattr__(self, "next_states", next_states)
+        object.__setattr__(self, "rewards", rewards)
+
+    def __len__(self) -> int:
+        return self.states.shape[0]
+
+    @property
+    def state_dim(self) -> int:
+        return self.states.shape[1]
+
+    @property
+    def action_dim(self) -> int:
+        return self.actions.shape[1]
+
+    def subset(self, index: np.ndarray) -> Transitions:
+        """The transitions at ``index`` (integer indices or a boolean mask)."""
+        return Transitions(
+            self.states[index],
+            self.actions[index],
+            self.next_states[index],
+            None if self.rewards is None else self.rewards[index],
+        )
+
+    @classmethod
+    def from_batch(cls, batch: Any) -> Transitions:
+        """The valid steps of a :class:`mbpg.rollout.Batch`, observations as states (flattened).
+
+        ``next_obs`` is the true next observation also at episode ends, so every valid step is a
+        real transition. Discrete actions (indices) become a column ``[N, 1]``.
+        """
+        valid = np.asarray(batch.valid, dtype=bool)
+        m = int(valid.sum())
+        return cls(
+            np.asarray(batch.obs)[valid].reshape(m, -1),
+            np.asarray(batch.actions)[valid].reshape(m, -1),
+            np.asarray(batch.next_obs)[valid].reshape(m, -1),
+            np.asarray(batch.rewards)[valid],
+        )
+
+
+@dataclass(frozen=True)
+class FitMetrics:
+    """What a fit reports.
+
+    Attributes:
+        train_loss: training loss at the end (mean squared residual for least squares; Gaussian
+            NLL per dimension, averaged over members, for the ensemble), in normalised units.
+        holdout_loss: the same loss on the holdout set (NaN without a holdout).
+        holdout_normalised_mse: ``1 - R^2`` of the predicted state change on the holdout, averaged
+            over state dimensions (NaN without a holdout); 0 is perfect, 1 predicts the mean change.
+        epochs: passes over the training data (1 for least squares).
+        calibration: fraction of holdout residuals ``|x'_j - mean_j|`` within 2 predicted standard
+            deviations (0.954 for a calibrated Gaussian); NaN without a holdout.
+        stopped_early: whether holdout-based early stopping ended training before ``epochs``.
+    """
+
+    train_loss: float
+    holdout_loss: float
+    holdout_normalised_mse: float
+    epochs: int
+    calibration: float
+    stopped_early: bool
+
+
+def _split(
+    num: int, holdout_fraction: float, seed: int, *, allow_zero: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """Random train/holdout indices; at least 2 samples on each side (a variance needs 2)."""
+    if isinstance(holdout_fraction, bool) or not (
+        isinstance(holdout_fraction, (int, float)) and 0.0 <= holdout_fraction < 1.0
+    ):
+        raise ValueError(f"holdout_fraction: expected a number in [0, 1), got {holdout_fraction!r}")
+    if holdout_fraction == 0.0 and not allow_zero:
+        raise ValueError(
+            "holdout_fraction: expected a number in (0, 1), got 0 (early stopping needs a holdout)"
+        )
+
+    def holdout_size(total: int) -> int:
+        return int(total * holdout_fraction)
+
+    num_holdout = holdout_size(num)
+    if holdout_fraction > 0 and (num_holdout < 2 or num - num_holdout < 2):
+        first = max(4, int(2 / holdout_fraction) - 1)  # the answer is within a few of 2 / fraction
+        need = next(k for k in range(first, 2**62) if holdout_size(k) >= 2 and k - holdout_size(k) >= 2)
+        raise ValueError(
+            f"transitions: expected at least {need} samples for holdout_fraction={holdout_fraction} "
+            f"(2 in the holdout and 2 for training), got {num}"
+        )
+    perm = np.random.default_rng(seed).permutation(num)
+    return perm[num_holdout:], perm[:num_holdout]
+
+
+def _normalised_mse(pred_delta: np.ndarray, true_delta: np.ndarray) -> float:
+    var = true_delta.var(0)
+    var = np.where(var < _MIN_STD**2, 1.0, var)
+    return float((((pred_delta - true_delta) ** 2).mean(0) / var).mean())
+
+
+def _calibration(mean: np.ndarray, var: np.ndarray, target: np.ndarray) -> float:
+    return float((np.abs(target - mean) <= 2.0 * np.sqrt(var)).mean())
+
+
+def _check_kind(path: Path, state: dict[str, Any], kind: str) -> None:
+    if not isinstance(state, dict) or state.get("kind") != kind:
+        found = state.get("kind") if isinstance(state, dict) else type(state).__name__
+        raise CheckpointError(f"{path}: expected a {kind} checkpoint, got {found!r}")
+
+
+# -- least squares -----------------------------------------------------------------------------------
+
+
+class LinearRegressionModel:
+    """``x' = A x + B u + c`` fitted by ridge least squares (the intercept is not penalised).
+
+    Args:
+        ridge: ``lambda >= 0`` added to the Gram matrix for ``A`` and ``B`` (0 is plain least
+            squares, solved by ``lstsq``, so rank-deficient data still gives the minimum-norm fit).
+    """
+
+    def __init__(self, *, ridge: float = 1e-6) -> None:
+        if (
+            isinstance(ridge, bool)
+            or not isinstance(ridge, (int, float))
+            or not (ridge >= 0 and math.isfinite(ridge))
+        ):
+            raise ValueError(f"ridge: expected a non-negative finite number, got {ridge!r}")
+        self.ridge = float(ridge)
+        self.state_dim: int | None = None
+        self.action_dim: int | None = None
+        self.A: np.ndarray | None = None
+        self.B: np.ndarray | None = None
+        self.c: np.ndarray | None = None
+        self.residual_var: np.ndarray | None = None
+        self.gram_inv: np.ndarray | None = None
+
+    def __repr__(self) -> str:
+        return (
+            f"LinearRegressionModel(ridge={self.ridge}, state_dim={self.state_dim}, "
+            f"action_dim={self.action_dim})"
+        )
+
+    def _require_fitted(self) -> None:
+        if self.A is None:
+            raise RuntimeError("LinearRegressionModel: not fitted; call fit(transitions) first")
+
+    def fit(self, transitions: Transitions, *, holdout_fraction: float = 0.0, seed: int = 0) -> FitMetrics:
+        """Fit on ``transitions`` (a random ``holdout_fraction`` of them held out for the metrics)."""
+        if not isinstance(transitions, Transitions):
+            raise TypeError(f"transitions: expected Transitions, got {type(transitions).__name__}")
+        n, m = transitions.state_dim, transitions.action_dim
+        train_idx, hold_idx = _split(len(transitions), holdout_fraction, seed, allow_zero=True)
+        train = transitions.subset(train_idx)
+        num, p = len(train), n + m + 1
+        if num < p:
+            # Fewer samples than parameters: only the ridge would pin the fit down; say so.
+            if self.ridge == 0:
+                raise ValueError(
+                    f"transitions: expected at least {p} training samples for ridge=0, got {num}"
+                )
+        phi = np.hstack([train.states, train.actions, np.ones((num, 1))])
+        penalty = np.full(p, self.ridge)
+        penalty[-1] = 0.0
+        # Augmented least squares [Phi; sqrt(lambda) I] theta = [Y; 0]: better conditioned than
+        # solving the normal equations.
+        design = np.vstack([phi, np.diag(np.sqrt(penalty))[penalty > 0]])
+        target = np.vstack([train.next_states, np.zeros((int((penalty > 0).sum()), n))])
+        theta, *_ = np.linalg.lstsq(design, target, rcond=None)  # [p, n]
+        self.state_dim, self.action_dim = n, m
+        self.A, self.B, self.c = theta[:n].T.copy(), theta[n : n + m].T.copy(), theta[-1].copy()
+        self.gram_inv = np.linalg.pinv(phi.T @ phi + np.diag(penalty))
+        resid = train.next_states - phi @ theta
+        dof = max(num - p, 1)
+        self.residual_var = (resid**2).sum(0) / dof
+        train_loss = float((resid**2).mean())
+        holdout_loss = mse = calib = float("nan")
+        if len(hold_idx):
+            hold = transitions.subset(hold_idx)
+            mean, var = self.predict(hold.states, hold.actions)
+            holdout_loss = float(((hold.next_states - mean) ** 2).mean())
+            mse = _normalised_mse(mean - hold.states, hold.next_states - hold.states)
+            calib = _calibration(mean, var, hold.next_states)
+        return FitMetrics(train_loss, holdout_loss, mse, 1, calib, False)
+
+    def step(self, state: Any, action: Any) -> Any:
+        """``A x + B u + c``: numpy in, float64 numpy out; torch in, torch out (differentiable)."""
+        self._require_fitted()
+        x, u, batched = check_pair(state, action, self.state_dim, self.action_dim)
+        if isinstance(x, torch.Tensor):
+            A, B, c = (torch.as_tensor(v, dtype=x.dtype, device=x.device) for v in (self.A, self.B, self.c))
+            return unbatch(x @ A.T + u.to(x.dtype) @ B.T + c, batched)
+        return unbatch(x @ self.A.T + u @ self.B.T + self.c, batched)
+
+    def torch_step(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """Differentiable :meth:`step` on torch tensors."""
+        if not isinstance(state, torch.Tensor):
+            raise TypeError(f"state: expected a torch.Tensor, got {type(state).__name__}")
+        return self.step(state, action)
+
+    def predict(self, state: Any, action: Any) -> tuple[np.ndarray, np.ndarray]:
+        """``(mean [B, n], var [B, n])``, numpy: the OLS predictive variance, residual noise plus
+        parameter uncertainty, so it grows away from the data."""
+        self._require_fitted()
+        x, u, batched = check_pair(np.asarray(state), np.asarray(action), self.state_dim, self.action_dim)
+        phi = np.hstack([x, u, np.ones((x.shape[0], 1))])
+        mean = phi @ np.vstack([self.A.T, self.B.T, self.c[None]])
+        leverage = np.einsum("bi,ij,bj->b", phi, self.gram_inv, phi)
+        var = self.residual_var[None, :] * (1.0 + leverage[:, None])
+        return unbatch(mean, batched), unbatch(var, batched)
+
+    def linearize(self, state: Any, action: Any) -> tuple[np.ndarray, np.ndarray]:
+        """``(A, B)`` — the same at every state and action (which are shape-checked)."""
+        self._require_fitted()
+        check_pair(np.asarray(state), np.asarray(action), self.state_dim, self.action_dim)
+        return self.A.copy(), self.B.copy()
+
+    def save(self, path: str | Path) -> Path:
+        """Write the fitted model with :func:`mbpg.checkpoint.save_checkpoint`."""
+        self._require_fitted()
+        state = {"kind": "LinearRegressionModel", "ridge": self.ridge}
+        for name in ("A", "B", "c", "residual_var", "gram_inv"):
+            state[name] = torch.from_numpy(getattr(self, name).copy())
+        return save_checkpoint(path, state)
+
+    @classmethod
+    def load(cls, path: str | Path) -> LinearRegressionModel:
+        """A model read by :func:`mbpg.checkpoint.load_checkpoint` (``CheckpointError`` if bad)."""
+        state = load_checkpoint(path)
+        _check_kind(Path(path), state, "LinearRegressionModel")
+        model = cls(ridge=state["ridge"])
+        for name in ("A", "B", "c", "residual_var", "gram_inv"):
+            setattr(model, name, state[name].numpy().astype(np.float64))
+        model.state_dim, model.action_dim = model.B.shape
+        return model
+
+
+# -- probabilistic ensemble ----------------------------------------------------------------------------
+
+
+class EnsembleLinear(nn.Module):
+    """``E`` independent affine layers in one ``baddbmm``: ``[E, B, in] -> [E, B, out]``.
+
+    Weights ``[E, in, out]`` drawn from a normal truncated at 2 std with std ``1 / (2 sqrt(in))``
+    (the PETS / mbrl-lib initialisation), biases zero.
+    """
+
+    def __init__(
+        self,
+        ensemble_size: int,
+        in_features: int,
+        out_features: int,
+        *,
+        generator: torch.Generator,
+        dtype: torch.dtype,
+    ) -> None:
+        super().__init__()
+        std = 1.0 / (2.0 * math.sqrt(in_features))
+        weight = torch.empty(ensemble_size, in_features, out_features, dtype=dtype)
+        nn.init.trunc_normal_(weight, std=std, a=-2 * std, b=2 * std, generator=generator)
+        self.weight = nn.Parameter(weight)
+        self.bias = nn.Parameter(torch.zeros(ensemble_size, 1, out_features, dtype=dtype))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.baddbmm(self.bias, x, self.weight)
+
+
+class EnsembleModel(nn.Module):
+    """Probabilistic MLP ensemble predicting ``x' - x`` (PETS, Chua et al. 2018; MBPO).
+
+    Each member ``e`` maps normalised ``(x, u)`` to a Gaussian over the normalised difference, with
+    log-variance softly clamped between learned bounds (PETS App. A.1):
+    ``lv = max_lv - softplus(max_lv - raw)``, ``lv = min_lv + softplus(lv - min_lv)``; the bounds
+    are trained with the small penalty ``0.01 (sum max_lv - sum min_lv)``.
+
+    Args:
+        state_dim, action_dim: ``n``, ``m``.
+        ensemble_size: members ``E``.
+        hidden_sizes: widths of the hidden layers (SiLU, i.e. swish as in PETS).
+        learning_rate, weight_decay: Adam's.
+        batch_size: minibatch per member per gradient step.
+        patience: epochs without a relative holdout improvement above ``min_improvement`` before
+            early stopping; the parameters of the best holdout epoch are restored.
+        min_improvement: relative decrease of the holdout MSE that counts as improvement.
+        sample_members: what :meth:`step_members` returns: a draw from member ``e``'s Gaussian
+            (``True``, PETS' TS-infinity with aleatoric noise) or its mean (``False``).
+        dtype: float32 (default, fast) or float64; numpy in/out is float64 either way.
+        seed: seeds the ``torch.Generator`` of the initialisation and of ``step_members`` sampling.
+    """
+
+    def __init__(
+        self,
+        state_dim: int,
+        action_dim: int,
+        *,
+        ensemble_size: int = 5,
+        hidden_sizes: tuple[int, ...] = (200, 200),
+        learning_rate: float = 1e-3,
+        weight_decay: float = 0.0,
+        batch_size: int = 256,
+        patience: int = 5,
+        min_improvement: float = 0.01,
+        sample_members: bool = False,
+        dtype: torch.dtype = torch.float32,
+        seed: int = 0,
+    ) -> None:
+        super().__init__()
+        for name, value in (
+            ("state_dim", state_dim),
+            ("action_dim", action_dim),
+            ("ensemble_size", ensemble_size),
+            ("batch_size", batch_size),
+            ("patience", patience),
+        ):
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise ValueError(f"{name}: expected a positive integer, got {value!r}")
+        hidden_sizes = tuple(hidden_sizes)
+        if not hidden_sizes or any(
+            isinstance(h, bool) or not isinstance(h, (int, np.integer)) or h < 1 for h in hidden_sizes
+        ):
+            raise ValueError(
+                f"hidden_sizes: expected a non-empty tuple of positive integers, got {hidden_sizes!r}"
+            )
+        for name, value in (("learning_rate", learning_rate), ("min_improvement", min_improvement)):
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"{name}: expected a positive finite number, got {value!r}")
+        if not (isinstance(weight_decay, (int, float)) and math.isfinite(weight_decay) and weight_decay >= 0):
+            raise ValueError(f"weight_decay: expected a non-negative finite number, got {weight_decay!r}")
+        if dtype not in (torch.float32, torch.float64):
+            raise ValueError(f"dtype: expected torch.float32 or torch.float64, got {dtype}")
+        self.state_dim, self.action_dim = int(state_dim), int(action_dim)
+        self.ensemble_size = int(ensemble_size)
+        self.hidden_sizes = tuple(int(h) for h in hidden_sizes)
+        self.learning_rate, self.weight_decay = float(learning_rate), float(weight_decay)
+        self.batch_size, self.patience = int(batch_size), int(patience)
+        self.min_improvement = float(min_improvement)
+        self.sample_members = bool(sample_members)
+        self.dtype, self.seed = dtype, int(seed)
+
+        gen = torch.Generator().manual_seed(self.seed)
+        sizes = (self.state_dim + self.action_dim, *self.hidden_sizes)
+        E, n = self.ensemble_size, self.state_dim
+        self.hidden = nn.ModuleList(
+            EnsembleLinear(E, a, b, generator=gen, dtype=dtype)
+            for a, b in zip(sizes[:-1], sizes[1:], strict=True)
+        )
+        self.head = EnsembleLinear(E, sizes[-1], 2 * n, generator=gen, dtype=dtype)
+        # Initial bounds of PETS' code (in normalised units here): max 0.5, min -10.
+        self.max_logvar = nn.Parameter(torch.full((1, 1, n), 0.5, dtype=dtype))
+        self.min_logvar = nn.Parameter(torch.full((1, 1, n), -10.0, dtype=dtype))
+        self.register_buffer("in_mean", torch.zeros(sizes[0], dtype=dtype))
+        self.register_buffer("in_std", torch.ones(sizes[0], dtype=dtype))
+        self.register_buffer("out_mean", torch.zeros(n, dtype=dtype))
+        self.register_buffer("out_std", torch.ones(n, dtype=dtype))
+        self.register_buffer("fitted", torch.zeros((), dtype=torch.bool))
+        self._sample_generator = torch.Generator().manual_seed(self.seed + 1)
+
+    def __repr__(self) -> str:
+        return (
+            f"EnsembleModel(state_dim={self.state_dim}, action_dim={self.action_dim}, "
+            f"ensemble_size={self.ensemble_size}, hidden_sizes={self.hidden_sizes})"
+        )
+
+    # -- the network ----------------------------------------------------------------------------------
+
+    def _forward_normalised(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Normalised inputs ``[E, B, n + m]`` -> normalised ``(mean, log_var)`` ``[E, B, n]``."""
+        h = z
+        for layer in self.hidden:
+            h = F.silu(layer(h))
+        out = self.head(h)
+        mean, raw = out[..., : self.state_dim], out[..., self.state_dim :]
+        logvar = self.max_logvar - F.softplus(self.max_logvar - raw)
+        logvar = self.min_logvar + F.softplus(logvar - self.min_logvar)
+        return mean, logvar
+
+    def _normalise_inputs(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        return (torch.cat([x, u], -1) - self.in_mean) / self.in_std
+
+    def _members_forward(self, x: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Every member on every row: next-state ``(mean, var)`` ``[E, B, n]`` in state units."""
+        z = self._normalise_inputs(x, u).expand(self.ensemble_size, -1, -1)
+        mean_n, logvar_n = self._forward_normalised(z)
+        return x + mean_n * self.out_std + self.out_mean, torch.exp(logvar_n) * self.out_std**2
+
+    def _require_fitted(self) -> None:
+        if not bool(self.fitted):
+            raise RuntimeError("EnsembleModel: not fitted; call fit(transitions) first")
+
+    def _inputs(self, state: Any, action: Any) -> tuple[torch.Tensor, torch.Tensor, bool, Any]:
+        """``(x, u)`` as model-dtype tensors, whether batched, and the dtype to return (None: numpy)."""
+        self._require_fitted()
+        x, u, batched = check_pair(state, action, self.state_dim, self.action_dim)
+        if isinstance(x, torch.Tensor):
+            return x.to(self.dtype), u.to(self.dtype), batched, x.dtype
+        return torch.as_tensor(x, dtype=self.dtype), torch.as_tensor(u, dtype=self.dtype), batched, None
+
+    @staticmethod
+    def _output(value: torch.Tensor, batched: bool, out_dtype: Any) -> Any:
+        if out_dtype is None:
+            return unbatch(value.detach().cpu().numpy().astype(np.float64), batched)
+        return unbatch(value.to(out_dtype), batched)
+
+    # -- prediction -----------------------------------------------------------------------------------
+
+    def predict_members(self, state: Any, action: Any) -> tuple[Any, Any]:
+        """Each member's next-state Gaussian: ``(mean [E, B, n], var [E, B, n])`` (numpy or torch)."""
+        x, u, batched, out_dtype = self._inputs(state, action)
+        with torch.set_grad_enabled(out_dtype is not None and torch.is_grad_enabled()):
+            mean, var = self._members_forward(x, u)
+        if not batched:
+            mean, var = mean[:, 0], var[:, 0]
+        return self._output(mean, True, out_dtype), self._output(var, True, out_dtype)
+
+    def predict(self, state: Any, action: Any) -> tuple[Any, Any]:
+        """``(mean [B, n], var [B, n])`` of the mixture of the members' Gaussians (equal weights):
+        the mean of the means, and total variance = mean aleatoric variance + the variance of the
+        members' means (epistemic). numpy in, float64 numpy out; torch in, torch out."""
+        x, u, batched, out_dtype = self._inputs(state, action)
+        with torch.set_grad_enabled(out_dtype is not None and torch.is_grad_enabled()):
+            means, variances = self._members_forward(x, u)
+            mean = means.mean(0)
+            var = variances.mean(0) + means.var(0, unbiased=False)
+        return self._output(mean, batched, out_dtype), self._output(var, batched, out_dtype)
+
+    def step(self, state: Any, action: Any) -> Any:
+        """The mean prediction ``[B, n]``; torch in, torch out (differentiable)."""
+        x, u, batched, out_dtype = self._inputs(state, action)
+        with torch.set_grad_enabled(out_dtype is not None and torch.is_grad_enabled()):
+            mean = self._members_forward(x, u)[0].mean(0)
+        return self._output(mean, batched, out_dtype)
+
+    def torch_step(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """Differentiable :meth:`step` on torch tensors (gradients flow to state and action)."""
+        if not isinstance(state, torch.Tensor):
+            raise TypeError(f"state: expected a torch.Tensor, got {type(state).__name__}")
+        return self.step(state, action)
+
+    def step_members(self, state: Any, action: Any, members: Any, *, sample: bool | None = None) -> Any:
+        """Row ``i`` propagated by member ``members[i]``: ``[B, n]`` (the ensemble protocol of
+        :mod:`planners.sampling_mpc`, trajectory sampling TS-infinity).
+
+        Returns member ``members[i]``'s mean, or a draw from its Gaussian when ``sample`` (default
+        :attr:`sample_members`), with the model's seeded generator. Rows are grouped by member into
+        a padded ``[E, max count, n + m]`` tensor, so the cost is one pass over the rows, not ``E``.
+        """
+        x, u, batched, out_dtype = self._inputs(state, action)
+        if not batched:
+            raise ValueError(f"state: expected a batch [B, {self.state_dim}] for step_members, got one state")
+        idx = torch.as_tensor(np.asarray(members) if not isinstance(members, torch.Tensor) else members)
+        if idx.shape != (x.shape[0],) or idx.dtype.is_floating_point or idx.dtype == torch.bool:
+            raise ValueError(
+                f"members: expected integers of shape ({x.shape[0]},), got {idx.dtype} {tuple(idx.shape)}"
+            )
+        idx = idx.long()
+        if x.shape[0] and (idx.min() < 0 or idx.max() >= self.ensemble_size):
+            raise ValueError(
+                f"members: expected indices in [0, {self.ensemble_size}), got [{idx.min()}, {idx.max()}]"
+            )
+        sample = self.sample_members if sample is None else bool(sample)
+        counts = torch.bincount(idx, minlength=self.ensemble_size)
+        starts = torch.cumsum(counts, 0) - counts
+        order = torch.argsort(idx, stable=True)
+        sorted_members = idx[order]
+        position = torch.arange(len(idx)) - starts[sorted_members]
+        with torch.set_grad_enabled(out_dtype is not None and torch.is_grad_enabled()):
+            z = self._normalise_inputs(x, u)[order]
+            padded = z.new_zeros(self.ensemble_size, int(counts.max()) if len(idx) else 0, z.shape[-1])
+            padded = padded.index_put((sorted_members, position), z)
+            mean_n, logvar_n = self._forward_normalised(padded)
+            mean_n, logvar_n = mean_n[sorted_members, position], logvar_n[sorted_members, position]
+            if sample:
+                noise = torch.randn(mean_n.shape, generator=self._sample_generator, dtype=mean_n.dtype)
+                mean_n = mean_n + torch.exp(0.5 * logvar_n) * noise
+            delta = torch.empty_like(mean_n).index_put((order,), mean_n)
+            out = x + delta * self.out_std + self.out_mean
+        return self._output(out, True, out_dtype)
+
+    # -- training -------------------------------------------------------------------------------------
+
+    def _nll(self, mean: torch.Tensor, logvar: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        """Gaussian NLL per dimension (without log 2 pi / 2), mean over rows and dims: ``[E]``."""
+        return (0.5 * ((mean - target) ** 2 * torch.exp(-logvar) + logvar)).mean((-1, -2))
+
+    def fit(
+        self, transitions: Transitions, *, epochs: int = 100, holdout_fraction: float = 0.2, seed: int = 0
+    ) -> FitMetrics:
+        """Train on ``transitions`` with early stopping on a random holdout; returns the metrics.
+
+        The normalisers are refitted to the training part on every call; the weights continue from
+        where they are (a warm start, as MBPO refits on a growing buffer). Each member trains on its
+        own bootstrap resample of the training part (drawn once per fit), in shuffled minibatches;
+        ``seed`` seeds the split, the bootstrap and the shuffling.
+        """
+        if not isinstance(transitions, Transitions):
+            raise TypeError(f"transitions: expected Transitions, got {type(transitions).__name__}")
+        if (transitions.state_dim, transitions.action_dim) != (self.state_dim, self.action_dim):
+            raise ValueError(
+                f"transitions: expected state/action dims ({self.state_dim}, {self.action_dim}), got "
+                f"({transitions.state_dim}, {transitions.action_dim})"
+            )
+        if isinstance(epochs, bool) or not isinstance(epochs, (int, np.integer)) or epochs < 1:
+            raise ValueError(f"epochs: expected a positive integer, got {epochs!r}")
+        train_idx, hold_idx = _split(len(transitions), holdout_fraction, seed, allow_zero=False)
+        as_t = lambda a: torch.as_tensor(a, dtype=self.dtype)  # noqa: E731
+        xs, us, ys = as_t(transitions.states), as_t(transitions.actions), as_t(transitions.next_states)
+        inputs, deltas = torch.cat([xs, us], -1), ys - xs
+        tr, ho = torch.as_tensor(train_idx), torch.as_tensor(hold_idx)
+        before = copy.deepcopy(self.state_dict())
+        with torch.no_grad():
+            in_std, out_std = inputs[tr].std(0), deltas[tr].std(0)
+            self.in_mean.copy_(inputs[tr].mean(0))
+            self.in_std.copy_(torch.where(in_std < _MIN_STD, torch.ones_like(in_std), in_std))
+            self.out_mean.copy_(deltas[tr].mean(0))
+            self.out_std.copy_(torch.where(out_std < _MIN_STD, torch.ones_like(out_std), out_std))
+            self.fitted.fill_(True)
+        z = (inputs - self.in_mean) / self.in_std
+        t = (deltas - self.out_mean) / self.out_std
+        z_tr, t_tr, z_ho, t_ho = z[tr], t[tr], z[ho], t[ho]
+        gen = torch.Generator().manual_seed(int(seed))
+        num, E = len(tr), self.ensemble_size
+        bootstrap = torch.randint(num, (E, num), generator=gen)
+        optimiser = torch.optim.Adam(self.parameters(), lr=self.learning_rate, weight_decay=self.weight_decay)
+
+        def holdout_mse() -> float:
+            with torch.no_grad():
+                mean, _ = self._forward_normalised(z_ho.expand(E, -1, -1))
+                return float(((mean - t_ho) ** 2).mean())
+
+        best, best_state, since_best = holdout_mse(), copy.deepcopy(self.state_dict()), 0
+        stopped_early, epoch, train_loss = False, 0, float("nan")
+        for epoch in range(1, int(epochs) + 1):
+            perm = bootstrap.gather(1, torch.argsort(torch.rand(E, num, generator=gen), dim=1))
+            losses = []
+            for start in range(0, num, self.batch_size):
+                rows = perm[:, start : start + self.batch_size]  # [E, b]: each member its own rows
+                mean, logvar = self._forward_normalised(z_tr[rows])
+                nll = self._nll(mean, logvar, t_tr[rows])
+                loss = nll.sum() + 0.01 * (self.max_logvar.sum() - self.min_logvar.sum())
+                if not torch.isfinite(loss):
+                    # Checked before the step, so the model is left exactly as it was before fit.
+                    self.load_state_dict(before)
+                    value = float(loss.detach())
+                    raise FloatingPointError(
+                        f"EnsembleModel.fit: non-finite training loss {value} at epoch {epoch}, "
+                        f"minibatch starting at {start}; the model is unchanged (try a lower learning_rate)"
+                    )
+                optimiser.zero_grad()
+                loss.backward()
+                optimiser.step()
+                losses.append(float(nll.detach().mean()))
+            train_loss = float(np.mean(losses))
+            score = holdout_mse()
+            if score < best * (1.0 - self.min_improvement):
+                best, best_state, since_best = score, copy.deepcopy(self.state_dict()), 0
+            else:
+                since_best += 1
+                if since_best >= self.patience:
+                    stopped_early = epoch < epochs
+                    break
+        self.load_state_dict(best_state)
+        with torch.no_grad():
+            mean_n, logvar_n = self._forward_normalised(z_ho.expand(E, -1, -1))
+            holdout_loss = float(self._nll(mean_n, logvar_n, t_ho).mean())
+        hold = transitions.subset(hold_idx)
+        mean, var = self.predict(hold.states, hold.actions)
+        return FitMetrics(
+            train_loss=train_loss,
+            holdout_loss=holdout_loss,
+            holdout_normalised_mse=_normalised_mse(mean - hold.states, hold.next_states - hold.states),
+            epochs=epoch,
+            calibration=_calibration(mean, var, hold.next_states),
+            stopped_early=stopped_early,
+        )
+
+    # -- persistence ----------------------------------------------------------------------------------
+
+    def _config(self) -> dict[str, Any]:
+        return {
+            "state_dim": self.state_dim,
+            "action_dim": self.action_dim,
+            "ensemble_size": self.ensemble_size,
+            "hidden_sizes": list(self.hidden_sizes),
+            "learning_rate": self.learning_rate,
+            "weight_decay": self.weight_decay,
+            "batch_size": self.batch_size,
+            "patience": self.patience,
+            "min_improvement": self.min_improvement,
+            "sample_members": self.sample_members,
+            "dtype": "float64" if self.dtype == torch.float64 else "float32",
+            "seed": self.seed,
+        }
+
+    def save(self, path: str | Path) -> Path:
+        """Write configuration, weights and normalisers with :func:`mbpg.checkpoint.save_checkpoint`."""
+        return save_checkpoint(
+            path, {"kind": "EnsembleModel", "config": self._config(), "state_dict": self.state_dict()}
+        )
+
+    @classmethod
+    def load(cls, path: str | Path) -> EnsembleModel:
+        """A model read by :func:`mbpg.checkpoint.load_checkpoint` (``CheckpointError`` if bad)."""
+        state = load_checkpoint(path)
+        _check_kind(Path(path), state, "EnsembleModel")
+        config = dict(state["config"])
+        config["dtype"] = torch.float64 if config["dtype"] == "float64" else torch.float32
+        config["hidden_sizes"] = tuple(config["hidden_sizes"])
+        state_dim, action_dim = config.pop("state_dim"), config.pop("action_dim")
+        model = cls(state_dim, action_dim, **config)
+        model.load_state_dict(state["state_dict"])
+        return model
