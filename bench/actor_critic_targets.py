@@ -125,9 +125,9 @@ def main() -> None:
     with cf.ProcessPoolExecutor(max_workers=args.workers, mp_context=ctx) as pool:
         for res in pool.map(run, *zip(*jobs, strict=True)):
             results.append(res)
+            name, seed = res["task"], res["seed"]
             print(
-                f"  done: {res['task']} seed {res['seed']}: reached {res['reached']}, final {res['final']:.1f}, "
-                f"{res['wall']:.0f} s",
+                f"  done: {name} seed {seed}: reached {res['reached']}, final {res['final']:.1f}, {res['wall']:.0f} s",
                 flush=True,
             )
     print(
@@ -139,9 +139,10 @@ def main() -> None:
         hits = [r["reached"] for r in rows if r["reached"] is not None]
         med = statistics.median(hits) if len(hits) * 2 > len(rows) else float("nan")
         finals = [round(r["final"], 1) for r in rows]
+        wall = statistics.mean(r["wall"] for r in rows)
         print(
             f"{t.name:24s} {t.threshold:8.0f} {t.budget:8d} {len(hits):>4d}/{len(rows):<3d} {med:13.0f} "
-            f"{statistics.median(finals):15.1f} {str(finals):>28s} {statistics.mean(r['wall'] for r in rows):6.0f}"
+            f"{statistics.median(finals):15.1f} {str(finals):>28s} {wall:6.0f}"
         )
 
 
