@@ -125,11 +125,8 @@ def main() -> None:
     with cf.ProcessPoolExecutor(max_workers=args.workers, mp_context=ctx) as pool:
         for res in pool.map(run, *zip(*jobs, strict=True)):
             results.append(res)
-            name, seed = res["task"], res["seed"]
-            print(
-                f"  done: {name} seed {seed}: reached {res['reached']}, final {res['final']:.1f}, {res['wall']:.0f} s",
-                flush=True,
-            )
+            head = f"  done: {res['task']} seed {res['seed']}"
+            print(f"{head}: reached {res['reached']}, final {res['final']:.1f}, {res['wall']:.0f} s", flush=True)
     print(
         f"\n{'task':24s} {'target':>8s} {'budget':>8s} {'reached':>8s} {'median steps':>13s} "
         f"{'final (median)':>15s} {'finals':>28s} {'s/run':>6s}"
