@@ -126,7 +126,8 @@ def main() -> None:
         for res in pool.map(run, *zip(*jobs, strict=True)):
             results.append(res)
             head = f"  done: {res['task']} seed {res['seed']}"
-            print(f"{head}: reached {res['reached']}, final {res['final']:.1f}, {res['wall']:.0f} s", flush=True)
+            tail = f"reached {res['reached']}, final {res['final']:.1f}, {res['wall']:.0f} s"
+            print(f"{head}: {tail}", flush=True)
     print(
         f"\n{'task':24s} {'target':>8s} {'budget':>8s} {'reached':>8s} {'median steps':>13s} "
         f"{'final (median)':>15s} {'finals':>28s} {'s/run':>6s}"
