@@ -83,7 +83,8 @@ def obs_to_tensor(
     if isinstance(obs, torch.Tensor):
         if isinstance(space, spaces.Discrete):
             batched = obs.ndim == 1
-            idx = obs.reshape(-1, 1).long()
+            # Raw observations, as the environment gives them (from ``start``), like the numpy path.
+            idx = obs.reshape(-1, 1).long() - int(space.start)
             # A comparison rather than one_hot, which torch.func.vmap (per-sample scores) refuses.
             return (idx == torch.arange(space.n)).to(dtype), batched
         batched = obs.ndim == len(space.shape) + 1

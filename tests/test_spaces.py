@@ -48,3 +48,13 @@ def test_unsupported_spaces_are_refused_naming_what_is_supported():
 def test_unknown_options_are_named():
     with pytest.raises(TypeError, match=r"make_thing: unknown option\(s\) \['colour'\]"):
         reject_unknown({"colour": 1, "size": 2}, ["size"], where="make_thing")
+
+
+def test_discrete_observations_with_a_start_one_hot_alike_from_numpy_and_torch():
+    import torch
+
+    space = spaces.Discrete(3, start=4)
+    from_numpy, _ = obs_to_tensor(space, np.array([4, 6]))
+    from_torch, _ = obs_to_tensor(space, torch.tensor([4, 6]))
+    assert torch.equal(from_numpy, from_torch)
+    assert torch.equal(from_numpy, torch.tensor([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]))

@@ -1,0 +1,212 @@
+"""Behaviour cloning: supervised learning of the expert's actions, into any of mbpg's torch policies.
+
+Pomerleau 1991 (ALVINN); in the notation of Ross, Gordon & Bagnell 2011, AISTATS, Sec. 2, the
+supervised step ``pi_hat = argmin_pi E_{s ~ d_pi*} [l(s, pi)]`` over the expert's state distribution:
+
+* a :class:`~mbpg.interfaces.StochasticPolicy` (Gaussian or categorical) maximises the likelihood,
+  ``l = -log pi(a* | s) - entropy_coef * H(pi(. | s))``; the entropy term keeps a Gaussian's
+  ``sigma`` from collapsing on noise-free data, where the likelihood grows without bound as
+  ``sigma -> 0``;
+* a :class:`~mbpg.interfaces.DeterministicPolicy` minimises the squared error
+  ``l = ||mu(s) - a*||^2`` (mean over action dimensions).
+
+Minibatch Adam, a seeded validation split over transitions, and early stopping on the validation
+loss with the best parameters restored. The policy is trained in place: the same object then starts
+any learner (its parameters are the learner's).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from gymnasium import spaces
+
+from imitation.demonstrations import Demonstrations
+from mbpg.interfaces import DeterministicPolicy, StochasticPolicy
+from mbpg.learners.base import check_finite, check_positive
+
+
+@dataclass(frozen=True)
+class BCConfig:
+    """Settings of :class:`BehaviourCloning`."""
+
+    learning_rate: float = 1e-3
+    """Adam step size."""
+    batch_size: int = 64
+    """Transitions per minibatch (the last one of an epoch may be smaller)."""
+    epochs: int = 100
+    """Passes over the training transitions (at most; see ``patience``)."""
+    validation_fraction: float = 0.1
+    """Share of transitions held out (seeded) for the validation loss, in [0, 1); 0 trains on all
+    of them and disables early stopping."""
+    patience: int | None = 10
+    """Stop after this many epochs without a new best validation loss, and restore the best
+    parameters; None trains for all ``epochs`` (still restoring the best)."""
+    entropy_coef: float = 0.0
+    """Weight of the entropy bonus for stochastic policies (>= 0); must be 0 for deterministic ones."""
+    seed: int = 0
+    """Seeds the validation split and the minibatch order."""
+
+    def __post_init__(self) -> None:
+        check_positive(self, "learning_rate")
+        check_positive(self, "batch_size", "epochs", integer=True)
+        if not 0.0 <= self.validation_fraction < 1.0:
+            raise ValueError(
+                f"BCConfig.validation_fraction: expected a value in [0, 1), got {self.validation_fraction!r}"
+            )
+        if self.patience is not None:
+            check_positive(self, "patience", integer=True)
+        if not (math.isfinite(self.entropy_coef) and self.entropy_coef >= 0.0):
+            raise ValueError(
+                f"BCConfig.entropy_coef: expected a finite value >= 0, got {self.entropy_coef!r}"
+            )
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)):
+            raise ValueError(f"BCConfig.seed: expected an integer, got {self.seed!r}")
+
+
+@dataclass(frozen=True)
+class BCMetrics:
+    """What :meth:`BehaviourCloning.fit` did.
+
+    * ``train_loss [epochs run]`` — the optimised objective (with the entropy term), averaged over
+      the epoch's minibatches;
+    * ``validation_loss [epochs run]`` — the imitation loss (negative log-likelihood or squared
+      error, without the entropy term) on the held-out transitions after each epoch; empty when
+      ``validation_fraction == 0``;
+    * ``best_epoch`` — index of the epoch whose parameters the policy holds (the last one without
+      validation); ``stopped_early`` — whether ``patience`` ended training before ``epochs``;
+    * ``num_train``, ``num_validation`` — transitions in each split.
+    """
+
+    train_loss: tuple[float, ...]
+    validation_loss: tuple[float, ...]
+    best_epoch: int
+    stopped_early: bool
+    num_train: int
+    num_validation: int
+
+
+class BehaviourCloning:
+    """Clone demonstrations into ``policy`` (trained in place) with :class:`BCConfig`."""
+
+    name = "BehaviourCloning"
+
+    def __init__(self, policy: Any, config: BCConfig | None = None) -> None:
+        self.config = BCConfig() if config is None else config
+        if not isinstance(self.config, BCConfig):
+            raise TypeError(f"config: expected BCConfig, got {type(self.config).__name__}")
+        if isinstance(policy, StochasticPolicy):
+            self.stochastic = True
+        elif isinstance(policy, DeterministicPolicy):
+            if not isinstance(policy.action_space, spaces.Box):
+                raise TypeError(
+                    f"policy: a DeterministicPolicy over {policy.action_space!r} has no gradient to clone "
+                    "with; use a StochasticPolicy (SoftmaxPolicy, CategoricalMLPPolicy) for Discrete actions"
+                )
+            if self.config.entropy_coef != 0.0:
+                raise ValueError(
+                    f"BCConfig.entropy_coef: a DeterministicPolicy has no entropy, expected 0, "
+                    f"got {self.config.entropy_coef!r}"
+                )
+            self.stochastic = False
+        else:
+            raise TypeError(
+                "policy: expected an mbpg StochasticPolicy or DeterministicPolicy (a torch policy), "
+                f"got {type(policy).__name__}"
+            )
+        self.params = [p for p in policy.parameters() if p.requires_grad]
+        if not self.params:
+            raise ValueError(f"policy: {type(policy).__name__} has no trainable parameters")
+        self.policy = policy
+        self.optimizer = torch.optim.Adam(self.params, lr=self.config.learning_rate)
+
+    def _tensors(self, demos: Demonstrations) -> tuple[torch.Tensor, torch.Tensor]:
+        space = self.policy.observation_space
+        dtype = self.policy._dtype()
+        if isinstance(space, spaces.Discrete):
+            # Raw observations (from ``start``), as the environment gave them; obs_to_tensor one-hots.
+            obs = torch.as_tensor(demos.observations.astype(np.int64))
+        else:
+            obs = torch.as_tensor(demos.observations, dtype=dtype)
+        if isinstance(self.policy.action_space, spaces.Discrete):
+            act = torch.as_tensor(demos.actions.astype(np.int64))
+        else:
+            act = torch.as_tensor(demos.actions.reshape(len(demos), -1), dtype=dtype)
+        return obs, act
+
+    def _loss(self, obs: torch.Tensor, act: torch.Tensor, *, regularise: bool) -> torch.Tensor:
+        if self.stochastic:
+            dist = self.policy.distribution(obs)
+            loss = -dist.log_prob(act).mean()
+            if regularise and self.config.entropy_coef:
+                loss = loss - self.config.entropy_coef * dist.entropy().mean()
+            return loss
+        return ((self.policy(obs) - act) ** 2).mean()
+
+    def fit(self, demonstrations: Demonstrations) -> BCMetrics:
+        """Train on ``demonstrations`` (checked to fit the policy's spaces); returns :class:`BCMetrics`."""
+        if not isinstance(demonstrations, Demonstrations):
+            raise TypeError(f"demonstrations: expected Demonstrations, got {type(demonstrations).__name__}")
+        demonstrations.check_fits(self.policy)
+        cfg = self.config
+        obs, act = self._tensors(demonstrations)
+        M = len(demonstrations)
+        gen = torch.Generator().manual_seed(int(cfg.seed))
+        n_val = round(cfg.validation_fraction * M) if cfg.validation_fraction > 0 else 0
+        if cfg.validation_fraction > 0:
+            n_val = max(1, n_val)
+            if n_val >= M:
+                raise ValueError(
+                    f"demonstrations: {M} transitions leave none for training with "
+                    f"validation_fraction={cfg.validation_fraction}; collect more or lower it"
+                )
+        perm = torch.randperm(M, generator=gen)
+        val_idx, train_idx = perm[:n_val], perm[n_val:]
+        train_losses: list[float] = []
+        val_losses: list[float] = []
+        best, best_epoch, best_state, since_best = math.inf, 0, None, 0
+        stopped_early = False
+        for epoch in range(cfg.epochs):
+            order = train_idx[torch.randperm(len(train_idx), generator=gen)]
+            total = 0.0
+            for start in range(0, len(order), cfg.batch_size):
+                idx = order[start : start + cfg.batch_size]
+                loss = self._loss(obs[idx], act[idx], regularise=True)
+                self.optimizer.zero_grad()
+                loss.backward()
+                # Before the step, so a NaN (a Tanh-Gaussian given an action on its bound) leaves the
+                # parameters as they were.
+                grads = [p.grad.reshape(-1) for p in self.params if p.grad is not None]
+                check_finite(self.name, epoch, loss=loss, gradient=torch.cat(grads) if grads else loss)
+                self.optimizer.step()
+                total += float(loss.detach()) * len(idx)
+            train_losses.append(total / len(order))
+            if n_val:
+                with torch.no_grad():
+                    v = float(self._loss(obs[val_idx], act[val_idx], regularise=False))
+                val_losses.append(v)
+                if v < best:
+                    best, best_epoch, since_best = v, epoch, 0
+                    best_state = copy.deepcopy(self.policy.state_dict())
+                else:
+                    since_best += 1
+                    if cfg.patience is not None and since_best >= cfg.patience:
+                        stopped_early = epoch + 1 < cfg.epochs
+                        break
+            else:
+                best_epoch = epoch
+        if best_state is not None:
+            self.policy.load_state_dict(best_state)
+        return BCMetrics(
+            train_loss=tuple(train_losses),
+            validation_loss=tuple(val_losses),
+            best_epoch=best_epoch,
+            stopped_early=stopped_early,
+            num_train=len(train_idx),
+            num_validation=n_val,
+        )
