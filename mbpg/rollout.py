@@ -279,6 +279,7 @@ class Sampler:
         self._running_length = np.zeros(self.num_envs, dtype=np.int64)
         self._fresh = np.ones(self.num_envs, dtype=bool)
         self._next_step_reset = self.env.metadata.get("autoreset_mode") == AutoresetMode.NEXT_STEP
+        self._low, self._high, self._start = self._action_bounds()  # fixed per env: computed once
         self._pending_reset = np.zeros(self.num_envs, dtype=bool)  # NEXT_STEP: next step is a reset
         self.total_steps = 0
         self.total_episodes = 0
@@ -342,8 +343,7 @@ class Sampler:
         starts_fresh = self._fresh.copy()
         done_count = np.zeros(self.num_envs, dtype=np.int64)
         active = quota > 0 if quota is not None else np.ones(self.num_envs, dtype=bool)
-        low, high = self._clip_bounds()
-        start = int(self.action_space.start) if isinstance(self.action_space, spaces.Discrete) else 0
+        low, high, start = self._low, self._high, self._start
 
         cols: dict[str, list[np.ndarray]] = {
             k: [] for k in ("obs", "act", "rew", "next", "term", "trunc", "valid", "logp")
@@ -423,11 +423,12 @@ class Sampler:
         self.total_episodes += batch.num_episodes
         return batch
 
-    def _clip_bounds(self) -> tuple[np.ndarray | None, np.ndarray | None]:
+    def _action_bounds(self) -> tuple[np.ndarray | None, np.ndarray | None, int]:
+        """``(low, high)`` to clip Box actions to (None if unbounded) and a Discrete space's start."""
         space = self.action_space
         if isinstance(space, spaces.Box) and (np.isfinite(space.low).any() or np.isfinite(space.high).any()):
-            return space.low, space.high
-        return None, None
+            return space.low, space.high, 0
+        return None, None, int(space.start) if isinstance(space, spaces.Discrete) else 0
 
 
 def collect(
