@@ -14,6 +14,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
 FORMAT = "mbpg-checkpoint-v1"
@@ -70,3 +71,27 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
             f"{path}: checksum mismatch (file corrupted): stored {outer.get('sha256')}, computed {digest}"
         )
     return torch.load(io.BytesIO(payload), weights_only=True, map_location="cpu")
+
+
+def numpy_generator_state(rng: np.random.Generator) -> dict[str, Any]:
+    """A PCG64 ``numpy.random.Generator``'s state as checkpoint-safe data (``weights_only`` loading
+    takes no 128-bit integers: they are stored as decimal strings)."""
+    st = rng.bit_generator.state
+    if st.get("bit_generator") != "PCG64":
+        raise ValueError(f"rng: expected a PCG64 generator, got {st.get('bit_generator')!r}")
+    return {
+        "state": str(st["state"]["state"]),
+        "inc": str(st["state"]["inc"]),
+        "has_uint32": int(st["has_uint32"]),
+        "uinteger": int(st["uinteger"]),
+    }
+
+
+def restore_numpy_generator(rng: np.random.Generator, saved: dict[str, Any]) -> None:
+    """Put ``rng`` back in the state :func:`numpy_generator_state` recorded."""
+    rng.bit_generator.state = {
+        "bit_generator": "PCG64",
+        "state": {"state": int(saved["state"]), "inc": int(saved["inc"])},
+        "has_uint32": int(saved["has_uint32"]),
+        "uinteger": int(saved["uinteger"]),
+    }

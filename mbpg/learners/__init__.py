@@ -23,6 +23,7 @@ TRPO                       trust-region policy optimisation                stoch
 PPO                        proximal policy optimisation (clip)             stochastic
 DDPG, TD3                  deterministic policy gradients, replay          deterministic
 COPDACQ                    compatible off-policy deterministic AC (linear) deterministic
+PETS                       CEM planning on a learned ensemble              the planner
 =========================  ==============================================  =====================
 """
 
@@ -42,6 +43,7 @@ from mbpg.learners.likelihood_ratio import GPOMDP, LikelihoodRatioConfig, Reinfo
 from mbpg.learners.nac import NAC, NACConfig
 from mbpg.learners.natural import NaturalPG, NaturalPGConfig
 from mbpg.learners.nes import NES, NESConfig, SeparableNES
+from mbpg.learners.pets import PETS, PETSConfig, PETSPolicy, pendulum_observation_reward
 from mbpg.learners.pgpe import PGPE, PGPEConfig
 from mbpg.learners.ppo import PPO, PPOConfig
 from mbpg.learners.qac import QAC, QACConfig
@@ -61,6 +63,7 @@ __all__ = [
     "NAC",
     "GPOMDP",
     "NES",
+    "PETS",
     "PGPE",
     "PPO",
     "TD3",
@@ -83,6 +86,8 @@ __all__ = [
     "NaturalPG",
     "NaturalPGConfig",
     "NonFiniteUpdateError",
+    "PETSConfig",
+    "PETSPolicy",
     "PGPEConfig",
     "PPOConfig",
     "QACConfig",
@@ -93,5 +98,6 @@ __all__ = [
     "TD3Config",
     "TDActorCritic",
     "TDActorCriticConfig",
+    "pendulum_observation_reward",
     "TRPOConfig",
 ]

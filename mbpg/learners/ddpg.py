@@ -22,6 +22,7 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
+from mbpg.checkpoint import numpy_generator_state, restore_numpy_generator
 from mbpg.interfaces import DeterministicPolicy
 from mbpg.learners.base import BatchLearner, check_finite, check_positive, check_unit_interval
 from mbpg.learners.critics import QNetwork
@@ -291,7 +292,7 @@ class DDPG(BatchLearner):
             "critic_optimizer": self.critic_optimizer.state_dict(),
             "buffer": self.buffer.state(),
             "critic_updates": self.critic_updates,
-            "rng": _generator_state(self.rng),
+            "rng": numpy_generator_state(self.rng),
         }
 
     def load_extra_state(self, state: dict[str, Any]) -> None:
@@ -302,27 +303,7 @@ class DDPG(BatchLearner):
         self.critic_optimizer.load_state_dict(state["critic_optimizer"])
         self.buffer.load_state(state["buffer"])
         self.critic_updates = int(state["critic_updates"])
-        self.rng.bit_generator.state = _generator_from_state(state["rng"])
-
-
-def _generator_state(rng: np.random.Generator) -> dict[str, Any]:
-    # PCG64's state is two 128-bit integers: stored as decimal strings (weights_only loading).
-    st = rng.bit_generator.state
-    return {
-        "state": str(st["state"]["state"]),
-        "inc": str(st["state"]["inc"]),
-        "has_uint32": st["has_uint32"],
-        "uinteger": st["uinteger"],
-    }
-
-
-def _generator_from_state(saved: dict[str, Any]) -> dict[str, Any]:
-    return {
-        "bit_generator": "PCG64",
-        "state": {"state": int(saved["state"]), "inc": int(saved["inc"])},
-        "has_uint32": saved["has_uint32"],
-        "uinteger": saved["uinteger"],
-    }
+        restore_numpy_generator(self.rng, state["rng"])
 
 
 class TD3(DDPG):
