@@ -30,7 +30,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-import control
 import numpy as np
 import scipy.linalg
 
@@ -116,6 +115,10 @@ def dlqr(
     """
     A, B, Q, R = check_system(A, B, Q, R)
     root = np.sqrt(_discount(discount))
+    # Imported here, not at module level: python-control pulls in matplotlib and scipy.signal,
+    # about 1 s of every `import mbpg`.
+    import control
+
     try:
         K, P, _ = control.dlqr(root * A, root * B, Q, R)
     except (ValueError, np.linalg.LinAlgError) as error:
