@@ -46,6 +46,7 @@ from torch import nn
 
 from mbpg import lq
 from mbpg.results import PlanResult
+from planners._rows import first_actions_by_row, observation_state
 
 SHIFTED_PLAN, LQR_ACTION, ZERO_ACTION = "shifted_plan", "lqr", "zero"
 NON_FINITE_STATE = "Invalid_Initial_State: non-finite state (solver not called)"
@@ -358,13 +359,7 @@ class MPC:
 
     def state_of(self, obs: Any) -> np.ndarray:
         """The model state ``[n]`` of one observation (``model.state_from_obs`` where present)."""
-        o = np.asarray(obs, dtype=np.float64)
-        if o.shape != self.observation_space.shape:
-            raise ValueError(f"obs: expected shape {self.observation_space.shape}, got {o.shape}")
-        state = np.asarray(self._state_from_obs(o) if self._state_from_obs else o, dtype=np.float64)
-        if state.shape != (self.n,):
-            raise ValueError(f"obs: its state has shape {state.shape}, expected ({self.n},)")
-        return state
+        return observation_state(obs, self.observation_space, self._state_from_obs, self.n)
 
     def plan(self, obs: Any) -> PlanResult:
         """Solve from one observation; ``actions [H, m]``, ``states [H + 1, n]`` (slot 0's warm start)."""
@@ -377,16 +372,9 @@ class MPC:
         environment needs; a single observation uses slot 0. ``deterministic`` is accepted for the
         Policy contract: the planner is deterministic.
         """
-        o = np.asarray(obs, dtype=np.float64)
-        shape = self.observation_space.shape
-        dtype = self.action_space.dtype
-        if o.shape == shape:
-            return self._plan(self.state_of(o), slot=0).actions[0].astype(dtype)
-        if o.ndim == len(shape) + 1 and o.shape[1:] == shape:
-            return np.stack(
-                [self._plan(self.state_of(row), slot=i).actions[0] for i, row in enumerate(o)]
-            ).astype(dtype)
-        raise ValueError(f"obs: expected shape {shape} or [batch, *{shape}], got {o.shape}")
+        return first_actions_by_row(
+            self._plan, self.state_of, obs, self.observation_space, self.action_space.dtype
+        )
 
     # -- one solve ---------------------------------------------------------------------------------
 

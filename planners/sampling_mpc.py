@@ -37,6 +37,7 @@ import torch
 from gymnasium import spaces
 
 from mbpg.results import PlanResult
+from planners._rows import first_actions_by_row, observation_state
 
 SHIFTED_MEAN = "shifted_mean"
 
@@ -154,13 +155,8 @@ class _SamplingMPC(abc.ABC):
         self._means.clear()
 
     def state_of(self, obs: Any) -> np.ndarray:
-        o = np.asarray(obs, dtype=np.float64)
-        if o.shape != self.observation_space.shape:
-            raise ValueError(f"obs: expected shape {self.observation_space.shape}, got {o.shape}")
-        state = np.asarray(self._state_from_obs(o) if self._state_from_obs else o, dtype=np.float64)
-        if state.shape != (self.n,):
-            raise ValueError(f"obs: its state has shape {state.shape}, expected ({self.n},)")
-        return state
+        """The model state ``[n]`` of one observation (``model.state_from_obs`` where present)."""
+        return observation_state(obs, self.observation_space, self._state_from_obs, self.n)
 
     def plan(self, obs: Any) -> PlanResult:
         """Plan from one observation: ``actions [H, m]`` (the mean), ``states [H + 1, n]``."""
@@ -172,15 +168,9 @@ class _SamplingMPC(abc.ABC):
         The sampling noise comes from the planner's seeded generator whatever ``deterministic``
         says (it is accepted for the Policy contract).
         """
-        o = np.asarray(obs, dtype=np.float64)
-        shape, dtype = self.observation_space.shape, self.action_space.dtype
-        if o.shape == shape:
-            return self._plan(self.state_of(o), slot=0).actions[0].astype(dtype)
-        if o.ndim == len(shape) + 1 and o.shape[1:] == shape:
-            return np.stack(
-                [self._plan(self.state_of(r), slot=i).actions[0] for i, r in enumerate(o)]
-            ).astype(dtype)
-        raise ValueError(f"obs: expected shape {shape} or [batch, *{shape}], got {o.shape}")
+        return first_actions_by_row(
+            self._plan, self.state_of, obs, self.observation_space, self.action_space.dtype
+        )
 
     # -- rollouts ----------------------------------------------------------------------------------
 
