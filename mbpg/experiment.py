@@ -21,7 +21,6 @@ import json
 import multiprocessing
 import os
 import pickle
-import tempfile
 import time
 import traceback
 from collections.abc import Callable, Mapping, Sequence
@@ -33,6 +32,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from mbpg.checkpoint import atomic_write
 from mbpg.interfaces import Learner, Policy
 from mbpg.results import CURVE_COLUMNS, Curve, UpdateMetrics
 from mbpg.rollout import evaluate
@@ -79,15 +79,7 @@ class JobsFailed(RuntimeError):
 
 
 def _atomic_write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", newline="") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write(path, lambda fh: fh.write(text.encode()))
 
 
 @dataclass(frozen=True)

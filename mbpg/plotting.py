@@ -9,6 +9,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from mbpg.checkpoint import atomic_write
+
 if TYPE_CHECKING:  # pragma: no cover
     from mbpg.experiment import Comparison
     from mbpg.results import Curve
@@ -48,10 +50,7 @@ def plot_comparison(comparison: Comparison, path: str | Path, *, title: str | No
     ax.grid(alpha=0.3)
     ax.legend(loc="best", fontsize=8)
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp)
-    plt.close(fig)
-    tmp.replace(path)
-    return path
+    try:
+        return atomic_write(path, lambda fh: fig.savefig(fh, format="png"))
+    finally:
+        plt.close(fig)
