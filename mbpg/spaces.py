@@ -120,6 +120,14 @@ def check_action(space: spaces.Space, action: Any, *, name: str = "action") -> n
     raise TypeError(f"{name}: unsupported action space {space!r} (supported: Box, Discrete)")
 
 
+def positive_number(value: Any, *, name: str) -> float:
+    """``float(value)``, or ``ValueError`` naming ``name`` unless it is positive and finite."""
+    value = float(value)
+    if not np.isfinite(value) or value <= 0.0:
+        raise ValueError(f"{name}: expected a positive finite number, got {value}")
+    return value
+
+
 def reject_unknown(options: Mapping[str, Any], allowed: Iterable[str], *, where: str) -> None:
     """Raise ``TypeError`` naming every key of ``options`` that is not in ``allowed``."""
     allowed = set(allowed)

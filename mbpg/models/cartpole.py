@@ -26,16 +26,10 @@ import numpy as np
 import torch
 
 from mbpg.models.linear import check_pair, unbatch
+from mbpg.spaces import positive_number
 
 NAC_STATE_COST = np.diag([1.25, 1.0, 12.0, 0.25])
 NAC_ACTION_COST = np.array([[0.01]])
-
-
-def _positive(value: float, *, name: str) -> float:
-    value = float(value)
-    if not np.isfinite(value) or value <= 0.0:
-        raise ValueError(f"{name}: expected a positive finite number, got {value}")
-    return value
 
 
 class CartPoleModel:
@@ -66,11 +60,11 @@ class CartPoleModel:
     ) -> None:
         from mbpg import lq
 
-        self.pole_length = _positive(pole_length, name="pole_length")
-        self.pole_mass = _positive(pole_mass, name="pole_mass")
-        self.cart_mass = _positive(cart_mass, name="cart_mass")
-        self.gravity = _positive(gravity, name="gravity")
-        self.timestep = _positive(timestep, name="timestep")
+        self.pole_length = positive_number(pole_length, name="pole_length")
+        self.pole_mass = positive_number(pole_mass, name="pole_mass")
+        self.cart_mass = positive_number(cart_mass, name="cart_mass")
+        self.gravity = positive_number(gravity, name="gravity")
+        self.timestep = positive_number(timestep, name="timestep")
         self.Q = lq._symmetric(lq._matrix(Q, name="Q", shape=(4, 4)), name="Q", definite=False)
         self.R = lq._symmetric(lq._matrix(R, name="R", shape=(1, 1)), name="R", definite=True)
 
@@ -164,9 +158,7 @@ class CartPoleModel:
         From the closed-form linearised equations: ``A = I + dt A_c``, ``B = dt B_c`` with
         ``x_ddot = (F - m g theta) / m_c`` and ``theta_ddot = ((m_c + m) g theta - F) / (m_c l)``.
         """
-        m, mc, l, g, dt = (
-            self.pole_mass, self.cart_mass, self.pole_length, self.gravity, self.timestep
-        )
+        m, mc, l, g, dt = (self.pole_mass, self.cart_mass, self.pole_length, self.gravity, self.timestep)
         A_c = np.array(
             [
                 [0.0, 1.0, 0.0, 0.0],

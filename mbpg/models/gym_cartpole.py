@@ -43,15 +43,9 @@ import numpy as np
 import torch
 
 from mbpg.models.linear import check_pair, unbatch
+from mbpg.spaces import positive_number
 
 INTEGRATORS = ("euler", "semi-implicit euler")
-
-
-def _positive(value: float, *, name: str) -> float:
-    value = float(value)
-    if not np.isfinite(value) or value <= 0.0:
-        raise ValueError(f"{name}: expected a positive finite number, got {value}")
-    return value
 
 
 class GymCartPoleModel:
@@ -95,14 +89,14 @@ class GymCartPoleModel:
         self.continuous = continuous
         self.integrator = integrator
         self.sutton_barto_reward = sutton_barto_reward
-        self.gravity = _positive(gravity, name="gravity")
-        self.cart_mass = _positive(cart_mass, name="cart_mass")
-        self.pole_mass = _positive(pole_mass, name="pole_mass")
-        self.half_length = _positive(half_length, name="half_length")
-        self.force_mag = _positive(force_mag, name="force_mag")
-        self.timestep = _positive(timestep, name="timestep")
-        self.x_threshold = _positive(x_threshold, name="x_threshold")
-        self.theta_threshold = _positive(theta_threshold, name="theta_threshold")
+        self.gravity = positive_number(gravity, name="gravity")
+        self.cart_mass = positive_number(cart_mass, name="cart_mass")
+        self.pole_mass = positive_number(pole_mass, name="pole_mass")
+        self.half_length = positive_number(half_length, name="half_length")
+        self.force_mag = positive_number(force_mag, name="force_mag")
+        self.timestep = positive_number(timestep, name="timestep")
+        self.x_threshold = positive_number(x_threshold, name="x_threshold")
+        self.theta_threshold = positive_number(theta_threshold, name="theta_threshold")
         # The env's derived constants, formed the same way so that the floating-point results agree.
         self.total_mass = self.pole_mass + self.cart_mass
         self.polemass_length = self.pole_mass * self.half_length

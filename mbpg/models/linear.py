@@ -28,9 +28,7 @@ def as_batch(value: Any, dim: int, *, name: str) -> tuple[Any, bool]:
         return arr.reshape(1, dim), False
     if arr.ndim == 2 and arr.shape[1] == dim:
         return arr, True
-    raise ValueError(
-        f"{name}: expected shape [{dim}] or [batch, {dim}], got shape {tuple(arr.shape)}"
-    )
+    raise ValueError(f"{name}: expected shape [{dim}] or [batch, {dim}], got shape {tuple(arr.shape)}")
 
 
 def check_pair(state: Any, action: Any, state_dim: int, action_dim: int) -> tuple[Any, Any, bool]:
@@ -66,9 +64,7 @@ class LinearModel:
         noise_cov: optional ``[n, n]`` process-noise covariance (not used by ``step``).
     """
 
-    def __init__(
-        self, A: Any, B: Any, *, Q: Any = None, R: Any = None, noise_cov: Any = None
-    ) -> None:
+    def __init__(self, A: Any, B: Any, *, Q: Any = None, R: Any = None, noise_cov: Any = None) -> None:
         A = lq._matrix(A, name="A")
         self.state_dim = A.shape[0]
         if A.shape != (self.state_dim, self.state_dim):

@@ -77,9 +77,7 @@ class ModelEnv(gym.Env):
         reject_unknown(options, (), where="ModelEnv")
         for attribute in ("state_dim", "action_dim", "step"):
             if not hasattr(model, attribute):
-                raise TypeError(
-                    f"model: expected a DynamicsModel with `{attribute}`, got {model!r}"
-                )
+                raise TypeError(f"model: expected a DynamicsModel with `{attribute}`, got {model!r}")
         self.model = model
         n, m = int(model.state_dim), int(model.action_dim)
         if reward_fn is None:
@@ -99,8 +97,7 @@ class ModelEnv(gym.Env):
         self.horizon = int(horizon)
         self.termination_fn = termination_fn
         self._noise_root = (
-            None if noise_cov is None
-            else covariance_root(lq._optional_cov(noise_cov, n, name="noise_cov"))
+            None if noise_cov is None else covariance_root(lq._optional_cov(noise_cov, n, name="noise_cov"))
         )
         self._observe = getattr(model, "observe", None)
         if action_space is None:
@@ -130,8 +127,7 @@ class ModelEnv(gym.Env):
         state = np.asarray(self.start_fn(self.np_random), dtype=np.float64)
         if state.shape != (self.model.state_dim,) or not np.all(np.isfinite(state)):
             raise ValueError(
-                f"start_fn: expected a finite state of shape ({self.model.state_dim},), "
-                f"got {state!r}"
+                f"start_fn: expected a finite state of shape ({self.model.state_dim},), got {state!r}"
             )
         self._state, self._t = state, 0
         return self._obs(state), {"state": state.copy()}
@@ -149,10 +145,7 @@ class ModelEnv(gym.Env):
                 f"ModelEnv: the model diverged at step {self._t}: from state {state!r} with action "
                 f"{u!r} it gave next_state {next_state!r} and reward {reward!r}"
             )
-        terminated = (
-            False if self.termination_fn is None
-            else bool(self.termination_fn(state, u, next_state))
-        )
+        terminated = False if self.termination_fn is None else bool(self.termination_fn(state, u, next_state))
         self._state = next_state
         self._t += 1
         truncated = self._t >= self.horizon and not terminated

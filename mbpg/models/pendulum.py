@@ -26,13 +26,7 @@ import numpy as np
 import torch
 
 from mbpg.models.linear import check_pair, unbatch
-
-
-def _positive(value: float, *, name: str) -> float:
-    value = float(value)
-    if not np.isfinite(value) or value <= 0.0:
-        raise ValueError(f"{name}: expected a positive finite number, got {value}")
-    return value
+from mbpg.spaces import positive_number
 
 
 def angle_normalize(x: Any) -> Any:
@@ -70,12 +64,12 @@ class PendulumModel:
         max_speed: float = 8.0,
         max_torque: float = 2.0,
     ) -> None:
-        self.gravity = _positive(gravity, name="gravity")
-        self.mass = _positive(mass, name="mass")
-        self.length = _positive(length, name="length")
-        self.timestep = _positive(timestep, name="timestep")
-        self.max_speed = _positive(max_speed, name="max_speed")
-        self.max_torque = _positive(max_torque, name="max_torque")
+        self.gravity = positive_number(gravity, name="gravity")
+        self.mass = positive_number(mass, name="mass")
+        self.length = positive_number(length, name="length")
+        self.timestep = positive_number(timestep, name="timestep")
+        self.max_speed = positive_number(max_speed, name="max_speed")
+        self.max_torque = positive_number(max_torque, name="max_torque")
         # Box bounds for planners: theta is free, theta_dot and u are clipped by the env.
         self.state_low = np.array([-np.inf, -self.max_speed])
         self.state_high = np.array([np.inf, self.max_speed])
