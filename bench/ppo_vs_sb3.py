@@ -8,6 +8,7 @@ side, with the ratio.
 
     .venv/bin/python bench/ppo_vs_sb3.py            # 3 seeds, 51,200 steps, 1 and 4 envs
     .venv/bin/python bench/ppo_vs_sb3.py --quick    # 1 seed, 20,480 steps, 1 env
+    .venv/bin/python bench/ppo_vs_sb3.py --quick --envs 1 4 --algos PPO --steps 10240
 """
 
 from __future__ import annotations
@@ -61,16 +62,21 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--seeds", type=int, default=None)
     parser.add_argument("--steps", type=int, default=None)
+    parser.add_argument("--envs", type=int, nargs="+", default=None, help="numbers of environments")
+    parser.add_argument("--algos", nargs="+", default=("PPO", "A2C"), choices=("PPO", "A2C"))
     args = parser.parse_args()
     torch.set_num_threads(1)
     seeds = range(args.seeds or (1 if args.quick else 3))
     steps = args.steps or (20_480 if args.quick else 51_200)
-    env_counts = (1,) if args.quick else (1, 4)
+    env_counts = args.envs or ((1,) if args.quick else (1, 4))
 
     rows = []
-    for algo, num_envs in [(a, n) for a in ("PPO", "A2C") for n in env_counts]:
-        ours = [run_mbpg(algo, s, steps, num_envs) for s in seeds]
-        theirs = [run_sb3(algo, s, steps, num_envs) for s in seeds]
+    for algo, num_envs in [(a, n) for a in args.algos for n in env_counts]:
+        # Interleaved seed by seed, so that a change of machine load falls on both sides alike.
+        ours, theirs = [], []
+        for s in seeds:
+            ours.append(run_mbpg(algo, s, steps, num_envs))
+            theirs.append(run_sb3(algo, s, steps, num_envs))
         r_ours = statistics.median(r for r, _ in ours)
         r_theirs = statistics.median(r for r, _ in theirs)
         rows.append(

@@ -1,14 +1,59 @@
-"""Imitation: demonstrations from any policy, behaviour cloning, DAgger (apprenticeship learning next).
+"""Imitation: demonstrations from any policy, behaviour cloning, DAgger, apprenticeship learning
+(Abbeel & Ng 2004: projection and max-margin) and maximum-entropy inverse RL (tabular and sampled).
 
 Experts are any :class:`mbpg.Policy` (a planner, a trained learner); the policies trained here are
 the same torch policies the learners use, so a cloned policy can start any learner.
 """
 
+from imitation.apprenticeship import (
+    Apprenticeship,
+    ApprenticeshipConfig,
+    ApprenticeshipError,
+    ApprenticeshipResult,
+    FeatureRewardWrapper,
+    InnerSolution,
+    InnerSolver,
+    LearnerSolver,
+    LQRSolver,
+    TabularSolver,
+    lq_feature_expectations,
+    monte_carlo_feature_expectations,
+)
 from imitation.bc import BCConfig, BCMetrics, BehaviourCloning
 from imitation.dagger import DAgger, DAggerConfig, DAggerResult, DAggerRound, MixturePolicy
 from imitation.demonstrations import Demonstrations, SpaceSpec, collect_demonstrations
+from imitation.maxent_irl import (
+    MaxEntIRL,
+    MaxEntIRLConfig,
+    MaxEntIRLResult,
+    SampledMaxEntIRL,
+    SampledMaxEntIRLResult,
+    TabularMDP,
+    expected_visitation,
+    soft_value_iteration,
+)
 
 __all__ = [
+    "Apprenticeship",
+    "ApprenticeshipConfig",
+    "ApprenticeshipError",
+    "ApprenticeshipResult",
+    "FeatureRewardWrapper",
+    "InnerSolution",
+    "InnerSolver",
+    "LQRSolver",
+    "LearnerSolver",
+    "MaxEntIRL",
+    "MaxEntIRLConfig",
+    "MaxEntIRLResult",
+    "SampledMaxEntIRL",
+    "SampledMaxEntIRLResult",
+    "TabularMDP",
+    "TabularSolver",
+    "expected_visitation",
+    "lq_feature_expectations",
+    "monte_carlo_feature_expectations",
+    "soft_value_iteration",
     "BCConfig",
     "BCMetrics",
     "BehaviourCloning",

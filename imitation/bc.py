@@ -10,9 +10,28 @@ supervised step ``pi_hat = argmin_pi E_{s ~ d_pi*} [l(s, pi)]`` over the expert'
 * a :class:`~mbpg.interfaces.DeterministicPolicy` minimises the squared error
   ``l = ||mu(s) - a*||^2`` (mean over action dimensions).
 
-Minibatch Adam, a seeded validation split over transitions, and early stopping on the validation
-loss with the best parameters restored. The policy is trained in place: the same object then starts
-any learner (its parameters are the learner's).
+Two ways to fit (``BCConfig.method``):
+
+* ``"adam"`` (default): minibatch Adam, a seeded validation split over transitions, and early
+  stopping on the validation loss with the best parameters restored;
+* ``"lstsq"``: the closed-form (ridge) least-squares fit of a policy whose mean is linear in its
+  features, :class:`~mbpg.policies.LinearGaussianPolicy` (``W``, and ``b`` when it has a bias) and
+  :class:`~mbpg.policies.LinearFeedbackPolicy` (``K``, regressing on ``x - x_ref``):
+  ``min_{W, b} sum_i ||a*_i - W phi(s_i) - b||^2 + ridge ||W||_F^2`` (the bias is not penalised),
+  solved by an orthogonal factorisation of the design matrix (``numpy.linalg.lstsq``), not the
+  normal equations, so an ill-conditioned state distribution loses no more digits than it must.
+  This is the maximum-likelihood mean of a linear Gaussian for any fixed ``sigma`` and the squared
+  error minimiser of a linear feedback law, in one solve. On the cart-pole LQ problem (3 noise-free
+  expert episodes, ``K`` up to 84 in size) it recovers ``K`` to ~1e-14, while Adam at learning rate
+  0.05 is still ~59 away after 200 epochs (600 steps): Adam moves each parameter by about one
+  learning rate per step, whatever the gradient's size, so a large gain takes many steps (the
+  states themselves are not badly conditioned there, ``cond(X) ~ 25``). ``sigma`` is kept as it is
+  (on noise-free data its likelihood maximum is 0); :attr:`BCMetrics.residual_rms` gives the residual
+  scale to set it from. The method is never chosen behind the user's back: ``"adam"`` stays the
+  default for every policy.
+
+The policy is trained in place: the same object then starts any learner (its parameters are the
+learner's).
 """
 
 from __future__ import annotations
@@ -29,6 +48,9 @@ from gymnasium import spaces
 from imitation.demonstrations import Demonstrations
 from mbpg.interfaces import DeterministicPolicy, StochasticPolicy
 from mbpg.learners.base import check_finite, check_positive
+from mbpg.policies import LinearFeedbackPolicy, LinearGaussianPolicy
+
+METHODS = ("adam", "lstsq")
 
 
 @dataclass(frozen=True)
@@ -51,8 +73,30 @@ class BCConfig:
     """Weight of the entropy bonus for stochastic policies (>= 0); must be 0 for deterministic ones."""
     seed: int = 0
     """Seeds the validation split and the minibatch order."""
+    method: str = "adam"
+    """``"adam"`` (gradient steps, any policy) or ``"lstsq"`` (closed-form least squares, for
+    LinearGaussianPolicy and LinearFeedbackPolicy only; ``learning_rate``, ``batch_size``,
+    ``epochs`` and ``patience`` do not apply to it, the validation split does)."""
+    ridge: float = 0.0
+    """Ridge penalty ``ridge ||W||_F^2`` of ``"lstsq"`` (>= 0; on the sum, not the mean, of the
+    squared errors); must be 0 for ``"adam"``. With 0, data that do not determine ``W`` (fewer
+    independent states than features) raise instead of returning one of many solutions."""
 
     def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ValueError(f"BCConfig.method: expected one of {METHODS}, got {self.method!r}")
+        if not (isinstance(self.ridge, (int, float)) and math.isfinite(self.ridge) and self.ridge >= 0.0):
+            raise ValueError(f"BCConfig.ridge: expected a finite value >= 0, got {self.ridge!r}")
+        if self.method == "adam" and self.ridge != 0.0:
+            raise ValueError(
+                "BCConfig.ridge: applies to method='lstsq' only, expected 0 with method='adam', "
+                f"got {self.ridge!r}"
+            )
+        if self.method == "lstsq" and self.entropy_coef != 0.0:
+            raise ValueError(
+                "BCConfig.entropy_coef: method='lstsq' fits the mean only (the entropy depends on sigma "
+                f"alone), expected 0, got {self.entropy_coef!r}"
+            )
         check_positive(self, "learning_rate")
         check_positive(self, "batch_size", "epochs", integer=True)
         if not 0.0 <= self.validation_fraction < 1.0:
@@ -80,7 +124,13 @@ class BCMetrics:
       ``validation_fraction == 0``;
     * ``best_epoch`` — index of the epoch whose parameters the policy holds (the last one without
       validation); ``stopped_early`` — whether ``patience`` ended training before ``epochs``;
-    * ``num_train``, ``num_validation`` — transitions in each split.
+    * ``num_train``, ``num_validation`` — transitions in each split;
+    * ``optimizer_steps`` — Adam steps taken (0 for ``"lstsq"``), to compare methods at equal
+      optimisation effort;
+    * ``residual_rms [act_dim]`` — ``"lstsq"`` only (else empty): root-mean-square training residual
+      of each action dimension, the maximum-likelihood ``sigma`` of a linear Gaussian.
+
+    With ``"lstsq"`` there is one "epoch": the losses have one entry each and ``best_epoch`` is 0.
     """
 
     train_loss: tuple[float, ...]
@@ -89,6 +139,8 @@ class BCMetrics:
     stopped_early: bool
     num_train: int
     num_validation: int
+    optimizer_steps: int = 0
+    residual_rms: tuple[float, ...] = ()
 
 
 class BehaviourCloning:
@@ -118,6 +170,13 @@ class BehaviourCloning:
             raise TypeError(
                 "policy: expected an mbpg StochasticPolicy or DeterministicPolicy (a torch policy), "
                 f"got {type(policy).__name__}"
+            )
+        if self.config.method == "lstsq" and not isinstance(
+            policy, (LinearGaussianPolicy, LinearFeedbackPolicy)
+        ):
+            raise TypeError(
+                "BCConfig.method='lstsq' fits policies linear in their features (LinearGaussianPolicy, "
+                f"LinearFeedbackPolicy), got {type(policy).__name__}; use method='adam'"
             )
         self.params = [p for p in policy.parameters() if p.requires_grad]
         if not self.params:
@@ -167,10 +226,13 @@ class BehaviourCloning:
                 )
         perm = torch.randperm(M, generator=gen)
         val_idx, train_idx = perm[:n_val], perm[n_val:]
+        if cfg.method == "lstsq":
+            return self._fit_lstsq(obs, act, train_idx, val_idx)
         train_losses: list[float] = []
         val_losses: list[float] = []
         best, best_epoch, best_state, since_best = math.inf, 0, None, 0
         stopped_early = False
+        steps = 0
         for epoch in range(cfg.epochs):
             order = train_idx[torch.randperm(len(train_idx), generator=gen)]
             total = 0.0
@@ -184,6 +246,7 @@ class BehaviourCloning:
                 grads = [p.grad.reshape(-1) for p in self.params if p.grad is not None]
                 check_finite(self.name, epoch, loss=loss, gradient=torch.cat(grads) if grads else loss)
                 self.optimizer.step()
+                steps += 1
                 total += float(loss.detach()) * len(idx)
             train_losses.append(total / len(order))
             if n_val:
@@ -209,4 +272,58 @@ class BehaviourCloning:
             stopped_early=stopped_early,
             num_train=len(train_idx),
             num_validation=n_val,
+            optimizer_steps=steps,
+        )
+
+    def _fit_lstsq(
+        self, obs: torch.Tensor, act: torch.Tensor, train_idx: torch.Tensor, val_idx: torch.Tensor
+    ) -> BCMetrics:
+        policy, ridge = self.policy, float(self.config.ridge)
+        with torch.no_grad():
+            X = policy.features(obs).to(torch.float64)
+            if isinstance(policy, LinearFeedbackPolicy):
+                X = X - policy.x_ref.to(torch.float64)
+                has_bias = False
+            else:
+                has_bias = policy.linear.bias is not None
+        X, Y = X.numpy(), act.to(torch.float64).numpy()
+        Xt, Yt = X[train_idx.numpy()], Y[train_idx.numpy()]
+        D = X.shape[1]
+        design = np.hstack([Xt, np.ones((len(Xt), 1))]) if has_bias else Xt
+        target = Yt
+        if ridge > 0.0:
+            # Ridge as extra rows sqrt(ridge) [I 0] with target 0: the same minimiser as
+            # (X'X + ridge I)^-1 X'Y, without squaring the condition number; the bias row is free.
+            penalty = np.zeros((D, design.shape[1]))
+            penalty[:, :D] = math.sqrt(ridge) * np.eye(D)
+            design = np.vstack([design, penalty])
+            target = np.vstack([Yt, np.zeros((D, Yt.shape[1]))])
+        coef, _, rank, _ = np.linalg.lstsq(design, target, rcond=None)
+        if rank < design.shape[1]:
+            raise ValueError(
+                f"demonstrations: the {len(Xt)} training states span {rank} of the {design.shape[1]} "
+                "directions of the least-squares fit, so the gain is not determined; collect more varied "
+                "states or set BCConfig.ridge > 0"
+            )
+        check_finite(self.name, 0, coefficients=torch.as_tensor(coef))
+        W = coef[:D].T
+        with torch.no_grad():
+            if isinstance(policy, LinearFeedbackPolicy):
+                policy.feedback_gain = -W  # u = -K (x - x_ref)
+            else:
+                policy.gain = W
+                if has_bias:
+                    policy.linear.bias.copy_(torch.as_tensor(coef[D], dtype=policy.linear.bias.dtype))
+        residual = Yt - (design[: len(Xt)] @ coef)
+        with torch.no_grad():
+            train = float(self._loss(obs[train_idx], act[train_idx], regularise=False))
+            val = (float(self._loss(obs[val_idx], act[val_idx], regularise=False)),) if len(val_idx) else ()
+        return BCMetrics(
+            train_loss=(train,),
+            validation_loss=val,
+            best_epoch=0,
+            stopped_early=False,
+            num_train=len(train_idx),
+            num_validation=len(val_idx),
+            residual_rms=tuple(float(v) for v in np.sqrt((residual**2).mean(axis=0))),
         )

@@ -147,6 +147,8 @@ class DAgger:
     """DAgger from ``expert`` into ``policy`` (trained in place by :class:`BehaviourCloning`) on ``env``.
 
     ``initial`` demonstrations, if given, start the aggregate (they count as expert labels).
+    ``eval_env``, if given, is where the learner is evaluated after each round (default ``env``):
+    roll out on a short-horizon copy to spend few labels, evaluate on the full task.
     """
 
     name = "DAgger"
@@ -160,6 +162,7 @@ class DAgger:
         config: DAggerConfig | None = None,
         bc_config: BCConfig | None = None,
         initial: Demonstrations | None = None,
+        eval_env: Any = None,
     ) -> None:
         self.config = DAggerConfig() if config is None else config
         if not isinstance(self.config, DAggerConfig):
@@ -175,6 +178,7 @@ class DAgger:
         if initial is not None:
             initial.check_fits(policy)
         self.initial = initial
+        self.eval_env = env if eval_env is None else eval_env
 
     def _label(self, obs: np.ndarray) -> np.ndarray:
         self.expert.reset()
@@ -216,7 +220,7 @@ class DAgger:
             )
             data = new if data is None else data.merge(new)
             bc_metrics = self.bc.fit(data)
-            ev = evaluate(self.policy, self.env, episodes=cfg.eval_episodes, seed=cfg.seed + 10_000)
+            ev = evaluate(self.policy, self.eval_env, episodes=cfg.eval_episodes, seed=cfg.seed + 10_000)
             rounds.append(
                 DAggerRound(
                     round=i,

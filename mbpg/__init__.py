@@ -4,7 +4,7 @@
 """
 
 from mbpg import envs  # noqa: F401  (registers the mbpg/ environment ids)
-from mbpg.experiment import Comparison, compare
+from mbpg.experiment import Comparison, JobFailure, JobsFailed, compare, run_jobs
 from mbpg.interfaces import (
     DeterministicPolicy,
     DynamicsModel,
@@ -27,6 +27,8 @@ __all__ = [
     "DynamicsModel",
     "Episodes",
     "Evaluation",
+    "JobFailure",
+    "JobsFailed",
     "Learner",
     "PlanResult",
     "Planner",
@@ -39,4 +41,5 @@ __all__ = [
     "collect",
     "compare",
     "evaluate",
+    "run_jobs",
 ]

@@ -103,3 +103,51 @@ def restore_numpy_generator(rng: np.random.Generator, saved: dict[str, Any]) -> 
         "has_uint32": int(saved["has_uint32"]),
         "uinteger": int(saved["uinteger"]),
     }
+
+
+LATEST = "latest.pt"
+PREVIOUS = "previous.pt"
+
+
+def save_rotating_checkpoint(directory: str | Path, state: dict[str, Any]) -> Path:
+    """Write ``state`` as ``directory/latest.pt``, keeping the one it replaces as ``previous.pt``.
+
+    The new checkpoint is written in full (atomically, flushed to disk) beside them first; then the
+    old latest is renamed to ``previous.pt`` and the new one to ``latest.pt``. A crash between the
+    two renames leaves ``previous.pt`` and no ``latest.pt``, which :func:`load_resumable_checkpoint`
+    handles like a corrupted latest.
+    """
+    directory = Path(directory)
+    latest, new = directory / LATEST, directory / f".{LATEST}.new"
+    save_checkpoint(new, state)
+    if latest.exists():
+        os.replace(latest, directory / PREVIOUS)
+    os.replace(new, latest)
+    for stray in directory.glob(f".{new.name}.*.tmp"):  # left by a process killed mid-write
+        stray.unlink(missing_ok=True)
+    return latest
+
+
+def load_resumable_checkpoint(directory: str | Path) -> tuple[dict[str, Any], Path] | None:
+    """The newest good checkpoint in ``directory`` and its path; ``None`` if there is none at all.
+
+    A missing, truncated or corrupted ``latest.pt`` next to a ``previous.pt`` gives a warning
+    naming the file and the reason, and ``previous.pt`` is used; if neither is good,
+    :class:`CheckpointError` names both reasons.
+    """
+    import warnings
+
+    directory = Path(directory)
+    latest, previous = directory / LATEST, directory / PREVIOUS
+    if not latest.exists() and not previous.exists():
+        return None
+    try:
+        return load_checkpoint(latest), latest
+    except CheckpointError as exc:
+        first = exc
+    try:
+        state = load_checkpoint(previous)
+    except CheckpointError as exc:
+        raise CheckpointError(f"no good checkpoint in {directory}: {first}; {exc}") from exc
+    warnings.warn(f"{first}; resuming from {previous} instead", RuntimeWarning, stacklevel=3)
+    return state, previous

@@ -1,4 +1,5 @@
-"""The ``mbpg`` command line: ``mbpg envs``, ``mbpg compare ...``, ``mbpg demo``."""
+"""The core commands, ``mbpg envs`` and ``mbpg compare ...``; the installed ``mbpg`` script
+(:mod:`pipelines.cli`) adds the pipelines and the demo beside them."""
 
 from __future__ import annotations
 
@@ -66,29 +67,30 @@ def cmd_compare(args: argparse.Namespace) -> int:
         workers=args.workers,
         out_dir=out,
         progress=not args.quiet,
+        checkpoint_every=args.checkpoint_every,
+        resume=args.resume,
+        ray_address=args.ray_address,
     )
     _print_table(comparison.summary())
     print(f"wrote {out / 'curves.csv'} and {out / 'curves.png'}")
     return 0
 
 
-def cmd_demo(args: argparse.Namespace) -> int:
-    from mbpg.demo import run_demo
-
-    out = Path(args.out)
-    comparison = run_demo(
-        out, budget=args.budget, seeds=args.seeds, runner=args.runner, progress=not args.quiet
+def add_run_options(p: argparse.ArgumentParser) -> None:
+    """``--checkpoint-every``, ``--resume`` and ``--ray-address``: runs that lose nothing and scale."""
+    p.add_argument(
+        "--checkpoint-every",
+        type=int,
+        default=None,
+        help="learner iterations between checkpoints (part of the run's definition: see mbpg.compare)",
     )
-    _print_table(comparison.summary())
-    print(f"wrote {out / 'curves.csv'} and {out / 'curves.png'}")
-    return 0
+    p.add_argument("--resume", action="store_true", help="skip finished jobs in --out and resume the others")
+    p.add_argument("--ray-address", default=None, help="with --runner ray: the cluster to connect to")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def add_core_commands(sub: argparse._SubParsersAction) -> None:
+    """Add ``envs`` and ``compare`` to a subcommand table (the pipelines add theirs beside them)."""
     from mbpg.experiment import RUNNERS
-
-    parser = argparse.ArgumentParser(prog="mbpg", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("envs", help="list the registered mbpg/ environments")
     p.set_defaults(fn=cmd_envs)
@@ -105,15 +107,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=None)
     p.add_argument("--out", default=None, help="run folder (default runs/<time>-compare)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_run_options(p)
     p.set_defaults(fn=cmd_compare)
 
-    p = sub.add_parser("demo", help="the main job: a small comparison, curves and plot in --out")
-    p.add_argument("--out", default="runs/demo")
-    p.add_argument("--budget", type=int, default=None, help="environment steps per learner")
-    p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
-    p.add_argument("--runner", choices=RUNNERS, default="process")
-    p.add_argument("--quiet", action="store_true")
-    p.set_defaults(fn=cmd_demo)
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="mbpg", description=__doc__)
+    add_core_commands(parser.add_subparsers(dest="command", required=True))
     return parser
 
 

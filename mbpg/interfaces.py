@@ -231,6 +231,8 @@ class Learner(Protocol):
         callback: Any = None,
         progress: bool = True,
         checkpoint_dir: str | Path | None = None,
+        checkpoint_every: int | None = None,
+        resume: bool = False,
     ) -> TrainResult: ...
 
     def save(self, path: str | Path) -> None: ...

@@ -27,23 +27,48 @@ def mean_and_band(curves: Sequence[Curve], grid: np.ndarray) -> tuple[np.ndarray
         return np.nanmean(ys, axis=0), np.nanmin(ys, axis=0), np.nanmax(ys, axis=0)
 
 
-def plot_comparison(comparison: Comparison, path: str | Path, *, title: str | None = None) -> Path:
-    """Write a PNG: evaluation return against environment steps, mean over seeds, min-max band."""
+def plot_comparison(
+    comparison: Comparison,
+    path: str | Path,
+    *,
+    title: str | None = None,
+    xscale: str = "linear",
+    hlines: dict[str, float] | None = None,
+) -> Path:
+    """Write a PNG: evaluation return against environment steps, mean over seeds, min-max band.
+
+    ``xscale`` is matplotlib's (``"symlog"`` puts curves of 10^3 and 10^5 steps on one axis and
+    keeps step 0); ``hlines`` draws labelled horizontal lines (a return threshold, an expert).
+    """
+    if xscale not in ("linear", "log", "symlog"):
+        raise ValueError(f"xscale: expected 'linear', 'log' or 'symlog', got {xscale!r}")
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4.2), dpi=120)
-    for entry, by_seed in comparison.curves.items():
+    # Entries that sit on one another (a clone at its expert's return) stay visible: each later
+    # entry is drawn thinner and in another dash pattern on top of the earlier ones.
+    n = max(len(comparison.curves) - 1, 1)
+    for i, (entry, by_seed) in enumerate(comparison.curves.items()):
         curves = list(by_seed.values())
         if not curves:
             continue
         last = max(int(c.steps[-1]) for c in curves)
         grid = np.unique(np.concatenate([c.steps for c in curves] + [np.linspace(0, last, 100)]))
         mean, lo, hi = mean_and_band(curves, grid)
-        (line,) = ax.plot(grid, mean, label=f"{entry} ({len(curves)} seeds)")
+        style = ("-", "--", "-.", ":")[i % 4]
+        width = 3.5 - 2.0 * i / n
+        (line,) = ax.plot(grid, mean, style, linewidth=width, label=f"{entry} ({len(curves)} seeds)")
         ax.fill_between(grid, lo, hi, color=line.get_color(), alpha=0.2, linewidth=0)
+    for label, y in (hlines or {}).items():
+        ax.axhline(y, color="0.4", linestyle="--", linewidth=1, label=label)
+    if xscale == "symlog":
+        ax.set_xscale("symlog", linthresh=100)
+        ax.set_xlim(left=0)
+    else:
+        ax.set_xscale(xscale)
     ax.set_xlabel("environment steps")
     ax.set_ylabel("evaluation return")
     ax.set_title(title or comparison.env_id)

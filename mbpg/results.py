@@ -72,6 +72,12 @@ class Curve:
     def to_dict(self) -> dict[str, Any]:
         return {"label": self.label, **{c: getattr(self, c).tolist() for c in CURVE_COLUMNS}}
 
+    def steps_to(self, threshold: float) -> int | None:
+        """Environment steps at the first evaluation whose mean return is at least ``threshold``;
+        ``None`` if no evaluation reached it."""
+        reached = np.flatnonzero(self.return_mean >= threshold)
+        return int(self.steps[reached[0]]) if len(reached) else None
+
     def rows(self) -> list[dict[str, Any]]:
         """One dict per evaluation point, for CSV."""
         return [

@@ -171,53 +171,106 @@ class Batch:
         return Episodes(obs, actions, rewards, log_probs, mask, lengths, terminated, last_obs)
 
 
-class SingleEnvVector(VectorEnv):
-    """One ``gymnasium.Env`` as a SAME_STEP vector of one, without ``SyncVectorEnv``'s per-step cost.
+class EnvListVector(VectorEnv):
+    """A few ``gymnasium.Env`` stepped in turn as a SAME_STEP vector, without ``SyncVectorEnv``'s
+    per-step cost (the same idea as Stable-Baselines3's ``DummyVecEnv``).
 
-    Measured on CartPole-v1 (2 cores, loaded): about 30 us a step against 80 us through a
-    ``SyncVectorEnv`` of one and 140 us through gymnasium's native vector CartPole of one.
+    Measured on CartPole-v1 (2 cores, loaded): one env about 30 us a step against 80 us through a
+    ``SyncVectorEnv`` of one and 140 us through gymnasium's native vector CartPole of one; four
+    envs about 100 us a vector step against 135 (``SyncVectorEnv``) and 120-175 (native, NEXT_STEP),
+    which wins from about 5 envs on (130 us at 16, against 410 here).
+    ``reset(seed=s)`` seeds env ``i`` with ``s + i``; infos are merged as ``SyncVectorEnv`` does.
     """
 
-    def __init__(self, env: gym.Env) -> None:
-        self.env = env
-        self.num_envs = 1
-        self.single_observation_space = env.observation_space
-        self.single_action_space = env.action_space
-        self.observation_space = gym.vector.utils.batch_space(env.observation_space, 1)
-        self.action_space = gym.vector.utils.batch_space(env.action_space, 1)
-        self.metadata = {**getattr(env, "metadata", {}), "autoreset_mode": AutoresetMode.SAME_STEP}
-        self.spec = env.spec
+    def __init__(self, envs: list[gym.Env]) -> None:
+        if not envs:
+            raise ValueError("envs: expected at least one environment, got none")
+        self.envs = list(envs)
+        first = self.envs[0]
+        self.num_envs = len(self.envs)
+        self.single_observation_space = first.observation_space
+        self.single_action_space = first.action_space
+        self.observation_space = gym.vector.utils.batch_space(first.observation_space, self.num_envs)
+        self.action_space = gym.vector.utils.batch_space(first.action_space, self.num_envs)
+        self.metadata = {**getattr(first, "metadata", {}), "autoreset_mode": AutoresetMode.SAME_STEP}
+        self.spec = first.spec
 
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
-        obs, info = self.env.reset(seed=seed, options=options)
-        return np.asarray(obs)[None], info
+        if self.num_envs == 1:
+            obs, info = self.envs[0].reset(seed=seed, options=options)
+            return np.asarray(obs)[None], info
+        obs, infos = [], {}
+        for i, env in enumerate(self.envs):
+            o, info = env.reset(seed=None if seed is None else seed + i, options=options)
+            obs.append(o)
+            if info:
+                infos = self._add_info(infos, info, i)
+        return np.stack(obs), infos
 
     def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
-        obs, reward, terminated, truncated, info = self.env.step(np.asarray(actions)[0])
-        info = dict(info)
-        if terminated or truncated:
-            final = np.empty(1, dtype=object)
-            final[0] = obs
-            info["final_obs"], info["_final_obs"] = final, np.ones(1, dtype=bool)
-            obs, _ = self.env.reset()
-        return (
-            np.asarray(obs)[None],
-            np.array([reward], dtype=np.float64),
-            np.array([terminated]),
-            np.array([truncated]),
-            info,
-        )
+        actions = np.asarray(actions)
+        if self.num_envs == 1:
+            obs, reward, terminated, truncated, info = self.envs[0].step(actions[0])
+            info = dict(info)
+            if terminated or truncated:
+                final = np.empty(1, dtype=object)
+                final[0] = obs
+                info["final_obs"], info["_final_obs"] = final, np.ones(1, dtype=bool)
+                obs, _ = self.envs[0].reset()
+            return (
+                np.asarray(obs)[None],
+                np.array([reward], dtype=np.float64),
+                np.array([terminated]),
+                np.array([truncated]),
+                info,
+            )
+        n = self.num_envs
+        obs_list = []
+        rewards = np.empty(n, dtype=np.float64)
+        terminated = np.zeros(n, dtype=bool)
+        truncated = np.zeros(n, dtype=bool)
+        infos: dict = {}
+        final = None
+        for i, env in enumerate(self.envs):
+            o, rewards[i], terminated[i], truncated[i], info = env.step(actions[i])
+            if info:
+                infos = self._add_info(infos, info, i)
+            if terminated[i] or truncated[i]:
+                if final is None:
+                    final, has_final = np.empty(n, dtype=object), np.zeros(n, dtype=bool)
+                final[i], has_final[i] = o, True
+                o, _ = env.reset()
+            obs_list.append(o)
+        if final is not None:
+            infos["final_obs"], infos["_final_obs"] = final, has_final
+        return np.stack(obs_list), rewards, terminated, truncated, infos
 
     def close(self, **kwargs: Any) -> None:
-        self.env.close()
+        for env in self.envs:
+            env.close()
+
+
+class SingleEnvVector(EnvListVector):
+    """One ``gymnasium.Env`` as a SAME_STEP vector of one (an :class:`EnvListVector` of one)."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__([env])
+        self.env = env
+
+
+# Up to this many environments from an id whose native vector env autoresets NEXT_STEP (gymnasium's
+# classic control), stepping them in turn is faster (see EnvListVector).
+_LIST_VECTOR_MAX_ENVS = 4
 
 
 def make_vector_env(env: Any, *, num_envs: int = 1, **env_kwargs: Any) -> VectorEnv:
     """A ``VectorEnv`` (SAME_STEP or NEXT_STEP autoreset) from an id, an ``Env`` or a ``VectorEnv``.
 
     One environment is stepped directly (:class:`SingleEnvVector`). Several from an id use the
-    environment's native vector implementation when it registers one (``vector_entry_point``), else a
-    SAME_STEP ``SyncVectorEnv``: on 2 cores a process pool costs more than it gains for these small
+    environment's native vector implementation when it registers one (``vector_entry_point``) that
+    autoresets SAME_STEP (mbpg's batched environments) or there are more than four of them; up to
+    four are otherwise stepped in turn (:class:`EnvListVector`), more by a SAME_STEP
+    ``SyncVectorEnv``: on 2 cores a process pool costs more than it gains for these small
     environments (``AsyncVectorEnv`` of 8 measured several times slower).
     """
     if num_envs < 1:
@@ -238,7 +291,16 @@ def make_vector_env(env: Any, *, num_envs: int = 1, **env_kwargs: Any) -> Vector
         if num_envs == 1:
             return SingleEnvVector(gym.make(env, **env_kwargs))
         if spec.vector_entry_point is not None:
-            return gym.make_vec(env, num_envs=num_envs, vectorization_mode="vector_entry_point", **env_kwargs)
+            native = gym.make_vec(
+                env, num_envs=num_envs, vectorization_mode="vector_entry_point", **env_kwargs
+            )
+            mode = native.metadata.get("autoreset_mode")
+            if mode == AutoresetMode.SAME_STEP or num_envs > _LIST_VECTOR_MAX_ENVS:
+                return native
+            native.close()
+            return EnvListVector([gym.make(env, **env_kwargs) for _ in range(num_envs)])
+        if num_envs <= _LIST_VECTOR_MAX_ENVS:
+            return EnvListVector([gym.make(env, **env_kwargs) for _ in range(num_envs)])
         fns = [lambda: gym.make(env, **env_kwargs) for _ in range(num_envs)]
         return gym.vector.SyncVectorEnv(fns, autoreset_mode=AutoresetMode.SAME_STEP)
     if isinstance(env, gym.Env):
@@ -255,6 +317,11 @@ def make_vector_env(env: Any, *, num_envs: int = 1, **env_kwargs: Any) -> Vector
     raise TypeError(
         f"env: expected an environment id, a gymnasium.Env or a VectorEnv, got {type(env).__name__}"
     )
+
+
+def _shift(out: tuple[np.ndarray, np.ndarray], start: int) -> tuple[np.ndarray, np.ndarray]:
+    # Discrete(n, start): act() returns start.., as the environment wants them.
+    return (out[0] + start if start else out[0]), out[1]
 
 
 class Sampler:
@@ -281,6 +348,8 @@ class Sampler:
         self._next_step_reset = self.env.metadata.get("autoreset_mode") == AutoresetMode.NEXT_STEP
         self._low, self._high, self._start = self._action_bounds()  # fixed per env: computed once
         self._pending_reset = np.zeros(self.num_envs, dtype=bool)  # NEXT_STEP: next step is a reset
+        space = self.observation_space
+        self._obs_shape = (self.num_envs, *space.shape) if isinstance(space, spaces.Box) else None
         self.total_steps = 0
         self.total_episodes = 0
 
@@ -298,8 +367,12 @@ class Sampler:
         self._pending_reset[:] = False
 
     def _checked_obs(self, obs: np.ndarray) -> np.ndarray:
-        check_observation(self.observation_space, obs, name="observation from the environment")
-        return np.asarray(obs)
+        obs = np.asarray(obs)
+        # The common case (a float Box batch of the right shape, all finite) in two cheap tests;
+        # anything else goes through the full check, which names what is wrong.
+        if not (obs.shape == self._obs_shape and obs.dtype.kind == "f" and np.isfinite(obs).all()):
+            check_observation(self.observation_space, obs, name="observation from the environment")
+        return obs
 
     def _actions(self, policy: Policy, obs: np.ndarray, deterministic: bool) -> tuple[np.ndarray, np.ndarray]:
         if isinstance(policy, StochasticPolicy):
@@ -312,6 +385,29 @@ class Sampler:
                     a, logp = policy.sample_and_log_prob(x, generator=self.generator)
             return policy.to_numpy_action(a, batched=True), logp.double().numpy()
         return np.asarray(policy.act(obs, deterministic=deterministic)), np.full(self.num_envs, np.nan)
+
+    def _acting(self, policy: Policy, deterministic: bool) -> Any:
+        """``obs -> (actions as the policy's act() returns them, log-probs [N])`` for one batch.
+
+        Policies with a ``rollout_actor(generator)`` (the MLP policies: a numpy forward pass on views
+        of their weights, see :mod:`mbpg.policies._common`) act through it, made afresh per batch;
+        the others through :meth:`_actions`.
+        """
+        make = getattr(policy, "rollout_actor", None) if isinstance(policy, StochasticPolicy) else None
+        actor = make(self.generator) if make is not None else None
+        if actor is None:
+            return lambda obs: self._actions(policy, obs, deterministic)
+        space = self.action_space
+        if isinstance(space, spaces.Discrete):
+            start = int(space.start)
+            return lambda obs: _shift(actor(obs, deterministic), start)
+        shape, dtype = (-1, *space.shape), space.dtype
+
+        def act(obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            a, logp = actor(obs, deterministic)
+            return a.astype(dtype, copy=False).reshape(shape), logp
+
+        return act
 
     def sample(
         self,
@@ -344,6 +440,9 @@ class Sampler:
         done_count = np.zeros(self.num_envs, dtype=np.int64)
         active = quota > 0 if quota is not None else np.ones(self.num_envs, dtype=bool)
         low, high, start = self._low, self._high, self._start
+        act = self._acting(policy, deterministic)
+        single = self.num_envs == 1
+        next_step_reset = self._next_step_reset
 
         cols: dict[str, list[np.ndarray]] = {
             k: [] for k in ("obs", "act", "rew", "next", "term", "trunc", "valid", "logp")
@@ -357,7 +456,7 @@ class Sampler:
             if steps is not None and t * self.num_envs >= steps:
                 break
             obs = self._obs
-            action, logp = self._actions(policy, obs, deterministic)
+            action, logp = act(obs)
             if low is not None:
                 env_action = np.clip(action, low, high)
             elif start:  # Discrete(n, start): the batch keeps indices from 0, the env wants start..
@@ -370,14 +469,18 @@ class Sampler:
             terminated = np.asarray(terminated, dtype=bool)
             truncated = np.asarray(truncated, dtype=bool)
             done = terminated | truncated
+            any_done = done.any()
             true_next = next_obs
-            if done.any() and not self._next_step_reset:
+            if any_done and not next_step_reset:
                 true_next = next_obs.copy()
                 final = info["final_obs"]
                 for i in np.flatnonzero(done):
                     true_next[i] = final[i]
-            valid = active & ~self._pending_reset
-            self._pending_reset = done & self._next_step_reset
+            if next_step_reset:
+                valid = active & ~self._pending_reset
+                self._pending_reset = done
+            else:
+                valid = active
             cols["obs"].append(obs)
             cols["act"].append(action)
             cols["rew"].append(reward)
@@ -389,20 +492,23 @@ class Sampler:
 
             self._running_return += np.where(valid, reward, 0.0)
             self._running_length += valid
-            for i in np.flatnonzero(done & valid):
-                ep_returns.append(float(self._running_return[i]))
-                ep_lengths.append(int(self._running_length[i]))
-            if done[0] and self.num_envs == 1:
-                # One env: episode boundaries are the policy's too. With several envs a stateful
-                # policy sees a batch of interleaved episodes and keeps its state per batch row.
-                policy.reset()
-            self._running_return[done] = 0.0
-            self._running_length[done] = 0
-            # Whether the next valid step of each env begins an episode (a reset step leaves it).
-            self._fresh = np.where(valid, done, self._fresh)
-            if quota is not None:
-                done_count += done & valid
-                active = done_count < quota
+            if any_done:
+                for i in np.flatnonzero(done & valid):
+                    ep_returns.append(float(self._running_return[i]))
+                    ep_lengths.append(int(self._running_length[i]))
+                if single and done[0]:
+                    # One env: episode boundaries are the policy's too. With several envs a stateful
+                    # policy sees a batch of interleaved episodes and keeps its state per batch row.
+                    policy.reset()
+                self._running_return[done] = 0.0
+                self._running_length[done] = 0
+                # Whether the next valid step of each env begins an episode (a reset step leaves it).
+                self._fresh = np.where(valid, done, self._fresh)
+                if quota is not None:
+                    done_count += done & valid
+                    active = done_count < quota
+            else:
+                self._fresh = self._fresh & ~valid
             self._obs = next_obs
             t += 1
 

@@ -225,6 +225,52 @@ def td3(env: gym.Env, seed: int) -> Any:
     return TD3(_deterministic_mlp(env), TD3Config(seed=seed))
 
 
+def known_reward(env: gym.Env) -> Callable[[Any, Any], Any]:
+    """The environment's reward as a function ``(obs [B, n], action [B, m]) -> [B]`` (numpy or torch),
+    for the model-based learners that plan or differentiate through it: Pendulum-v1 and the
+    linear-quadratic environments; any other raises naming what fits."""
+    from mbpg.learners.pets import pendulum_observation_reward
+    from mbpg.models import LinearModel
+
+    if env.spec is not None and env.spec.id == "Pendulum-v1":
+        return pendulum_observation_reward
+    problem = getattr(env.unwrapped, "problem", None)
+    if problem is not None and hasattr(problem, "Q"):
+        return LinearModel(problem.A, problem.B, Q=problem.Q, R=problem.R).reward
+    raise TypeError(
+        "known_reward: the model-based entries need a reward known as a function of (observation, action): "
+        f"Pendulum-v1 or mbpg/LinearQuadratic-v0, got {env.spec.id if env.spec else env!r}; build the "
+        "learner yourself with your reward_fn"
+    )
+
+
+def dyna(env: gym.Env, seed: int) -> Any:
+    """DynaPG (MBPO-style): TD3 on real and 1-step ensemble branches, 10 updates per real step."""
+    from mbpg.learners import TD3, DynaPG, DynaPGConfig, TD3Config
+    from mbpg.policies import DeterministicMLPPolicy
+
+    td3_config = TD3Config(
+        learning_starts=200, gradient_steps=10, batch_size=128, critic_hidden_sizes=(64, 64), seed=seed
+    )
+    policy = DeterministicMLPPolicy(env.observation_space, env.action_space, hidden_sizes=(64, 64))
+    config = DynaPGConfig(
+        real_ratio=0.5, rollout_length=1, rollouts_per_step=400, model_train_freq=200, seed=seed
+    )
+    return DynaPG(TD3(policy, td3_config), reward_fn=known_reward(env), config=config)
+
+
+def bptt(env: gym.Env, seed: int) -> Any:
+    """Backpropagation through a learned ensemble (horizon 30) into a deterministic 64-64 MLP policy."""
+    from mbpg.learners import BackpropThroughModel, BackpropThroughModelConfig
+    from mbpg.policies import DeterministicMLPPolicy
+
+    return BackpropThroughModel(
+        DeterministicMLPPolicy(env.observation_space, env.action_space, hidden_sizes=(64, 64)),
+        reward_fn=known_reward(env),
+        config=BackpropThroughModelConfig(initial_steps=200, seed=seed),
+    )
+
+
 ENTRIES: dict[str, Callable[[gym.Env, int], Any]] = {
     "random": random_policy,
     "lqr": lqr_optimal,
@@ -247,6 +293,8 @@ ENTRIES: dict[str, Callable[[gym.Env, int], Any]] = {
     "ppo": ppo,
     "ddpg": ddpg,
     "td3": td3,
+    "dyna": dyna,
+    "bptt": bptt,
 }
 
 

@@ -1,4 +1,4 @@
-"""Planners as policies: LQR, iLQR, MPC (casadi/ipopt and sampling-based) and MCTS.
+"""Planners as policies: LQR, iLQR, MPC (casadi/ipopt and sampling-based), MCTS and value iteration.
 
 Every planner implements :class:`mbpg.Planner`: ``plan(obs) -> PlanResult`` and ``act(obs)``, the
 first planned action, so it can be evaluated, compared and used as an expert like any policy.
@@ -13,6 +13,15 @@ from planners.lqr import ILQR, LQR, FiniteHorizonLQR, ILQRSolution, LQRResult, Q
 from planners.mcts import MCTS, ContinuousModelSearch, DiscreteModelSearch, SearchResult, visit_policy
 from planners.mpc import MPC, PlanningError, pendulum_swing_up_mpc, torch_mlp_to_casadi
 from planners.sampling_mpc import CEM, MPPI
+from planners.tabular import (
+    TabularModel,
+    ValueIteration,
+    ValueIterationResult,
+    discounted_occupancy,
+    feature_expectations,
+    policy_evaluation,
+    value_iteration,
+)
 
 # Registered here, not in mbpg.envs: mbpg does not import planners (DESIGN.md's dependency rule).
 if "planners/ConnectFour-v0" not in _gym.registry:
@@ -41,4 +50,11 @@ __all__ = [
     "QuadraticCost",
     "pendulum_swing_up_mpc",
     "torch_mlp_to_casadi",
+    "TabularModel",
+    "ValueIteration",
+    "ValueIterationResult",
+    "discounted_occupancy",
+    "feature_expectations",
+    "policy_evaluation",
+    "value_iteration",
 ]

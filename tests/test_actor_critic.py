@@ -82,14 +82,9 @@ def test_non_finite_loss_is_refused_with_parameters_unchanged(make, monkeypatch)
     learner = make(policy)
     learner.learn("CartPole-v1", total_steps=64, progress=False)
     before, critic_before = params(policy), params(learner.critic)
-    original = policy.distribution
-
-    def poisoned(obs):
-        dist = original(obs)
-        return torch.distributions.Categorical(logits=dist.logits * float("nan"), validate_args=False)
-
-    monkeypatch.setattr(policy, "distribution", poisoned)
-    monkeypatch.setattr(policy, "log_prob", lambda obs, a: poisoned(obs).log_prob(a))
+    original = policy.logits
+    # The logits feed every path a learner takes: distribution(), log_prob(), log_prob_and_entropy().
+    monkeypatch.setattr(policy, "logits", lambda obs: original(obs) * float("nan"))
     with pytest.raises(NonFiniteUpdateError, match=f"{learner.name}: non-finite"):
         learner.learn("CartPole-v1", total_steps=64, progress=False)
     assert torch.equal(params(policy), before)
@@ -166,3 +161,53 @@ def test_ppo_observation_normalisation_lives_in_the_policy_and_its_checkpoint(tm
     other.load(tmp_path / "ck.pt")
     assert torch.equal(other.policy.obs_normalizer.mean, norm.mean)
     assert other.reward_scaler.stats.count == learner.reward_scaler.stats.count
+
+
+def test_flat_rmsprop_steps_bitwise_like_torch_rmsprop_across_a_state_reload():
+    import copy
+
+    from mbpg.learners.a2c import FlatRMSprop
+
+    gen = torch.Generator().manual_seed(0)
+    shapes = [(8, 4), (8,), (2, 8), (2,)]
+    ours = [torch.nn.Parameter(torch.randn(*s, generator=gen)) for s in shapes]
+    ref = [torch.nn.Parameter(p.detach().clone()) for p in ours]
+    opt = FlatRMSprop(ours, lr=7e-3, alpha=0.99, eps=1e-5)
+    ref_opt = torch.optim.RMSprop(ref, lr=7e-3, alpha=0.99, eps=1e-5, foreach=True)
+    for k in range(8):
+        for a, b in zip(ours, ref, strict=True):
+            a.grad = torch.randn(a.shape, generator=gen)
+            b.grad = a.grad.clone()
+        opt.step()
+        ref_opt.step()
+        if k == 4:  # a reload copies the state: the flat vectors are rebuilt from it
+            opt.load_state_dict(copy.deepcopy(opt.state_dict()))
+    for a, b in zip(ours, ref, strict=True):
+        assert torch.equal(a, b)
+        assert torch.equal(opt.state[a]["square_avg"], ref_opt.state[b]["square_avg"])
+        assert torch.equal(opt.state[a]["step"], ref_opt.state[b]["step"])
+
+
+def test_ppo_direct_adam_step_is_active_and_equals_optimizer_step():
+    from mbpg.learners import ppo as ppo_module
+
+    # Checked bitwise against Adam.step() at import; on this torch it must be on (else PPO is slow).
+    assert ppo_module._DIRECT_ADAM_OK
+    gen = torch.Generator().manual_seed(1)
+    ours = [
+        torch.nn.Parameter(torch.randn(5, 3, generator=gen)),
+        torch.nn.Parameter(torch.randn(3, generator=gen)),
+    ]
+    ref = [torch.nn.Parameter(p.detach().clone()) for p in ours]
+    opt = torch.optim.Adam(ours, lr=3e-3, eps=1e-5, **ppo_module._FAST_ADAM)
+    ref_opt = torch.optim.Adam(ref, lr=3e-3, eps=1e-5, **ppo_module._FAST_ADAM)
+    stepper = ppo_module._AdamStep(opt, ours)
+    for _ in range(4):
+        for a, b in zip(ours, ref, strict=True):
+            a.grad = torch.randn(a.shape, generator=gen)
+            b.grad = a.grad.clone()
+        stepper.step()
+        ref_opt.step()
+    for a, b in zip(ours, ref, strict=True):
+        assert torch.equal(a, b)
+    assert stepper.state_lists is not None  # the direct path was taken after the first step

@@ -74,27 +74,19 @@ def test_unknown_entry_and_bad_env_kwarg_are_refused():
         )
 
 
+@pytest.mark.slow
 def test_demo_runs_end_to_end_as_a_console_script(tmp_path):
+    # The README's main job (make demo) at a tiny budget: both pipelines, each into its folder.
     out = tmp_path / "demo"
+    args = ["demo", "--out", str(out), "--budget", "2048", "--mb-budget", "200", "--mf-budget", "4096"]
     proc = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "mbpg.cli",
-            "demo",
-            "--out",
-            str(out),
-            "--budget",
-            "600",
-            "--seeds",
-            "0",
-            "--runner",
-            "serial",
-            "--quiet",
-        ],
+        [sys.executable, "-m", "pipelines.cli", *args, "--seeds", "0", "--runner", "serial", "--quiet"],
         capture_output=True,
         text=True,
-        timeout=300,
+        timeout=600,
     )
     assert proc.returncode == 0, proc.stderr
-    assert (out / "curves.csv").exists() and (out / "curves.png").exists() and (out / "summary.json").exists()
+    for part in ("imitate_refine", "mf_vs_mb"):
+        for name in ("curves.csv", "curves.png", "summary.json"):
+            assert (out / part / name).is_file(), (part, name)
+    assert "faster on every seed" in proc.stdout and "steps to thr" in proc.stdout

@@ -31,6 +31,7 @@ def test_registered_ids_and_descriptions():
         "mbpg/AliasedGridworld-v0",
         "mbpg/RockPaperScissors-v0",
         "mbpg/NACCartPole-v0",
+        "mbpg/ApprenticeshipGridworld-v0",
         "mbpg/ContinuousBandit-v0",
     ]
     for env_id in IDS:
@@ -87,6 +88,7 @@ BAD_ACTIONS = {
     "mbpg/RockPaperScissors-v0": [3, -1, 1.5],
     "mbpg/NACCartPole-v0": [np.array([31.0]), np.array([np.nan]), np.zeros(2)],
     "mbpg/ContinuousBandit-v0": [np.full(10, 11.0), np.full(10, np.nan), np.zeros(3)],
+    "mbpg/ApprenticeshipGridworld-v0": [4, -1, 1.5],
 }
 
 

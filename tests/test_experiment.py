@@ -2,13 +2,14 @@
 
 import functools
 import json
+import os
 
 import numpy as np
 import pytest
 
 import mbpg
 from mbpg import zoo
-from mbpg.experiment import Comparison, JobsFailed, compare
+from mbpg.experiment import Comparison, JobFailure, JobsFailed, compare, run_jobs
 from mbpg.learners import GPOMDP, LikelihoodRatioConfig
 from mbpg.policies import LinearGaussianPolicy
 
@@ -90,6 +91,7 @@ def test_a_failing_job_is_reported_and_the_others_are_kept(tmp_path):
             eval_episodes=2,
             progress=False,
             out_dir=tmp_path,
+            runner="serial",
         )
     err = info.value
     assert len(err.failures) == 1
@@ -130,3 +132,111 @@ def test_public_api_is_reachable_from_the_package():
         "compare",
     ):
         assert hasattr(mbpg, name), name
+
+
+class CrashingGPOMDP(GPOMDP):
+    """GPOMDP that dies once at iteration 5 (the stand-in for a killed job), unless ``marker`` exists."""
+
+    marker: str | None = None
+    first_iterations: list[int] = []
+
+    def update(self, batch):
+        if not hasattr(self, "_seen"):
+            self._seen = True
+            CrashingGPOMDP.first_iterations.append(self.iteration)
+        if self.iteration == 5 and self.marker is not None and not os.path.exists(self.marker):
+            open(self.marker, "w").close()
+            raise RuntimeError("killed at iteration 5")
+        return super().update(batch)
+
+
+def crashing_gpomdp(env, seed, *, marker=None, crash_seed=1):
+    learner = small_gpomdp(env, seed)
+    if seed == crash_seed:
+        learner.__class__ = CrashingGPOMDP
+        learner.marker = marker
+    return learner
+
+
+def resumable(out_dir=None, entry=small_gpomdp, **kw):
+    return compare(
+        {"gpomdp": entry},
+        ENV,
+        seeds=(0, 1),
+        budget=4000,
+        eval_every=800,
+        eval_episodes=4,
+        runner="serial",
+        progress=False,
+        checkpoint_every=2,
+        out_dir=out_dir,
+        **kw,
+    )
+
+
+def test_an_interrupted_comparison_resumes_to_the_uninterrupted_curves(tmp_path):
+    reference = resumable()  # the same checkpoint cadence, no files: the definition of the run
+    marker = str(tmp_path / "crashed")
+    entry = functools.partial(crashing_gpomdp, marker=marker)
+    with pytest.raises(JobsFailed) as info:
+        resumable(tmp_path / "run", entry=entry)
+    assert [(f.entry, f.seed, f.error_type) for f in info.value.failures] == [("gpomdp", 1, "RuntimeError")]
+    jobs = tmp_path / "run" / "jobs"
+    assert sorted(p.name for p in jobs.iterdir()) == ["gpomdp__seed0.json"]
+    assert (tmp_path / "run" / "checkpoints" / "gpomdp__seed1" / "latest.pt").is_file()
+    saved = json.loads((jobs / "gpomdp__seed0.json").read_text())
+    assert saved["key"]["seed"] == 0 and saved["curve"]["steps"][0] == 0
+    CrashingGPOMDP.first_iterations.clear()
+    again = resumable(tmp_path / "run", entry=entry, resume=True)
+    assert CrashingGPOMDP.first_iterations == [4]  # continued from the checkpoint after iteration 4
+    assert again.jobs["gpomdp"][0]["from_file"] and not again.jobs["gpomdp"][1]["from_file"]
+    for seed in (0, 1):
+        assert same_results(again.curves["gpomdp"][seed], reference.curves["gpomdp"][seed])
+        # Wall time runs on across the interruption (the resumed job's clock starts where it was).
+        assert np.all(np.diff(again.curves["gpomdp"][seed].wall_time) >= 0)
+    assert (jobs / "gpomdp__seed1.json").is_file()
+    # A finished comparison resumed again reads every job back.
+    last = resumable(tmp_path / "run", resume=True)
+    assert all(info["from_file"] for info in last.jobs["gpomdp"].values())
+    # Results of another comparison in the same folder are refused, naming the file and field.
+    with pytest.raises(ValueError, match=r"gpomdp__seed0\.json.*budget"):
+        compare(
+            {"gpomdp": small_gpomdp},
+            ENV,
+            seeds=(0,),
+            budget=800,
+            runner="serial",
+            progress=False,
+            checkpoint_every=2,
+            out_dir=tmp_path / "run",
+            resume=True,
+            eval_every=800,
+            eval_episodes=4,
+        )
+    with pytest.raises(ValueError, match="resume=True needs the out_dir"):
+        resumable(resume=True)
+
+
+def _job_square(spec):
+    if spec.seed == 3:
+        raise KeyError("no square for three")
+    return spec.seed**2
+
+
+def test_run_jobs_runs_any_job_function_and_reports_failures():
+    from types import SimpleNamespace
+
+    specs = [SimpleNamespace(entry="sq", seed=s) for s in range(5)]
+    out = run_jobs(_job_square, specs, runner="serial", progress=False)
+    assert out[:3] == [0, 1, 4] and out[4] == 16
+    assert isinstance(out[3], JobFailure) and (out[3].entry, out[3].seed, out[3].error_type) == (
+        "sq",
+        3,
+        "KeyError",
+    )
+    with pytest.raises(ValueError, match="runner"):
+        run_jobs(_job_square, specs, runner="cluster")
+    with pytest.raises(ValueError, match="ray_address"):
+        run_jobs(_job_square, specs, runner="serial", ray_address="127.0.0.1:1")
+    with pytest.raises(TypeError, match="job_fn"):
+        run_jobs(lambda s: s, specs, runner="process")

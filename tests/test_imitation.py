@@ -254,3 +254,66 @@ def test_bc_on_discrete_observations_with_a_start():
     student = SoftmaxPolicy(Shifted.observation_space, Shifted.action_space)
     BehaviourCloning(student, BCConfig(learning_rate=0.5, epochs=50, seed=0)).fit(demos)
     np.testing.assert_array_equal(student.act(np.array([3, 4]), deterministic=True), [1, 0])
+
+
+def test_bc_counts_its_optimizer_steps(scalar_demos):
+    demos, _ = scalar_demos
+    env = gym.make(LQ)
+    policy = LinearFeedbackPolicy(env.observation_space, env.action_space)
+    cfg = BCConfig(epochs=3, batch_size=64, validation_fraction=0.0, patience=None)
+    metrics = BehaviourCloning(policy, cfg).fit(demos)
+    assert metrics.optimizer_steps == 3 * 3  # 150 transitions in batches of 64: 3 per epoch
+    lstsq = BehaviourCloning(policy, BCConfig(method="lstsq", validation_fraction=0.0)).fit(demos)
+    assert lstsq.optimizer_steps == 0
+
+
+def test_dagger_evaluates_on_eval_env():
+    env, expert, K = lq_expert()
+    short = gym.make(LQ, horizon=10)
+    policy = LinearFeedbackPolicy(env.observation_space, env.action_space)
+    cfg = DAggerConfig(rounds=2, episodes_per_round=1, eval_episodes=2, seed=0)
+    result = DAgger(expert, policy, short, config=cfg, bc_config=FAST_BC, eval_env=env).run()
+    assert [r.new_labels for r in result.rounds] == [10, 10]  # rolled out on the short copy
+    assert result.rounds[-1].eval_return == pytest.approx(evaluate(policy, env, episodes=2, seed=10_000).mean)
+    assert result.rounds[-1].eval_return != pytest.approx(
+        evaluate(policy, short, episodes=2, seed=10_000).mean
+    )
+
+
+@pytest.mark.slow
+def test_dagger_beats_bc_at_equal_labels_and_equal_optimizer_steps(tmp_path):
+    """bench/dagger_vs_bc.py --quick (CartPole-v1, LQR expert, MLP learner, 4 seeds): at the first
+    budgets past the expert's own episode DAgger's policy returns more than BC's fitted with as many
+    Adam steps; BC with only one DAgger round's epochs is worse still (the optimiser-step confound)."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    subprocess.run(
+        [sys.executable, str(root / "bench" / "dagger_vs_bc.py"), "--quick", "--output", str(tmp_path)],
+        check=True,
+        cwd=root,
+        capture_output=True,
+        timeout=900,
+    )
+    data = json.loads((tmp_path / "results.json").read_text())
+    runs = data["runs"]
+    assert len(runs) == 4 and all(len(r["rounds"]) == 5 for r in runs)
+    for run in runs:
+        first = run["rounds"][0]  # round 0: the same expert episode, the same steps, the same result
+        assert (
+            first["dagger"] == first["bc_equal_steps"]
+            and first["dagger_steps"] == first["bc_equal_steps_steps"]
+        )
+        for r in run["rounds"]:
+            assert r["bc_equal_steps_steps"] >= r["dagger_steps"]  # BC never gets fewer steps
+    # Rounds 1-2 (about 250-500 labels), before both saturate at 500: DAgger ahead on average and on
+    # at least 3 of the 4 seeds (6 of 6 in the full benchmark; the gap is about 1.5 standard errors
+    # per round, so a single seed may go either way).
+    advantage = [sum(r["dagger"] - r["bc_equal_steps"] for r in run["rounds"][1:3]) for run in runs]
+    assert np.mean(advantage) > 0 and sum(a > 0 for a in advantage) >= 3, advantage
+    one_fit = np.mean([r["bc_one_fit"] for run in runs for r in run["rounds"][1:]])
+    equal = np.mean([r["bc_equal_steps"] for run in runs for r in run["rounds"][1:]])
+    assert one_fit < equal

@@ -143,3 +143,17 @@ def test_gpomdp_per_step_baselines_keep_the_signal_of_constant_rewards():
         batch = Sampler("CartPole-v1", num_envs=4, seed=0).sample(pol, episodes=16)
         g, _ = learner.gradient(batch)
         assert float(g.norm()) > 1e-3, baseline
+
+
+def test_checkpoints_on_a_cadence_keep_latest_and_previous(tmp_path):
+    from mbpg.checkpoint import load_checkpoint
+
+    learner, env = make()
+    learner.learn(env, total_steps=2000, progress=False, checkpoint_dir=tmp_path, checkpoint_every=2)
+    latest, previous = load_checkpoint(tmp_path / "latest.pt"), load_checkpoint(tmp_path / "previous.pt")
+    it = learner.iteration - learner.iteration % 2
+    assert latest["counters"][0] == it and previous["counters"][0] == it - 2
+    run = latest["run"]
+    assert run["checkpoint_every"] == 2 and run["total_steps"] == 2000 and run["start_steps"] == 0
+    assert len(run["points"]) == it and [u["iteration"] for u in run["updates"]] == list(range(1, it + 1))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["latest.pt", "previous.pt"]  # no temporaries left

@@ -464,3 +464,70 @@ def test_bad_observations_raise(make):
         policy.act(np.zeros(4))
     with pytest.raises(ValueError, match="obs: expected finite values, got NaN"):
         policy.act(np.array([0.0, np.nan, 1.0]))
+
+
+# -- numpy rollout actors and the one-pass log-prob/entropy of the MLP heads ----------------------
+
+
+def _mlp_policies():
+    box = spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
+    torch.manual_seed(0)
+    cat = CategoricalMLPPolicy(box, spaces.Discrete(3))
+    gauss = GaussianMLPPolicy(box, spaces.Box(-1.0, 1.0, shape=(2,)), std=0.7)
+    relu64 = CategoricalMLPPolicy(box, spaces.Discrete(4), activation="relu", dtype=torch.float64)
+    for pol in (cat, gauss, relu64):  # larger weights than the 0.01 output init: non-trivial logits
+        with torch.no_grad():
+            list(pol.parameters())[-2].mul_(100.0)
+    return [cat, gauss, relu64]
+
+
+@pytest.mark.parametrize("index", range(3))
+def test_rollout_actor_log_probs_and_mode_match_the_torch_policy(index):
+    pol = _mlp_policies()[index]
+    obs = np.random.default_rng(0).uniform(-1, 1, size=(50, 3)).astype(np.float32)
+    actor = pol.rollout_actor(torch.Generator().manual_seed(0))
+    actions, logp = actor(obs)
+    torch_logp = pol.log_prob(torch.as_tensor(obs), torch.as_tensor(actions)).detach().double().numpy()
+    np.testing.assert_allclose(logp, torch_logp, rtol=1e-5, atol=1e-6)
+    mode, _ = actor(obs, deterministic=True)
+    np.testing.assert_allclose(mode, pol.mode(torch.as_tensor(obs)).detach().numpy(), rtol=1e-5, atol=1e-6)
+
+
+def test_rollout_actor_samples_the_policy_distribution_reproducibly():
+    cat = _mlp_policies()[0]
+    obs = np.zeros((1, 3), dtype=np.float32)
+    probs = torch.softmax(cat.logits(torch.as_tensor(obs)), -1).detach().numpy()[0]
+    actor = cat.rollout_actor(torch.Generator().manual_seed(1))
+    draws = np.array([actor(obs)[0][0] for _ in range(4000)])
+    freq = np.bincount(draws, minlength=3) / len(draws)
+    np.testing.assert_allclose(freq, probs, atol=4 * np.sqrt(0.25 / len(draws)))
+    again = cat.rollout_actor(torch.Generator().manual_seed(1))
+    np.testing.assert_array_equal(draws[:300], [again(obs)[0][0] for _ in range(300)])
+
+
+def test_rollout_actor_follows_the_observation_normaliser_and_refuses_what_it_cannot_mirror():
+    from mbpg.normalization import attach_observation_normalizer
+
+    cat = _mlp_policies()[0]
+    norm = attach_observation_normalizer(cat)
+    norm.update(np.random.default_rng(1).normal(0.5, 2.0, size=(100, 3)))
+    obs = np.random.default_rng(2).uniform(-1, 1, size=(20, 3)).astype(np.float32)
+    actions, logp = cat.rollout_actor(None)(obs)
+    torch_logp = cat.log_prob(torch.as_tensor(obs), torch.as_tensor(actions)).detach().double().numpy()
+    np.testing.assert_allclose(logp, torch_logp, rtol=1e-5, atol=1e-6)
+    gelu = CategoricalMLPPolicy(cat.observation_space, cat.action_space, activation="gelu")
+    assert gelu.rollout_actor(None) is None  # no numpy mirror of that layer: the torch path is used
+    onehot = CategoricalMLPPolicy(spaces.Discrete(4), spaces.Discrete(2))
+    assert onehot.rollout_actor(None) is None
+
+
+@pytest.mark.parametrize("index", range(3))
+def test_log_prob_and_entropy_equal_the_distribution(index):
+    pol = _mlp_policies()[index]
+    obs = torch.as_tensor(np.random.default_rng(3).uniform(-1, 1, size=(30, 3)), dtype=pol._dtype())
+    actions = pol.sample(obs, generator=torch.Generator().manual_seed(0))
+    logp, ent = pol.log_prob_and_entropy(obs, actions)
+    dist = pol.distribution(obs)
+    torch.testing.assert_close(logp, dist.log_prob(actions))
+    torch.testing.assert_close(ent, dist.entropy())
+    assert logp.requires_grad and ent.shape == (30,)

@@ -3,6 +3,7 @@
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 
@@ -176,3 +177,44 @@ def test_discrete_actions_with_a_start_are_stored_as_indices_from_zero():
     np.testing.assert_allclose(batch.rewards[batch.valid], batch.actions[batch.valid] + 5)
     lp = pol.log_prob(torch.as_tensor(batch.obs[batch.valid]), torch.as_tensor(batch.actions[batch.valid]))
     np.testing.assert_allclose(lp.detach().numpy(), batch.log_probs[batch.valid])
+
+
+def test_env_list_vector_seeds_steps_and_reports_final_observations_like_sync_vector_env():
+    from mbpg.rollout import EnvListVector
+
+    ours = make_vector_env("CartPole-v1", num_envs=3)
+    assert isinstance(ours, EnvListVector)  # a few NEXT_STEP-native envs are stepped in turn
+    sync = gym.vector.SyncVectorEnv(
+        [lambda: gym.make("CartPole-v1") for _ in range(3)], autoreset_mode=AutoresetMode.SAME_STEP
+    )
+    o1, _ = ours.reset(seed=4)
+    o2, _ = sync.reset(seed=4)
+    np.testing.assert_array_equal(o1, o2)
+    finals = 0
+    for t in range(60):
+        a = np.array([t % 2, 1, 0])
+        r1, r2 = ours.step(a), sync.step(a)
+        for x, y in zip(r1[:4], r2[:4], strict=True):
+            np.testing.assert_array_equal(x, y)
+        if r1[2].any() or r1[3].any():
+            finals += 1
+            np.testing.assert_array_equal(r1[4]["_final_obs"], r2[4]["_final_obs"])
+            for i in np.flatnonzero(r1[4]["_final_obs"]):
+                np.testing.assert_array_equal(r1[4]["final_obs"][i], r2[4]["final_obs"][i])
+    assert finals > 0
+
+
+def test_mlp_policy_rollouts_store_the_log_probs_of_the_stored_actions():
+    from mbpg.policies import CategoricalMLPPolicy
+
+    env = gym.make("CartPole-v1")
+    torch.manual_seed(0)
+    pol = CategoricalMLPPolicy(env.observation_space, env.action_space)
+    with torch.no_grad():
+        pol.logits_net[-1].weight.mul_(100.0)
+    batch = collect(pol, "CartPole-v1", steps=200, num_envs=2, seed=0)
+    v = batch.valid
+    lp = pol.log_prob(torch.as_tensor(batch.obs[v]), torch.as_tensor(batch.actions[v])).detach().numpy()
+    np.testing.assert_allclose(batch.log_probs[v], lp, rtol=1e-5, atol=1e-6)
+    again = collect(pol, "CartPole-v1", steps=200, num_envs=2, seed=0)
+    np.testing.assert_array_equal(again.actions, batch.actions)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 
+from mbpg.envs.apprenticeship_gridworld import ApprenticeshipGridworldEnv
 from mbpg.envs.cartpole import NACCartPoleEnv
 from mbpg.envs.continuous_bandit import ContinuousBanditEnv, ContinuousBanditVectorEnv
 from mbpg.envs.gridworld import AliasedGridworldEnv
@@ -53,6 +54,11 @@ _ENVS = {
         None,
         "Peters & Schaal's nonlinear cart-pole, 60 Hz, continuous force, quadratic cost",
     ),
+    "mbpg/ApprenticeshipGridworld-v0": (
+        "mbpg.envs.apprenticeship_gridworld:ApprenticeshipGridworldEnv",
+        None,
+        "Abbeel & Ng's gridworld: 128x128 cells, 64 macrocell features, 30% action noise, sparse reward",
+    ),
     "mbpg/ContinuousBandit-v0": (
         "mbpg.envs.continuous_bandit:ContinuousBanditEnv",
         "mbpg.envs.continuous_bandit:ContinuousBanditVectorEnv",
@@ -83,6 +89,7 @@ def register_all() -> None:
 register_all()
 
 __all__ = [
+    "ApprenticeshipGridworldEnv",
     "ContinuousBanditEnv",
     "ContinuousBanditVectorEnv",
     "PRESETS",

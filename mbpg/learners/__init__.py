@@ -24,13 +24,17 @@ PPO                        proximal policy optimisation (clip)             stoch
 DDPG, TD3                  deterministic policy gradients, replay          deterministic
 COPDACQ                    compatible off-policy deterministic AC (linear) deterministic
 PETS                       CEM planning on a learned ensemble              the planner
+DynaPG                     MBPO-style: TD3/DDPG on real + model branches   deterministic
+BackpropThroughModel       analytic gradients through a model (SVG/PILCO)  deterministic/rep.
 =========================  ==============================================  =====================
 """
 
 from mbpg.learners.a2c import A2C, A2CConfig
 from mbpg.learners.base import BatchLearner, NonFiniteUpdateError
+from mbpg.learners.bptt import BackpropThroughModel, BackpropThroughModelConfig, imagined_return
 from mbpg.learners.copdac import COPDACQ, COPDACQConfig
 from mbpg.learners.ddpg import DDPG, TD3, DDPGConfig, TD3Config
+from mbpg.learners.dyna import DynaPG, DynaPGConfig, branched_rollouts
 from mbpg.learners.enac import ENAC, ENACConfig
 from mbpg.learners.finite_difference import (
     FiniteDifference,
@@ -55,6 +59,12 @@ GPOMDPConfig = LikelihoodRatioConfig
 SeparableNESConfig = NESConfig
 
 __all__ = [
+    "BackpropThroughModel",
+    "BackpropThroughModelConfig",
+    "DynaPG",
+    "DynaPGConfig",
+    "branched_rollouts",
+    "imagined_return",
     "A2C",
     "COPDACQ",
     "QAC",

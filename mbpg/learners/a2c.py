@@ -7,7 +7,8 @@ Every ``n_steps`` steps of ``num_envs`` environments, one gradient step on
 
 with ``A`` by GAE(lambda) (``gae_lambda=1`` gives the paper's n-step returns
 ``R_t = r_t + gamma r_{t+1} + ... + gamma^k V(s_{t+k})``, bootstrapped at the batch end and at time
-limits, cut at terminal states). Defaults are Stable-Baselines3's (RMSprop, lr 7e-4, n_steps 5).
+limits, cut at terminal states). Defaults are Stable-Baselines3's (RMSprop, lr 7e-4, n_steps 5);
+RMSprop is stepped on one flat vector (:class:`FlatRMSprop`, bitwise torch's arithmetic).
 The study-guide seed (002) derives it as the online actor-critic with a critic baseline.
 """
 
@@ -19,6 +20,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from mbpg import estimators as est
 from mbpg.interfaces import StochasticPolicy
 from mbpg.learners.base import (
     BatchLearner,
@@ -27,10 +29,79 @@ from mbpg.learners.base import (
     check_unit_interval,
     require_stochastic,
 )
-from mbpg.learners.critics import ValueNetwork, gae_from_critic
+from mbpg.learners.critics import ValueNetwork
 from mbpg.rollout import Batch
 
 OPTIMIZERS = ("rmsprop", "adam")
+
+
+class FlatRMSprop(torch.optim.RMSprop):
+    """``torch.optim.RMSprop`` (no momentum, centring or weight decay) stepping one flat vector.
+
+    On CPU every multi-tensor operation of RMSprop loops over the parameter tensors, and an A2C
+    step on two 64-64 networks (12 tensors, 6 operations) costs more than its backward pass. Here the
+    gradients are concatenated once, the running average of squares is one vector (the per-parameter
+    ``square_avg`` of the state are views into it, so ``state_dict`` is RMSprop's), the update is a
+    handful of operations on one vector and one multi-tensor add. The arithmetic per element is
+    RMSprop's: ``v = alpha v + (1 - alpha) g^2``, ``p += (-lr g) / (sqrt(v) + eps)``
+    (``tests/test_actor_critic.py`` checks bitwise equality). Anything else falls back to
+    ``RMSprop.step``.
+    """
+
+    def __init__(self, params: Any, *, lr: float, alpha: float, eps: float) -> None:
+        super().__init__(params, lr=lr, alpha=alpha, eps=eps, foreach=True)
+        self._flat_square_avg: torch.Tensor | None = None
+
+    @torch.no_grad()
+    def step(self, closure: Any = None) -> Any:
+        group = self.param_groups[0] if len(self.param_groups) == 1 else None
+        params = group["params"] if group is not None else []
+        plain = (
+            group is not None
+            and closure is None
+            and group["momentum"] == 0
+            and not group["centered"]
+            and group["weight_decay"] == 0
+            and not group["maximize"]
+            and all(p.grad is not None and p in self.state for p in params)
+            and len({p.dtype for p in params}) == 1
+        )
+        if not plain:
+            self._flat_square_avg = None
+            return super().step(closure)
+        states = [self.state[p] for p in params]
+        flat = self._flat_square_avg
+        if flat is None or any(
+            st["square_avg"].data_ptr() != ptr or st["step"].data_ptr() != step_ptr
+            for st, ptr, step_ptr in zip(states, self._pointers, self._step_pointers, strict=True)
+        ):
+            flat = self._flatten(params, states)
+        alpha, eps, lr = group["alpha"], group["eps"], group["lr"]
+        torch._foreach_add_([st["step"] for st in states], 1)
+        g = torch.cat([p.grad.reshape(-1) for p in params])
+        flat.mul_(alpha).addcmul_(g, g, value=1 - alpha)
+        avg = flat.sqrt().add_(eps)
+        delta = g.mul_(-lr).div_(avg)
+        torch._foreach_add_(
+            params, [d.view_as(p) for d, p in zip(delta.split(self._sizes), params, strict=True)]
+        )
+        return None
+
+    def _flatten(self, params: list[torch.Tensor], states: list[dict]) -> torch.Tensor:
+        # After the first step (or a load_state_dict, which copies the state) the per-parameter
+        # averages and step counts are gathered into one vector each and replaced by views of it.
+        self._sizes = [p.numel() for p in params]
+        flat = torch.cat([st["square_avg"].reshape(-1) for st in states])
+        steps = torch.stack([st["step"] for st in states])
+        off = 0
+        for i, (st, p, n) in enumerate(zip(states, params, self._sizes, strict=True)):
+            st["square_avg"] = flat[off : off + n].view_as(p)
+            st["step"] = steps[i]
+            off += n
+        self._pointers = [st["square_avg"].data_ptr() for st in states]
+        self._step_pointers = [st["step"].data_ptr() for st in states]
+        self._flat_square_avg, self._flat_steps = flat, steps
+        return flat
 
 
 @dataclass(frozen=True)
@@ -91,9 +162,7 @@ class A2C(BatchLearner):
         )
         params = list(policy.parameters()) + list(self.critic.parameters())
         if config.optimizer == "rmsprop":
-            self.optimizer = torch.optim.RMSprop(
-                params, lr=config.learning_rate, alpha=0.99, eps=1e-5, foreach=True
-            )
+            self.optimizer = FlatRMSprop(params, lr=config.learning_rate, alpha=0.99, eps=1e-5)
         else:
             self.optimizer = torch.optim.Adam(params, lr=config.learning_rate, foreach=True)
         self._params = params
@@ -103,43 +172,61 @@ class A2C(BatchLearner):
 
     def update(self, batch: Batch) -> dict[str, float]:
         cfg = self.config
-        adv, ret, values = gae_from_critic(
-            self.critic, batch, discount=cfg.discount, gae_lambda=cfg.gae_lambda
-        )
+        T, N = batch.rewards.shape
         v = batch.valid
+        # One critic pass over the observations and the true next observations: the detached values
+        # give the GAE targets (as gae_from_critic computes them), the first half the value loss.
+        shape = (T * N, *batch.obs.shape[2:])
+        both = np.concatenate([batch.obs.reshape(shape), batch.next_obs.reshape(shape)])
+        values_all = self.critic(torch.as_tensor(both))
+        v_np = values_all.detach().double().numpy()
+        values, next_values = v_np[: T * N].reshape(T, N), v_np[T * N :].reshape(T, N)
+        adv, ret = est.gae(
+            batch.rewards,
+            values,
+            next_values,
+            batch.terminated,
+            batch.truncated,
+            discount=cfg.discount,
+            gae_lambda=cfg.gae_lambda,
+        )
         obs = torch.as_tensor(batch.obs[v])
-        dist = self._policy.distribution(obs)
-        logp = dist.log_prob(torch.as_tensor(batch.actions[v]))
+        actions = torch.as_tensor(batch.actions[v])
+        fast_eval = getattr(self._policy, "log_prob_and_entropy", None)
+        if fast_eval is not None:  # one pass, fewer tensor operations than a distribution object
+            logp, entropies = fast_eval(obs, actions)
+        else:
+            dist = self._policy.distribution(obs)
+            logp, entropies = dist.log_prob(actions), dist.entropy()
         a = torch.as_tensor(adv[v], dtype=logp.dtype)
         if cfg.normalize_advantage and len(a) > 1:
             a = (a - a.mean()) / (a.std() + 1e-8)
-        value = self.critic(obs)
+        value = values_all[: T * N][torch.as_tensor(v.reshape(-1))]
         pg_loss = -(logp * a).mean()
-        vf_loss = 0.5 * ((value - torch.as_tensor(ret[v], dtype=value.dtype)) ** 2).mean()
-        entropy = dist.entropy().mean()
+        vf_loss = 0.5 * (value - torch.as_tensor(ret[v], dtype=value.dtype)).square().mean()
+        entropy = entropies.mean()
         loss = pg_loss + cfg.vf_coef * vf_loss - cfg.ent_coef * entropy
         # Both checks come before optimizer.step(): a refused update leaves the parameters untouched.
-        try:
-            if not torch.isfinite(loss):
-                raise NonFiniteUpdateError(f"{self.name}: non-finite loss at iteration {self.iteration}")
-            self.optimizer.zero_grad()
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(
-                self._params, cfg.max_grad_norm, error_if_nonfinite=True, foreach=True
-            )
-        except (NonFiniteUpdateError, RuntimeError) as exc:
-            if isinstance(exc, RuntimeError) and "non-finite" not in str(exc):
-                raise
+        for p in self._params:  # zero_grad(set_to_none=True), without its per-call overhead
+            p.grad = None
+        loss.backward()
+        grads = [p.grad for p in self._params if p.grad is not None]
+        total = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads)))
+        if not torch.isfinite(torch.stack([loss.detach(), total.to(loss.dtype)])).all():
             raise NonFiniteUpdateError(
                 f"{self.name}: non-finite loss or gradient at iteration {self.iteration}; the update was "
                 "refused and the parameters are unchanged"
-            ) from exc
+            )
+        # clip_grad_norm_'s arithmetic, on the norm already computed for the check.
+        torch._foreach_mul_(grads, (cfg.max_grad_norm / (total + 1e-6)).clamp(max=1.0))
         self.optimizer.step()
-        explained = 1.0 - float(np.var(ret[v] - values[v]) / (np.var(ret[v]) + 1e-12))
+        ret_v, val_v = ret[v], values[v]
+        explained = 1.0 - float(np.var(ret_v - val_v) / (np.var(ret_v) + 1e-12))
+        figures = torch.stack([pg_loss.detach(), vf_loss.detach(), entropy.detach()]).tolist()
         return {
-            "policy_loss": float(pg_loss.detach()),
-            "value_loss": float(vf_loss.detach()),
-            "entropy": float(entropy.detach()),
+            "policy_loss": figures[0],
+            "value_loss": figures[1],
+            "entropy": figures[2],
             "explained_variance": explained,
         }
 

@@ -20,7 +20,14 @@ import numpy as np
 import torch
 from torch.nn.utils import parameters_to_vector, vector_to_parameters
 
-from mbpg.checkpoint import load_checkpoint, save_checkpoint
+from mbpg.checkpoint import (
+    load_checkpoint,
+    load_resumable_checkpoint,
+    numpy_generator_state,
+    restore_numpy_generator,
+    save_checkpoint,
+    save_rotating_checkpoint,
+)
 from mbpg.interfaces import StochasticPolicy
 from mbpg.results import Curve, TrainResult, UpdateMetrics
 from mbpg.rollout import Batch, Sampler
@@ -126,6 +133,20 @@ class BatchLearner(abc.ABC):
             self._check_spaces(self._sampler)
         return self._sampler
 
+    def _restart_sampler(self, env: gym.Env | str) -> Sampler:
+        """A new sampler seeded by ``(seed, iteration)``: running episodes end here, cut like a time limit.
+
+        This is exactly the sampler a learner loaded from a checkpoint at this iteration builds, so
+        a checkpoint cadence that restarts here makes a resumed run continue bitwise as the
+        uninterrupted one. Subclasses that keep per-episode state (eligibility traces) reset it in
+        their ``_sampler_for`` override, which this goes through.
+        """
+        old = self._sampler
+        if old is not None and _owns_env(env, self.config.num_envs):
+            old.close()  # made from an id (or copies of an env): ours to close
+        self._sampler = None
+        return self._sampler_for(env)
+
     def _check_spaces(self, sampler: Sampler) -> None:
         pol = self._policy
         for what in ("observation_space", "action_space"):
@@ -143,25 +164,87 @@ class BatchLearner(abc.ABC):
         callback: Callable[[Any, UpdateMetrics], bool | None] | None = None,
         progress: bool = True,
         checkpoint_dir: str | Path | None = None,
+        checkpoint_every: int | None = None,
+        resume: bool = False,
     ) -> TrainResult:
         """Train for ``total_steps`` more environment steps (whole batches: the last may overshoot).
 
         ``callback(learner, metrics)`` runs after each update; returning ``False`` stops training.
-        With ``checkpoint_dir``, ``latest.pt`` there is rewritten atomically after every update.
+        A callback with ``state_dict()`` and ``load_state_dict(state)`` (an evaluator keeping its
+        curve) has that state checkpointed and restored with the learner.
+
+        Checkpoints (``latest.pt``, the one before it kept as ``previous.pt``, both written
+        atomically with a SHA-256 checksum) hold the policy, optimisers, buffers, normalisers, every
+        torch/numpy generator reachable from the learner and its policy, the counters, the curve and
+        update log of this call and the callback's state:
+
+        * ``checkpoint_every=k``: every ``k`` iterations, on an episode boundary: the sampler is
+          restarted from a generator seeded by ``(seed, iteration)``, so running episodes are cut
+          there as time-limit truncations (which every learner bootstraps). The restarts happen
+          with or without ``checkpoint_dir``: the cadence is part of the run's definition, and
+          runs with the same seed and cadence give bitwise the same parameters and curve.
+          ``resume=True`` then continues from the newest good checkpoint in ``checkpoint_dir``
+          (a truncated or corrupted ``latest.pt`` is reported in a warning and ``previous.pt`` is
+          used) and ends exactly as the uninterrupted run would; with no checkpoint there yet it
+          starts from the beginning, so one command both starts and resumes a run.
+        * ``checkpoint_dir`` alone: a snapshot after every update without restarts (episodes run
+          on across batches as without checkpoints); :meth:`load` continues from one on new
+          episodes, not bitwise as the uninterrupted run.
         """
         if total_steps < 1:
             raise ValueError(f"total_steps: expected a positive integer, got {total_steps}")
+        if checkpoint_every is not None and (
+            not isinstance(checkpoint_every, (int, np.integer))
+            or isinstance(checkpoint_every, bool)
+            or checkpoint_every < 1
+        ):
+            raise ValueError(f"checkpoint_every: expected a positive integer, got {checkpoint_every!r}")
+        if resume and (checkpoint_dir is None or checkpoint_every is None):
+            raise ValueError(
+                "resume=True needs checkpoint_dir and checkpoint_every (exact resumption relies on "
+                f"checkpoints on episode boundaries), got checkpoint_dir={checkpoint_dir!r}, "
+                f"checkpoint_every={checkpoint_every!r}"
+            )
         from tqdm.auto import tqdm
 
-        sampler = self._sampler_for(env)
-        target = self.target_steps = self.total_steps + total_steps
-        start = time.perf_counter()
+        ck_dir = Path(checkpoint_dir) if checkpoint_dir is not None else None
         points: list[dict[str, float]] = []
         updates: list[UpdateMetrics] = []
         stopped = False
+        start_steps = self.total_steps
+        elapsed = 0.0  # wall time of earlier processes of a resumed run
+        saved = load_resumable_checkpoint(ck_dir) if resume else None
+        if saved is not None:
+            state, path = saved
+            run = state.get("run")
+            if run is None:
+                raise ValueError(f"{path}: a snapshot without run state (written without checkpoint_every)")
+            if run["total_steps"] != total_steps or run["checkpoint_every"] != checkpoint_every:
+                raise ValueError(
+                    f"{path}: written by learn(total_steps={run['total_steps']}, checkpoint_every="
+                    f"{run['checkpoint_every']}), resumed with learn(total_steps={total_steps}, "
+                    f"checkpoint_every={checkpoint_every}); resume with the same arguments"
+                )
+            self._load_state(state, path)
+            start_steps = int(run["start_steps"])
+            points = [dict(p) for p in run["points"]]
+            updates = [_metrics_from_plain(u) for u in run["updates"]]
+            stopped = bool(run["stopped"])
+            elapsed = float(run["wall_time"])
+            if run["callback"] is not None:
+                if not hasattr(callback, "load_state_dict"):
+                    raise TypeError(
+                        f"{path}: holds the state of a callback; resume with a callback that has "
+                        f"load_state_dict(state), got {callback!r}"
+                    )
+                callback.load_state_dict(run["callback"])
+        target = self.target_steps = start_steps + total_steps
+        sampler = self._sampler_for(env)
+        start = time.perf_counter() - elapsed
         bar = tqdm(total=total_steps, desc=self.name, unit="step", disable=not progress, leave=False)
+        bar.update(self.total_steps - start_steps)
         try:
-            while self.total_steps < target:
+            while self.total_steps < target and not stopped:
                 batch = self.collect(sampler)
                 values = self.update(batch)
                 self.iteration += 1
@@ -189,11 +272,26 @@ class BatchLearner(abc.ABC):
                     )
                 bar.update(batch.num_steps)
                 bar.set_postfix(ret=f"{metrics.episode_return_mean:.3g}")
-                if checkpoint_dir is not None:
-                    self.save(Path(checkpoint_dir) / "latest.pt")
+                # The callback runs before the checkpoint so that its state (an evaluation curve)
+                # is saved with the update it has seen.
                 if callback is not None and callback(self, metrics) is False:
                     stopped = True
-                    break
+                if checkpoint_every is not None and self.iteration % checkpoint_every == 0:
+                    sampler = self._restart_sampler(env)
+                    if ck_dir is not None:
+                        run_state = {
+                            "start_steps": start_steps,
+                            "total_steps": total_steps,
+                            "checkpoint_every": checkpoint_every,
+                            "points": points,
+                            "updates": [_metrics_to_plain(u) for u in updates],
+                            "stopped": stopped,
+                            "wall_time": time.perf_counter() - start,
+                            "callback": callback.state_dict() if hasattr(callback, "state_dict") else None,
+                        }
+                        save_rotating_checkpoint(ck_dir, self._state(run=run_state))
+                elif ck_dir is not None and checkpoint_every is None:
+                    save_rotating_checkpoint(ck_dir, self._state())
         finally:
             bar.close()
         return TrainResult(
@@ -214,29 +312,140 @@ class BatchLearner(abc.ABC):
     def load_extra_state(self, state: dict[str, Any]) -> None:  # noqa: B027 (a hook; default: nothing)
         """Restore what :meth:`extra_state` returned."""
 
+    def _state(self, **more: Any) -> dict[str, Any]:
+        return {
+            "learner": self.name,
+            "config": {k: _plain(v) for k, v in dataclasses.asdict(self.config).items()},
+            "policy": self._policy.state_dict(),
+            "counters": [self.iteration, self.total_steps, self.total_episodes],
+            "extra": self.extra_state(),
+            "generators": {k: _generator_state(g, k) for k, g in find_generators(self).items()},
+            **more,
+        }
+
     def save(self, path: str | Path) -> Path:
-        """Write the policy, counters, configuration and extra state atomically, with a checksum."""
-        return save_checkpoint(
-            path,
-            {
-                "learner": self.name,
-                "config": {k: _plain(v) for k, v in dataclasses.asdict(self.config).items()},
-                "policy": self._policy.state_dict(),
-                "counters": [self.iteration, self.total_steps, self.total_episodes],
-                "extra": self.extra_state(),
-            },
-        )
+        """Write the policy, counters, config, generators and extra state atomically, with a checksum."""
+        return save_checkpoint(path, self._state())
 
     def load(self, path: str | Path) -> None:
         """Restore a checkpoint of this learner (same algorithm, same policy shapes)."""
-        state = load_checkpoint(path)
+        self._load_state(load_checkpoint(path), path)
+
+    def _load_state(self, state: dict[str, Any], path: str | Path) -> None:
         if state.get("learner") != self.name:
             raise ValueError(f"{path}: a checkpoint of {state.get('learner')!r}, not of {self.name!r}")
         self._policy.load_state_dict(state["policy"])
         self.config = _restore_config(self.config, state["config"])
         self.iteration, self.total_steps, self.total_episodes = (int(c) for c in state["counters"])
         self.load_extra_state(state["extra"])
+        if "generators" in state:  # checkpoints written before generators were captured lack them
+            live = find_generators(self)
+            for key, saved in state["generators"].items():
+                if key not in live:
+                    raise ValueError(
+                        f"{path}: holds the generator {key!r}, which this {self.name} learner does not have"
+                    )
+                _restore_generator(live[key], saved, key)
         self._sampler = None
+
+
+# -- generators, found by scanning -----------------------------------------------------------------
+
+_SCANNED_PACKAGES = ("mbpg", "planners", "imitation", "pipelines")
+_SKIPPED = ("_sampler", "_sampler_env")  # rebuilt from (seed, iteration), never restored
+
+
+def find_generators(learner: Any, *, max_depth: int = 6) -> dict[str, torch.Generator | np.random.Generator]:
+    """Every ``torch.Generator`` and ``numpy.random.Generator`` reachable from ``learner``'s attributes.
+
+    Keys are attribute paths (``"generator"``, ``"_policy.noise_gen"``, ``"model.members[0].rng"``).
+    The scan follows attributes of objects from this project's packages and ``torch.nn.Module``
+    (so the policy, critics and models are covered), dicts, lists and tuples, each object once;
+    it skips the sampler, which restarts from ``(seed, iteration)``. Randomness it cannot see:
+    the global torch/numpy generators, Python's ``random`` and generators inside third-party
+    objects (a gymnasium env's ``np_random`` behind a wrapper).
+    """
+    found: dict[str, Any] = {}
+    seen: set[int] = set()
+
+    def visit(obj: Any, path: str, depth: int) -> None:
+        if id(obj) in seen or depth > max_depth:
+            return
+        if isinstance(obj, (torch.Generator, np.random.Generator)):
+            seen.add(id(obj))
+            found[path] = obj
+            return
+        if isinstance(obj, (str, bytes, int, float, bool, torch.Tensor, np.ndarray)) or obj is None:
+            return
+        seen.add(id(obj))
+        if isinstance(obj, dict):
+            for k, v in obj.items():
+                visit(v, f"{path}[{k!r}]", depth + 1)
+        elif isinstance(obj, (list, tuple)):
+            for i, v in enumerate(obj):
+                visit(v, f"{path}[{i}]", depth + 1)
+        elif isinstance(obj, torch.nn.Module) or type(obj).__module__.split(".")[0] in _SCANNED_PACKAGES:
+            attrs = getattr(obj, "__dict__", None)
+            if attrs is None:
+                return
+            for k, v in attrs.items():
+                if depth == 0 and k in _SKIPPED:
+                    continue
+                if k in ("_parameters", "_buffers"):
+                    continue  # tensors only
+                name = k if k != "_modules" else ""
+                sub = f"{path}.{name}" if path and name else (path or name)
+                visit(v, sub, depth + 1)
+
+    visit(learner, "", 0)
+    return found
+
+
+def _generator_state(gen: Any, key: str) -> dict[str, Any]:
+    if isinstance(gen, torch.Generator):
+        if gen.device.type != "cpu":
+            raise ValueError(
+                f"generator {key!r}: only CPU torch generators are checkpointed, got {gen.device}"
+            )
+        return {"kind": "torch", "state": gen.get_state()}
+    return {"kind": "numpy", "state": numpy_generator_state(gen)}
+
+
+def _restore_generator(gen: Any, saved: dict[str, Any], key: str) -> None:
+    kind = "torch" if isinstance(gen, torch.Generator) else "numpy"
+    if saved["kind"] != kind:
+        raise ValueError(f"generator {key!r}: the checkpoint holds a {saved['kind']} one, this is {kind}")
+    if kind == "torch":
+        gen.set_state(saved["state"])
+    else:
+        restore_numpy_generator(gen, saved["state"])
+
+
+def _owns_env(env: Any, num_envs: int) -> bool:
+    """Whether a Sampler built on ``env`` made its environments itself (and may close them)."""
+    return isinstance(env, str) or (isinstance(env, gym.Env) and num_envs > 1)
+
+
+def _metrics_to_plain(m: UpdateMetrics) -> dict[str, Any]:
+    return {
+        "iteration": m.iteration,
+        "steps": m.steps,
+        "episodes": m.episodes,
+        "wall_time": m.wall_time,
+        "episode_return_mean": m.episode_return_mean,
+        "values": dict(m.values),
+    }
+
+
+def _metrics_from_plain(d: dict[str, Any]) -> UpdateMetrics:
+    return UpdateMetrics(
+        iteration=int(d["iteration"]),
+        steps=int(d["steps"]),
+        episodes=int(d["episodes"]),
+        wall_time=float(d["wall_time"]),
+        episode_return_mean=float(d["episode_return_mean"]),
+        values={k: float(v) for k, v in d["values"].items()},
+    )
 
 
 def _restore_config(current: Any, saved: dict[str, Any]) -> Any:

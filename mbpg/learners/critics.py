@@ -14,7 +14,7 @@ from gymnasium import spaces
 from torch import nn
 
 from mbpg import estimators as est
-from mbpg.policies._common import ACTIVATIONS, check_hidden_sizes, mlp, resolve_dtype
+from mbpg.policies._common import ACTIVATIONS, check_hidden_sizes, mlp, resolve_dtype, run_mlp
 from mbpg.rollout import Batch
 from mbpg.spaces import flat_dim, obs_to_tensor
 
@@ -44,6 +44,7 @@ class ValueNetwork(nn.Module):
         super().__init__()
         self.observation_space = observation_space
         self.normalizer = normalizer
+        self._box_dim = flat_dim(observation_space) if isinstance(observation_space, spaces.Box) else None
         self.net = mlp(
             flat_dim(observation_space),
             check_hidden_sizes(hidden_sizes),
@@ -55,10 +56,15 @@ class ValueNetwork(nn.Module):
 
     def forward(self, obs: Any) -> torch.Tensor:
         dtype = self.net[0].weight.dtype
-        x = obs_to_tensor(self.observation_space, obs, dtype=dtype)[0]
+        if isinstance(obs, torch.Tensor) and self._box_dim is not None:
+            # Learner internals (PPO's minibatches): what obs_to_tensor does to a Box batch, minus
+            # its space inspection per call.
+            x = obs.reshape(-1, self._box_dim).to(dtype)
+        else:
+            x = obs_to_tensor(self.observation_space, obs, dtype=dtype)[0]
         if self.normalizer is not None:
             x = self.normalizer(x)
-        return self.net(x).squeeze(-1)
+        return run_mlp(self.net, x).squeeze(-1)
 
 
 class QNetwork(nn.Module):

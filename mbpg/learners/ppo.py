@@ -10,6 +10,13 @@ Per update, on ``n_steps`` steps from each of ``num_envs`` environments:
 
   with advantages normalised per minibatch, optional value clipping, gradient-norm clipping.
 
+Optional KL penalty towards a frozen anchor policy (imitate-then-refine: a policy cloned by behaviour
+cloning is kept from collapsing while RL starts, as in the BC-regularised PPO of Rajeswaran et al.
+2018 / the KL-to-prior of Jaques et al. 2019): ``beta_k E_s[KL(pi_anchor(.|s) || pi(.|s))]`` is added
+to the loss, ``beta_k = anchor_kl_coef * anchor_kl_decay^k`` at update ``k``. That direction is the
+cross-entropy of the policy on the anchor's action distribution (its gradient is behaviour cloning
+on the anchor), so the policy must keep covering what the anchor does.
+
 The figures CleanRL logs are reported: ``approx_kl`` (the ``(rho - 1) - log rho`` estimator),
 ``clip_fraction``, entropy, the losses and the critic's explained variance. A non-finite loss or
 gradient refuses the whole update: policy, critic and optimiser are restored to their state before it.
@@ -35,6 +42,7 @@ from mbpg.learners.base import (
 )
 from mbpg.learners.critics import ValueNetwork, gae_from_critic
 from mbpg.normalization import ReturnScaler, attach_observation_normalizer
+from mbpg.policies.tanh import TanhNormal
 from mbpg.rollout import Batch
 
 
@@ -49,6 +57,99 @@ def _fast_adam_options() -> dict[str, bool]:
 
 
 _FAST_ADAM = _fast_adam_options()
+
+
+class _AdamStep:
+    """``optimizer.step()`` of a fused CPU Adam with one parameter group, minus its Python overhead.
+
+    ``Adam.step`` rebuilds its lists of state tensors and regroups them by device on every call,
+    which costs several times the fused kernel for the small networks here. This calls the same
+    kernel (``torch._fused_adam_``, after the same step increment) on lists gathered once per
+    update, so the arithmetic is the same; anything else — foreach Adam, several groups, a state
+    not yet created, amsgrad — goes through ``optimizer.step()``. Whether the direct call matches
+    ``step()`` bit for bit is checked once at import (:data:`_DIRECT_ADAM_OK`); if not, it is off.
+    """
+
+    def __init__(self, optimizer: torch.optim.Optimizer, params: list[torch.nn.Parameter]) -> None:
+        self.optimizer = optimizer
+        self.params = params
+        self.state_lists: tuple[list[torch.Tensor], ...] | None = None
+        group = optimizer.param_groups[0] if len(optimizer.param_groups) == 1 else {}
+        self.direct = (
+            _DIRECT_ADAM_OK
+            and group.get("fused") is True
+            and not group.get("amsgrad", True)
+            and not group.get("decoupled_weight_decay", False)
+            and not group.get("maximize", True)
+            and not isinstance(group.get("lr"), torch.Tensor)
+            and len(group["params"]) == len(params)
+        )
+
+    def step(self) -> None:
+        if not self.direct:
+            self.optimizer.step()
+            return
+        if self.state_lists is None:
+            states = [self.optimizer.state.get(p) for p in self.params]
+            if any(not st or "exp_avg" not in st for st in states):
+                self.optimizer.step()  # the first step creates the state
+                return
+            self.state_lists = tuple([st[k] for st in states] for k in ("exp_avg", "exp_avg_sq", "step"))
+        grads = [p.grad for p in self.params]
+        if any(g is None for g in grads):
+            self.optimizer.step()  # step() skips parameters without a gradient
+            return
+        exp_avgs, exp_avg_sqs, steps = self.state_lists
+        group = self.optimizer.param_groups[0]
+        beta1, beta2 = group["betas"]
+        torch._foreach_add_(steps, 1)
+        torch._fused_adam_(
+            self.params,
+            grads,
+            exp_avgs,
+            exp_avg_sqs,
+            [],
+            steps,
+            amsgrad=False,
+            lr=group["lr"],
+            beta1=beta1,
+            beta2=beta2,
+            weight_decay=group["weight_decay"],
+            eps=group["eps"],
+            maximize=False,
+            grad_scale=None,
+            found_inf=None,
+        )
+
+
+def _check_direct_adam() -> bool:
+    if _FAST_ADAM.get("fused") is not True:
+        return False
+    try:
+        pairs = []
+        for _ in range(2):
+            gen = torch.Generator().manual_seed(0)
+            ps = [
+                torch.nn.Parameter(torch.randn(3, 2, generator=gen)),
+                torch.nn.Parameter(torch.randn(2, generator=gen)),
+            ]
+            opt = torch.optim.Adam(ps, lr=1e-2, eps=1e-5, fused=True)
+            pairs.append((ps, opt))
+        (ps_a, opt_a), (ps_b, opt_b) = pairs
+        stepper = _AdamStep.__new__(_AdamStep)
+        stepper.optimizer, stepper.params, stepper.state_lists, stepper.direct = opt_b, ps_b, None, True
+        for k in range(3):
+            for pa, pb in zip(ps_a, ps_b, strict=True):
+                pa.grad = torch.full_like(pa, 0.3 * k - 0.4)
+                pb.grad = pa.grad.clone()
+            opt_a.step()
+            stepper.step()
+        return all(torch.equal(a, b) for a, b in zip(ps_a, ps_b, strict=True))
+    except (RuntimeError, TypeError, AttributeError):
+        return False
+
+
+_DIRECT_ADAM_OK = _check_direct_adam()
 
 
 @dataclass(frozen=True)
@@ -91,11 +192,18 @@ class PPOConfig:
     """Running observation normalisation, kept in the policy (:mod:`mbpg.normalization`)."""
     normalize_reward: bool = False
     """Scale rewards by the running std of the discounted return (the batch only, not the env)."""
+    anchor_kl_coef: float = 0.0
+    """Weight ``beta_0`` of the penalty ``beta_k E_s[KL(pi_anchor || pi)]`` (needs ``anchor_policy``)."""
+    anchor_kl_decay: float = 1.0
+    """``beta_{k+1} = anchor_kl_decay * beta_k`` after every update, so the pull fades (1: constant)."""
     seed: int = 0
     """Seeds environments, action noise and minibatch shuffling."""
 
     def __post_init__(self) -> None:
         check_positive(self, "learning_rate", "vf_coef", "max_grad_norm")
+        check_unit_interval(self, "anchor_kl_decay")
+        if not self.anchor_kl_coef >= 0:
+            raise ValueError(f"PPOConfig.anchor_kl_coef: expected a value >= 0, got {self.anchor_kl_coef!r}")
         check_positive(self, "n_steps", "num_envs", "batch_size", "n_epochs", integer=True)
         check_unit_interval(self, "discount", "gae_lambda")
         for name in ("clip_range", "clip_range_vf", "target_kl"):
@@ -109,15 +217,91 @@ class PPOConfig:
         return self.n_steps * self.num_envs
 
 
+def _anchor_kl(anchor: Any, current: Any) -> torch.Tensor:
+    """``KL(anchor || current)`` per row ``[B]``; tanh-squashed Gaussians with the same bounds share
+    the bijection, and a KL is invariant under it, so theirs is the KL of the pre-tanh Gaussians."""
+    if isinstance(anchor, TanhNormal) and isinstance(current, TanhNormal):
+        return torch.distributions.kl_divergence(anchor.base, current.base).sum(-1)
+    return torch.distributions.kl_divergence(anchor, current)
+
+
+def _probe_observation(space: Any) -> Any:
+    probe_space = copy.deepcopy(space)  # seeding a copy leaves the caller's space RNG alone
+    probe_space.seed(0)
+    return probe_space.sample()
+
+
+def _minibatch_advantages(adv: torch.Tensor, batch_size: int, normalize: bool) -> list[torch.Tensor]:
+    """The advantages of an epoch's minibatches (``adv`` already shuffled), each normalised to mean 0
+    and std 1 within its minibatch when ``normalize`` (a minibatch of one is left as it is)."""
+    chunks = list(adv.split(batch_size))
+    if not normalize:
+        return chunks
+    full = len(adv) // batch_size
+    out: list[torch.Tensor] = []
+    if full and batch_size > 1:
+        # The full minibatches normalised in one [full, batch_size] operation, not one per minibatch.
+        rows = adv[: full * batch_size].view(full, batch_size)
+        rows = (rows - rows.mean(1, keepdim=True)) / (rows.std(1, keepdim=True) + 1e-8)
+        out.extend(rows.unbind(0))
+    else:
+        out.extend(chunks[:full])
+    for a in chunks[full:]:
+        out.append((a - a.mean()) / (a.std() + 1e-8) if len(a) > 1 else a)
+    return out
+
+
+def _minibatch_means(x: torch.Tensor, batch_size: int) -> torch.Tensor:
+    """Means of the consecutive ``batch_size`` chunks of ``x`` (the last may be shorter): ``[n]``."""
+    full = len(x) // batch_size
+    parts = [x[: full * batch_size].view(full, batch_size).mean(1)] if full else []
+    if len(x) > full * batch_size:
+        parts.append(x[full * batch_size :].mean()[None])
+    return torch.cat(parts)
+
+
+def _clip_grad_norm(params: list[torch.nn.Parameter], max_norm: float) -> torch.Tensor:
+    """Scale the gradients to global norm at most ``max_norm``; returns the norm before clipping.
+
+    What ``clip_grad_norm_(foreach=True)`` computes, without its per-call regrouping of the tensors
+    by device and dtype (all on one device and dtype here) and without its synchronising
+    non-finite check: the caller checks the returned norms once per epoch.
+    """
+    grads = [p.grad for p in params if p.grad is not None]
+    total = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads)))
+    torch._foreach_mul_(grads, (max_norm / (total + 1e-6)).clamp(max=1.0))
+    return total
+
+
 class PPO(BatchLearner):
-    """PPO-clip on any :class:`StochasticPolicy`, with its own MLP critic."""
+    """PPO-clip on any :class:`StochasticPolicy`, with its own MLP critic.
+
+    ``anchor_policy`` (a :class:`StochasticPolicy` on the same spaces) is copied and frozen at
+    construction; with ``config.anchor_kl_coef > 0`` the loss is penalised by the mean
+    ``KL(pi_anchor || pi)`` (see the module docstring). The current coefficient is checkpointed.
+    """
 
     name = "PPO"
 
-    def __init__(self, policy: StochasticPolicy, config: PPOConfig | None = None) -> None:
+    def __init__(
+        self,
+        policy: StochasticPolicy,
+        config: PPOConfig | None = None,
+        *,
+        anchor_policy: StochasticPolicy | None = None,
+    ) -> None:
         config = config or PPOConfig()
         require_stochastic(policy, self.name)
+        if config.anchor_kl_coef > 0 and anchor_policy is None:
+            raise ValueError(
+                f"{self.name}: PPOConfig.anchor_kl_coef is {config.anchor_kl_coef} but no anchor_policy "
+                "was given; pass PPO(policy, config, anchor_policy=...) or set anchor_kl_coef=0"
+            )
+        self.anchor: StochasticPolicy | None = None
+        if anchor_policy is not None:
+            self.anchor = self._frozen_anchor(policy, anchor_policy)
         super().__init__(policy, config)
+        self.anchor_kl_coef = float(config.anchor_kl_coef)
         dtype = next(policy.parameters()).dtype
         normalizer = attach_observation_normalizer(policy) if config.normalize_observation else None
         self.critic = ValueNetwork(
@@ -136,6 +320,35 @@ class PPO(BatchLearner):
             **_FAST_ADAM,
         )
         self.generator = torch.Generator().manual_seed(config.seed)
+
+    def _frozen_anchor(self, policy: StochasticPolicy, anchor_policy: Any) -> StochasticPolicy:
+        if not isinstance(anchor_policy, StochasticPolicy):
+            raise TypeError(
+                f"{self.name}: anchor_policy must be a StochasticPolicy (a distribution to take the KL "
+                f"to), got {type(anchor_policy).__name__}"
+            )
+        for what in ("observation_space", "action_space"):
+            mine, theirs = getattr(policy, what), getattr(anchor_policy, what)
+            if mine != theirs:
+                raise ValueError(
+                    f"{self.name}: anchor_policy.{what} {theirs} does not match the policy's {what} {mine}"
+                )
+        # Copied before PPO attaches an observation normaliser to the policy: the anchor stays the
+        # function of raw observations it was trained as (its own normaliser, if any, frozen).
+        anchor = copy.deepcopy(anchor_policy)
+        anchor.requires_grad_(False)
+        anchor.eval()
+        probe = _probe_observation(policy.observation_space)
+        with torch.no_grad():
+            try:
+                _anchor_kl(anchor.distribution(probe), policy.distribution(probe))
+            except NotImplementedError as exc:
+                raise TypeError(
+                    f"{self.name}: no closed-form KL between the action distributions of "
+                    f"{type(anchor_policy).__name__} and {type(policy).__name__}; anchor_policy needs a "
+                    "policy of the same family"
+                ) from exc
+        return anchor
 
     def collect(self, sampler: Any) -> Batch:
         return sampler.sample(self._policy, steps=self.config.batch_steps)
@@ -172,59 +385,85 @@ class PPO(BatchLearner):
         )
         params = list(self._policy.parameters()) + list(self.critic.parameters())
         M = len(obs)
-        # Figures stay tensors inside the loop (no conversion per minibatch) and are averaged at the end.
-        stats: dict[str, list[torch.Tensor]] = {k: [] for k in ("pg", "vf", "ent", "kl", "clip")}
+        # Figures per minibatch [pg, vf, ent, loss, grad_norm, kl, clip], rows of one tensor per epoch
+        # made at the epoch's end (no tensor operations and no conversion per minibatch for them).
+        stats: list[torch.Tensor] = []
+        anchor_stats: list[torch.Tensor] = []
+        anchor_coef = self.anchor_kl_coef if self.anchor is not None else 0.0
         clip = cfg.clip_range if cfg.clip_range is not None else float("inf")
+        # One pass for log-probs and entropies where the policy offers it (the MLP heads), in fewer
+        # tensor operations than a torch.distributions object; the anchor's KL needs the distribution.
+        fast_eval = getattr(self._policy, "log_prob_and_entropy", None) if anchor_coef == 0 else None
+        adam = _AdamStep(self.optimizer, params)
         first_ratio_dev = first_clip = float("nan")
         try:
             for _ in range(cfg.n_epochs):
                 perm = torch.randperm(M, generator=self.generator)
-                for start in range(0, M, cfg.batch_size):
-                    idx = perm[start : start + cfg.batch_size]
-                    dist = self._policy.distribution(obs[idx])
-                    logp = dist.log_prob(actions[idx])
-                    log_ratio = logp - logp_old[idx]
+                # Gathered once per epoch; each minibatch is then a contiguous slice (a view). The
+                # same rows as indexing with perm[start:end] minibatch by minibatch.
+                obs_e, act_e, logp_old_e, ret_e = obs[perm], actions[perm], logp_old[perm], ret_t[perm]
+                adv_e = _minibatch_advantages(adv_t[perm], cfg.batch_size, cfg.normalize_advantage)
+                v_old_e = v_old[perm] if cfg.clip_range_vf is not None else None
+                epoch_scalars: list[torch.Tensor] = []
+                epoch_log_ratios: list[torch.Tensor] = []
+                for k, start in enumerate(range(0, M, cfg.batch_size)):
+                    end = start + cfg.batch_size
+                    obs_mb = obs_e[start:end]
+                    if fast_eval is not None:
+                        dist = None
+                        logp, entropies = fast_eval(obs_mb, act_e[start:end])
+                    else:
+                        dist = self._policy.distribution(obs_mb)
+                        logp, entropies = dist.log_prob(act_e[start:end]), dist.entropy()
+                    log_ratio = logp - logp_old_e[start:end]
                     ratio = log_ratio.exp()
                     if np.isnan(first_ratio_dev):  # the first minibatch is on-policy: ratio 1, no clipping
                         first_ratio_dev = float((ratio.detach() - 1).abs().max())
                         first_clip = float(((ratio.detach() - 1).abs() > clip).float().mean())
-                    a = adv_t[idx]
-                    if cfg.normalize_advantage and len(idx) > 1:
-                        a = (a - a.mean()) / (a.std() + 1e-8)
+                    a = adv_e[k]
                     if cfg.clip_range is None:
                         pg_loss = -(ratio * a).mean()
                     else:
                         clipped = ratio.clamp(1 - cfg.clip_range, 1 + cfg.clip_range)
                         pg_loss = -torch.min(ratio * a, clipped * a).mean()
-                    value = self.critic(obs[idx])
-                    target = ret_t[idx]
-                    if cfg.clip_range_vf is None:
-                        vf_loss = 0.5 * ((value - target) ** 2).mean()
+                    value = self.critic(obs_mb)
+                    target = ret_e[start:end]
+                    if v_old_e is None:
+                        vf_loss = 0.5 * (value - target).square().mean()
                     else:
-                        old = v_old[idx]
+                        old = v_old_e[start:end]
                         v_clip = old + (value - old).clamp(-cfg.clip_range_vf, cfg.clip_range_vf)
                         vf_loss = 0.5 * torch.max((value - target) ** 2, (v_clip - target) ** 2).mean()
-                    entropy = dist.entropy().mean()
+                    entropy = entropies.mean()
                     loss = pg_loss + cfg.vf_coef * vf_loss
                     if cfg.ent_coef:
                         loss = loss - cfg.ent_coef * entropy
-                    if not torch.isfinite(loss):
-                        raise NonFiniteUpdateError(
-                            f"{self.name}: non-finite loss at iteration {self.iteration}"
-                        )
-                    self.optimizer.zero_grad()
+                    if anchor_coef > 0:
+                        with torch.no_grad():
+                            anchor_dist = self.anchor.distribution(obs_mb)
+                        anchor_kl = _anchor_kl(anchor_dist, dist).mean()
+                        loss = loss + anchor_coef * anchor_kl
+                        anchor_stats.append(anchor_kl.detach())
+                    for p in params:  # zero_grad(set_to_none=True), without its per-call overhead
+                        p.grad = None
                     loss.backward()
-                    torch.nn.utils.clip_grad_norm_(
-                        params, cfg.max_grad_norm, error_if_nonfinite=True, foreach=True
-                    )
-                    self.optimizer.step()
-                    with torch.no_grad():
-                        stats["pg"].append(pg_loss.detach())
-                        stats["vf"].append(vf_loss.detach())
-                        stats["ent"].append(entropy.detach())
-                        stats["kl"].append(((ratio - 1) - log_ratio).mean())
-                        stats["clip"].append(((ratio - 1).abs() > clip).float().mean())
-                if cfg.target_kl is not None and float(stats["kl"][-1]) > 1.5 * cfg.target_kl:
+                    grad_norm = _clip_grad_norm(params, cfg.max_grad_norm)
+                    adam.step()
+                    epoch_scalars += (pg_loss, vf_loss, entropy, loss, grad_norm.to(loss.dtype))
+                    epoch_log_ratios.append(log_ratio)
+                with torch.no_grad():
+                    scalars = torch.stack(epoch_scalars).view(-1, 5)
+                    log_ratio_all = torch.cat(epoch_log_ratios)
+                    d = log_ratio_all.exp() - 1
+                    kl = _minibatch_means(d - log_ratio_all, cfg.batch_size)
+                    clip_frac = _minibatch_means((d.abs() > clip).to(d.dtype), cfg.batch_size)
+                    stats.append(torch.cat([scalars, kl[:, None], clip_frac[:, None]], dim=1))
+                # Checked once per epoch rather than per minibatch (each check is a synchronising
+                # conversion): a non-finite loss or gradient anywhere refuses the whole update, and
+                # the snapshot below puts back what the steps after it changed.
+                if not torch.isfinite(scalars[:, 3:]).all():
+                    raise NonFiniteUpdateError(f"{self.name}: non-finite loss at iteration {self.iteration}")
+                if cfg.target_kl is not None and float(kl[-1]) > 1.5 * cfg.target_kl:
                     break
         except (NonFiniteUpdateError, RuntimeError) as exc:
             if isinstance(exc, RuntimeError) and "non-finite" not in str(exc):
@@ -237,12 +476,18 @@ class PPO(BatchLearner):
                 "refused and the policy, critic and optimiser are unchanged"
             ) from exc
         explained = 1.0 - float(np.var(ret[v] - values[v]) / (np.var(ret[v]) + 1e-12))
-        return {
-            "policy_loss": float(torch.stack(stats["pg"]).mean()),
-            "value_loss": float(torch.stack(stats["vf"]).mean()),
-            "entropy": float(torch.stack(stats["ent"]).mean()),
-            "approx_kl": float(torch.stack(stats["kl"]).mean()),
-            "clip_fraction": float(torch.stack(stats["clip"]).mean()),
+        out = {}
+        if self.anchor is not None:
+            out["anchor_kl"] = float(torch.stack(anchor_stats).mean()) if anchor_stats else float("nan")
+            out["anchor_kl_coef"] = anchor_coef
+            self.anchor_kl_coef *= cfg.anchor_kl_decay
+        means = torch.cat(stats).mean(0).tolist()
+        return out | {
+            "policy_loss": means[0],
+            "value_loss": means[1],
+            "entropy": means[2],
+            "approx_kl": means[5],
+            "clip_fraction": means[6],
             "first_ratio_deviation": first_ratio_dev,
             "first_clip_fraction": first_clip,
             "explained_variance": explained,
@@ -253,7 +498,10 @@ class PPO(BatchLearner):
             "critic": self.critic.state_dict(),
             "optimizer": self.optimizer.state_dict(),
             "generator": self.generator.get_state(),
+            "anchor_kl_coef": self.anchor_kl_coef,
         }
+        if self.anchor is not None:
+            state["anchor"] = self.anchor.state_dict()
         if self.reward_scaler is not None:
             state["reward_scaler"] = self.reward_scaler.state()
         return state
@@ -262,5 +510,19 @@ class PPO(BatchLearner):
         self.critic.load_state_dict(state["critic"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.generator.set_state(state["generator"])
+        # Checkpoints written before the anchor penalty existed hold no coefficient: the config's.
+        self.anchor_kl_coef = float(state.get("anchor_kl_coef", self.config.anchor_kl_coef))
+        if "anchor" in state:
+            if self.anchor is None:
+                raise ValueError(
+                    f"{self.name}: the checkpoint holds an anchor policy but this learner has none; "
+                    "construct it with PPO(policy, config, anchor_policy=...) before loading"
+                )
+            self.anchor.load_state_dict(state["anchor"])
+        elif self.anchor_kl_coef > 0:
+            raise ValueError(
+                f"{self.name}: the checkpoint's anchor_kl_coef is {self.anchor_kl_coef} but it holds no "
+                "anchor policy"
+            )
         if self.reward_scaler is not None:
             self.reward_scaler.load_state(state["reward_scaler"])

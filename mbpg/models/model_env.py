@@ -16,6 +16,8 @@ from gymnasium import spaces
 from mbpg import lq
 from mbpg.spaces import check_action, reject_unknown
 
+DIVERGENCE_MODES = ("raise", "truncate")
+
 
 def gaussian_sampler(mean: np.ndarray, cov: np.ndarray) -> Callable[[np.random.Generator], Any]:
     """``rng -> mean + L z`` with ``L L' = cov`` (``cov`` may be singular), ``z ~ N(0, I)``."""
@@ -52,9 +54,20 @@ class ModelEnv(gym.Env):
         noise_cov: ``[n, n]`` Gaussian process noise added after ``model.step``; default none.
             Pass ``model.noise_cov`` to reproduce a noisy linear system.
 
-    A non-finite next state or reward raises ``FloatingPointError`` naming the step, state and
-    action: a diverging model never produces NaN observations silently. Reset with
-    ``reset(seed=...)`` for reproducible episodes.
+        on_divergence: what a diverging step does — a non-finite next state or reward, or a next
+            state with a coordinate beyond ``state_bound`` in absolute value:
+            ``"raise"`` (default) raises ``FloatingPointError`` naming the step, state and action;
+            ``"truncate"`` ends the episode instead. The transition returned then is the last
+            valid one held in place: the observation of the current (last valid) state, the
+            reward ``reward_fn(state, action, state)`` of staying there, ``terminated=False``,
+            ``truncated=True``, and ``info["diverged"] = True`` (``info["diverged"]`` is False on
+            every other step). The state does not change, so a learner bootstrapping from the
+            returned observation sees a finite one. Either way a diverging model never produces
+            NaN observations.
+        state_bound: a positive bound on ``|next_state|`` (per coordinate) beyond which a step
+            counts as diverged; default None (only non-finite values diverge).
+
+    Reset with ``reset(seed=...)`` for reproducible episodes.
     """
 
     metadata = {"render_modes": []}
@@ -72,9 +85,22 @@ class ModelEnv(gym.Env):
         horizon: int = 200,
         termination_fn: Callable[[Any, Any, Any], bool] | None = None,
         noise_cov: Any = None,
+        on_divergence: str = "raise",
+        state_bound: float | None = None,
         **options: Any,
     ) -> None:
         reject_unknown(options, (), where="ModelEnv")
+        if on_divergence not in DIVERGENCE_MODES:
+            raise ValueError(f"on_divergence: expected one of {DIVERGENCE_MODES}, got {on_divergence!r}")
+        if state_bound is not None and not (
+            isinstance(state_bound, (int, float, np.floating, np.integer))
+            and not isinstance(state_bound, bool)
+            and np.isfinite(state_bound)
+            and state_bound > 0
+        ):
+            raise ValueError(f"state_bound: expected None or a positive finite number, got {state_bound!r}")
+        self.on_divergence = on_divergence
+        self.state_bound = None if state_bound is None else float(state_bound)
         for attribute in ("state_dim", "action_dim", "step"):
             if not hasattr(model, attribute):
                 raise TypeError(f"model: expected a DynamicsModel with `{attribute}`, got {model!r}")
@@ -139,14 +165,34 @@ class ModelEnv(gym.Env):
         next_state = np.asarray(self.model.step(state, u), dtype=np.float64)
         if self._noise_root is not None:
             next_state = next_state + self._noise_root @ self.np_random.standard_normal(state.shape)
-        reward = float(self.reward_fn(state, u, next_state))
-        if not np.all(np.isfinite(next_state)) or not np.isfinite(reward):
-            raise FloatingPointError(
-                f"ModelEnv: the model diverged at step {self._t}: from state {state!r} with action "
-                f"{u!r} it gave next_state {next_state!r} and reward {reward!r}"
-            )
+        finite = bool(np.all(np.isfinite(next_state)))
+        with np.errstate(invalid="ignore", over="ignore"):
+            reward = float(self.reward_fn(state, u, next_state)) if finite else float("nan")
+        bounded = self.state_bound is None or bool(np.all(np.abs(next_state) <= self.state_bound))
+        if not (finite and bounded and np.isfinite(reward)):
+            if self.on_divergence == "raise":
+                bound = "" if self.state_bound is None else f" (state_bound {self.state_bound})"
+                raise FloatingPointError(
+                    f"ModelEnv: the model diverged at step {self._t}: from state {state!r} with action "
+                    f"{u!r} it gave next_state {next_state!r} and reward {reward!r}{bound}"
+                )
+            return self._diverged_step(state, u)
         terminated = False if self.termination_fn is None else bool(self.termination_fn(state, u, next_state))
         self._state = next_state
         self._t += 1
         truncated = self._t >= self.horizon and not terminated
-        return self._obs(next_state), reward, terminated, truncated, {"state": next_state.copy()}
+        info = {"state": next_state.copy()}
+        if self.on_divergence == "truncate":
+            info["diverged"] = False
+        return self._obs(next_state), reward, terminated, truncated, info
+
+    def _diverged_step(self, state: np.ndarray, u: np.ndarray):
+        """The truncating transition of a diverged step: stay at the last valid state."""
+        reward = float(self.reward_fn(state, u, state))
+        if not np.isfinite(reward):
+            raise FloatingPointError(
+                f"ModelEnv: the model diverged at step {self._t} and reward_fn gives the non-finite "
+                f"{reward!r} for staying at the last valid state {state!r} with action {u!r}"
+            )
+        self._t += 1
+        return self._obs(state), reward, False, True, {"state": state.copy(), "diverged": True}

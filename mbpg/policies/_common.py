@@ -128,6 +128,27 @@ def mlp(
     return nn.Sequential(*layers)
 
 
+_DIRECT_LAYERS = {nn.Linear: None, nn.Tanh: torch.tanh, nn.ReLU: torch.relu}
+
+
+def run_mlp(net: nn.Sequential, x: torch.Tensor) -> torch.Tensor:
+    """``net(x)`` for an :func:`mlp`, calling its Linear/Tanh/ReLU layers' functions directly.
+
+    The same arithmetic as ``net(x)`` (``Linear.forward`` is ``F.linear``) without the per-module
+    ``__call__`` machinery, which costs more than the layer itself on the minibatches of PPO; module
+    hooks on the layers are therefore not run. Other layers are called as modules.
+    """
+    for m in net:
+        kind = type(m)
+        if kind is nn.Linear:
+            x = torch.nn.functional.linear(x, m.weight, m.bias)
+        elif kind in _DIRECT_LAYERS:
+            x = _DIRECT_LAYERS[kind](x)
+        else:
+            x = m(x)
+    return x
+
+
 def standard_normal(like: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
     """Standard normal noise shaped like ``like`` drawn with ``generator``.
 
@@ -229,6 +250,17 @@ class GaussianHead:
         """``(actions [B, act_dim], log_prob [B])`` from one forward pass."""
         return gaussian_sample_and_log_prob(*self._mean_std(obs), generator)
 
+    def log_prob_and_entropy(self, obs: Any, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(log pi(a|s) [B], H[pi(.|s)] [B])`` from one forward pass, differentiable, in fewer
+        tensor operations than through ``distribution`` (what a learner's minibatch step needs)."""
+        mean, std = self._mean_std(obs)
+        log_std = std.log()
+        z = (actions.to(mean.dtype) - mean) / std
+        half_log_2pi = 0.5 * math.log(2 * math.pi)
+        logp = (-0.5 * z.square() - log_std).sum(-1) - half_log_2pi * mean.shape[-1]
+        entropy = (0.5 + half_log_2pi + log_std).sum(-1)
+        return logp, entropy
+
 
 class CategoricalHead:
     """The same four methods for a categorical policy, from its ``logits(obs) -> [B, n]``."""
@@ -250,3 +282,166 @@ class CategoricalHead:
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """``(actions [B], log_prob [B])`` from one forward pass."""
         return categorical_sample_and_log_prob(self.logits(obs), generator)
+
+    def log_prob_and_entropy(self, obs: Any, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(log pi(a|s) [B], H[pi(.|s)] [B])`` from one forward pass, differentiable, in fewer
+        tensor operations than through ``distribution`` (what a learner's minibatch step needs)."""
+        log_pi = torch.log_softmax(self.logits(obs), dim=-1)
+        logp = log_pi.gather(-1, actions.long().unsqueeze(-1)).squeeze(-1)
+        # Clamped as torch's Categorical.entropy does, so that a -inf logit adds 0, not NaN.
+        return logp, -(log_pi.exp() * log_pi.clamp(min=torch.finfo(log_pi.dtype).min)).sum(-1)
+
+
+# -- rollout actors ------------------------------------------------------------------------------
+#
+# A rollout step acts on a handful of observations under no_grad. Through nn.Module calls and
+# torch.distributions that costs ~15 small torch ops of ~5 us dispatch each, several times the
+# arithmetic of a 64-64 network; the same forward pass in numpy on views of the weights costs a
+# fraction. ``rollout_actor(generator)`` of the MLP policies returns such an actor (None where a
+# policy's forward pass is not a plain MLP); :class:`mbpg.rollout.Sampler` uses it and falls back to
+# ``sample_and_log_prob`` otherwise. The noise still comes from the sampler's torch generator, drawn
+# in blocks, so seeded rollouts stay reproducible. Sampled actions follow the same distribution as
+# ``sample``; stored log-probabilities agree with ``log_prob`` to float rounding (~1e-7).
+
+_NUMPY_ACTIVATIONS = {nn.Tanh: np.tanh, nn.ReLU: lambda x: np.maximum(x, 0.0, out=x)}
+# Rows of noise drawn from the generator at a time: the first block small (an A2C batch is a few
+# steps), doubling up to the last size for long batches.
+_NOISE_BLOCKS = (8, 16, 32, 64, 128, 256)
+
+
+def _numpy_layers(net: nn.Sequential) -> list[tuple[np.ndarray, np.ndarray, Any]] | None:
+    """``[(W^T, b, activation or None)]`` views of an :func:`mlp`, or None if it is not one."""
+    layers: list[tuple[np.ndarray, np.ndarray, Any]] = []
+    modules = list(net)
+    for i, m in enumerate(modules):
+        if isinstance(m, nn.Linear):
+            act = None
+            if i + 1 < len(modules):
+                nxt = type(modules[i + 1])
+                if nxt not in _NUMPY_ACTIVATIONS or isinstance(modules[i + 1], nn.Linear):
+                    return None
+                act = _NUMPY_ACTIVATIONS[nxt]
+            if m.weight.device.type != "cpu":
+                return None
+            # Views, not copies: an optimiser step or load_state_dict writes into the same memory.
+            layers.append((m.weight.detach().numpy().T, m.bias.detach().numpy(), act))
+        elif type(m) not in _NUMPY_ACTIVATIONS:
+            return None
+    return layers
+
+
+def _numpy_normalizer(normalizer: Any, dtype: np.dtype) -> Any:
+    """``x -> clip((x - mean) / sqrt(var + eps))`` in numpy for a RunningNormalizer (identity for
+    None); False where the module is of another kind (the caller then falls back to torch)."""
+    if normalizer is None:
+        return None
+    from mbpg.normalization import RunningNormalizer
+
+    if type(normalizer) is not RunningNormalizer:
+        return False
+    # Same arithmetic as RunningNormalizer.forward: statistics cast to the input dtype first.
+    mean = normalizer.mean.detach().to(_TORCH_OF_NUMPY[dtype]).numpy()
+    var = normalizer.var.detach().to(_TORCH_OF_NUMPY[dtype]).numpy()
+    scale = np.sqrt(var + np.asarray(normalizer.epsilon, dtype=dtype))
+    clip = normalizer.clip
+    return lambda x: np.clip((x - mean) / scale, -clip, clip)
+
+
+class _MLPActor:
+    """Shared part of the numpy rollout actors: features and the MLP forward pass."""
+
+    def __init__(self, layers: list, normalize: Any, obs_dim: int, dtype: np.dtype, generator: Any) -> None:
+        self.layers = layers
+        self.normalize = normalize
+        self.obs_dim = obs_dim
+        self.dtype = dtype
+        self.generator = generator
+        self._noise: np.ndarray | None = None
+        self._used = 0
+        self._blocks = 0
+
+    def forward(self, obs: np.ndarray) -> np.ndarray:
+        x = np.asarray(obs).reshape(-1, self.obs_dim).astype(self.dtype)
+        if self.normalize is not None:
+            x = self.normalize(x)
+        for w_t, b, act in self.layers:
+            x = x @ w_t
+            x += b
+            if act is not None:
+                x = act(x)
+        return x
+
+    def noise(self, shape: tuple[int, ...], draw: Any) -> np.ndarray:
+        """One row of noise of ``shape``, from a block drawn with ``draw(block_shape)``."""
+        if self._noise is None or self._used == len(self._noise) or self._noise.shape[1:] != shape:
+            rows = _NOISE_BLOCKS[min(self._blocks, len(_NOISE_BLOCKS) - 1)]
+            self._noise = draw((rows, *shape)).numpy()
+            self._used = 0
+            self._blocks += 1
+        row = self._noise[self._used]
+        self._used += 1
+        return row
+
+
+class CategoricalMLPActor(_MLPActor):
+    """``actor(obs [N, ...], deterministic) -> (indices [N] int64 from 0, log-probs [N] float64)``."""
+
+    def __call__(self, obs: np.ndarray, deterministic: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        z = self.forward(obs)
+        z = z - z.max(-1, keepdims=True)
+        p = np.exp(z)
+        total = p.sum(-1, keepdims=True)
+        logp = z - np.log(total)
+        rows = np.arange(len(z))
+        if deterministic:
+            a = z.argmax(-1)
+        else:
+            u = self.noise((len(z),), self._draw_uniform)
+            cdf = np.cumsum(p, -1) / total
+            # Inverse CDF as in categorical_sample; rounding can leave cdf[-1] just below 1.
+            a = np.minimum((cdf < u[:, None]).sum(-1), z.shape[-1] - 1)
+        return a.astype(np.int64), logp[rows, a].astype(np.float64)
+
+    def _draw_uniform(self, shape: tuple[int, ...]) -> torch.Tensor:
+        return torch.rand(shape, generator=self.generator, dtype=_TORCH_OF_NUMPY[self.dtype])
+
+
+class GaussianMLPActor(_MLPActor):
+    """``actor(obs [N, ...], deterministic) -> (actions [N, act_dim], log-densities [N] float64)``."""
+
+    def __init__(self, *args: Any, log_std: np.ndarray) -> None:
+        super().__init__(*args)
+        self.log_std = log_std
+
+    def __call__(self, obs: np.ndarray, deterministic: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        mean = self.forward(obs)
+        if deterministic:
+            eps = np.zeros_like(mean)
+        else:
+            eps = self.noise(mean.shape, self._draw_normal)
+        std = np.exp(self.log_std)
+        actions = mean + std * eps
+        # log N(a; mean, std) with a - mean = std * eps, summed over action dimensions.
+        logp = (-0.5 * eps.astype(np.float64) ** 2 - self.log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+        return actions, logp
+
+    def _draw_normal(self, shape: tuple[int, ...]) -> torch.Tensor:
+        return torch.randn(shape, generator=self.generator, dtype=_TORCH_OF_NUMPY[self.dtype])
+
+
+_TORCH_OF_NUMPY = {np.dtype(np.float32): torch.float32, np.dtype(np.float64): torch.float64}
+
+
+def make_rollout_actor(policy: Any, net: nn.Sequential, cls: type, generator: Any, **kwargs: Any) -> Any:
+    """A numpy actor of class ``cls`` for ``policy`` whose forward pass is ``net(features(obs))``,
+    or None where that cannot be mirrored (non-Box observations, other layers or normalisers)."""
+    if not isinstance(policy.observation_space, spaces.Box):
+        return None
+    layers = _numpy_layers(net)
+    if layers is None:
+        return None
+    dtype = np.dtype(np.float32) if policy._dtype() == torch.float32 else np.dtype(np.float64)
+    normalize = _numpy_normalizer(policy.obs_normalizer, dtype)
+    if normalize is False:
+        return None
+    return cls(layers, normalize, policy.obs_dim, dtype, generator, **kwargs)

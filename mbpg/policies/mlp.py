@@ -23,15 +23,19 @@ from torch import nn
 from mbpg.interfaces import DeterministicPolicy, StochasticPolicy
 from mbpg.policies._common import (
     CategoricalHead,
+    CategoricalMLPActor,
     GaussianHead,
+    GaussianMLPActor,
     box_bounds,
     check_hidden_sizes,
     initial_log_std,
+    make_rollout_actor,
     mlp,
     require_box_actions,
     require_discrete_actions,
     resolve_activation,
     resolve_dtype,
+    run_mlp,
 )
 from mbpg.spaces import flat_dim
 
@@ -84,8 +88,16 @@ class GaussianMLPPolicy(GaussianHead, StochasticPolicy):
             self.register_buffer("log_std", log_std)
 
     def _mean_std(self, obs: Any) -> tuple[torch.Tensor, torch.Tensor]:
-        mean = self.mean_net(self.features(obs))
+        mean = run_mlp(self.mean_net, self.features(obs))
         return mean, self.log_std.exp().expand_as(mean)
+
+    def rollout_actor(self, generator: torch.Generator | None) -> GaussianMLPActor | None:
+        """A numpy actor for rollouts (see :mod:`mbpg.policies._common`); None for subclasses,
+        whose forward pass may differ."""
+        if type(self) is not GaussianMLPPolicy:
+            return None
+        log_std = self.log_std.detach().numpy()
+        return make_rollout_actor(self, self.mean_net, GaussianMLPActor, generator, log_std=log_std)
 
 
 class CategoricalMLPPolicy(CategoricalHead, StochasticPolicy):
@@ -128,7 +140,14 @@ class CategoricalMLPPolicy(CategoricalHead, StochasticPolicy):
 
     def logits(self, obs: Any) -> torch.Tensor:
         """``f_w(s)``: ``[B, n_actions]``."""
-        return self.logits_net(self.features(obs))
+        return run_mlp(self.logits_net, self.features(obs))
+
+    def rollout_actor(self, generator: torch.Generator | None) -> CategoricalMLPActor | None:
+        """A numpy actor for rollouts (see :mod:`mbpg.policies._common`); None for subclasses,
+        whose forward pass may differ."""
+        if type(self) is not CategoricalMLPPolicy:
+            return None
+        return make_rollout_actor(self, self.logits_net, CategoricalMLPActor, generator)
 
 
 class DeterministicMLPPolicy(DeterministicPolicy):

@@ -1,0 +1,519 @@
+"""Dyna with a learned ensemble and short branched rollouts (MBPO).
+
+Sutton 1991, "Dyna, an integrated architecture for learning, planning, and reacting": learn a model
+from real experience and train the value function / policy on simulated experience too. Janner,
+Fu, Zhang & Levine 2019, "When to trust your model: model-based policy optimization" (MBPO),
+Algorithm 2: for each real step
+
+1. act in the real environment with the inner learner's behaviour policy, store the transition;
+2. every ``model_train_freq`` real steps refit the probabilistic ensemble on all real
+   transitions (:class:`mbpg.models.EnsembleModel`, warm-started);
+3. from ``rollouts_per_step`` real states drawn from the real data, roll the current policy out
+   for ``rollout_length`` steps in the model, each row of each step through a member drawn
+   uniformly at random (MBPO's per-step member choice; Sec. 5: short rollouts keep the
+   compounding model error, bounded in Theorem 4.3 by a term growing with ``k``, small);
+4. take the inner learner's gradient steps on minibatches drawn ``real_ratio`` from the real
+   buffer and ``1 - real_ratio`` from the model buffer.
+
+The reward and termination are known functions of ``(obs, action)`` (as for PETS); the model
+predicts the next observation. A model rollout row that diverges — a non-finite next observation
+or reward, or a next observation beyond ``state_bound`` or beyond ``range_multiple`` widths of the
+real data's range — is cut at its last valid step: the diverging transition and everything after
+it are dropped, the valid prefix is kept, and ``model_diverged`` counts the cut rows.
+
+The inner learner is an off-policy replay learner (:class:`mbpg.learners.DDPG` or
+:class:`mbpg.learners.TD3`): model data enter through its replay buffer, which DynaPG replaces by
+a real/model mixture. ``learn(env, total_steps=...)`` counts real steps only.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from mbpg.checkpoint import numpy_generator_state, restore_numpy_generator
+from mbpg.learners._model_based import (
+    concat_transitions,
+    known_reward,
+    known_termination,
+    transitions_from_state,
+    transitions_state,
+)
+from mbpg.learners.base import (
+    BatchLearner,
+    _plain,
+    _restore_config,
+    check_finite,
+    check_positive,
+    check_unit_interval,
+)
+from mbpg.learners.ddpg import DDPG, ReplayBuffer
+from mbpg.models.learned import EnsembleModel, Transitions
+from mbpg.rollout import Batch
+
+
+@dataclass(frozen=True)
+class DynaPGConfig:
+    """Configuration of :class:`DynaPG` (MBPO's Pendulum-scale defaults, adapted to small budgets).
+
+    The gradient steps per real step (MBPO: 20-40) are the inner learner's ``gradient_steps``.
+    """
+
+    model_train_freq: int = 200
+    """Real steps between refits of the ensemble; the first fit comes after this many (MBPO: 250)."""
+    fit_epochs: int = 50
+    """Most epochs of each refit (holdout early stopping may end it sooner; weights warm-start)."""
+    holdout_fraction: float = 0.1
+    """Share of the real transitions held out for early stopping."""
+    ensemble_size: int = 5
+    """Members of the probabilistic ensemble (MBPO: 7, keeping the best 5)."""
+    hidden_sizes: tuple[int, ...] = (200, 200)
+    """Hidden layers of each member."""
+    model_learning_rate: float = 1e-3
+    """Adam step size of the ensemble."""
+    model_batch_size: int = 256
+    """Minibatch per member per gradient step of the ensemble."""
+    sample_members: bool = True
+    """Model steps draw from the member's Gaussian (MBPO) rather than taking its mean."""
+    rollout_length: int = 1
+    """Steps of each branched model rollout ``k`` (MBPO: 1 on Pendulum-scale tasks, up to 15)."""
+    rollouts_per_step: int = 400
+    """Branched rollouts started per real step (MBPO: 100,000 every 250 steps = 400 per step)."""
+    rollout_noise: float | None = None
+    """Gaussian action noise of the model rollouts, as a fraction of the action half-width
+    (None: the inner learner's ``noise_std``)."""
+    model_buffer_size: int = 200_000
+    """Model transitions kept (oldest dropped first; MBPO keeps about one epoch's rollouts)."""
+    real_ratio: float = 0.05
+    """Share of each inner minibatch drawn from real transitions (MBPO: 0.05); the rest from the
+    model buffer (all real while it is empty)."""
+    state_bound: float = 1e6
+    """A model observation with any ``|coordinate|`` above this counts as diverged."""
+    range_multiple: float | None = 1.0
+    """A model observation more than this many widths of the real data's per-coordinate range
+    below its minimum or above its maximum counts as diverged (None: only ``state_bound``)."""
+    steps_per_update: int = 1
+    """Real steps per environment between updates (must equal the inner learner's ``train_freq``)."""
+    num_envs: int = 1
+    """Parallel real environments (must equal the inner learner's ``num_envs``)."""
+    seed: int = 0
+    """Seeds the environments, the ensemble, the rollout starts, members and noise."""
+
+    def __post_init__(self) -> None:
+        check_positive(
+            self,
+            "model_train_freq",
+            "fit_epochs",
+            "ensemble_size",
+            "model_batch_size",
+            "rollout_length",
+            "rollouts_per_step",
+            "model_buffer_size",
+            "steps_per_update",
+            "num_envs",
+            integer=True,
+        )
+        check_positive(self, "model_learning_rate", "state_bound")
+        for name in ("model_learning_rate", "state_bound"):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"DynaPGConfig.{name}: expected a finite value, got {getattr(self, name)}")
+        if not 0.0 < self.holdout_fraction < 1.0:
+            raise ValueError(
+                f"DynaPGConfig.holdout_fraction: expected a value in (0, 1), got {self.holdout_fraction!r}"
+            )
+        check_unit_interval(self, "real_ratio")
+        for name in ("rollout_noise", "range_multiple"):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"DynaPGConfig.{name}: expected None or a finite value >= 0, got {value!r}")
+        sizes = tuple(self.hidden_sizes)
+        if not sizes or any(
+            isinstance(h, bool) or not isinstance(h, (int, np.integer)) or h < 1 for h in sizes
+        ):
+            raise ValueError(
+                "DynaPGConfig.hidden_sizes: expected a non-empty tuple of positive integers, "
+                f"got {self.hidden_sizes!r}"
+            )
+        object.__setattr__(self, "hidden_sizes", sizes)
+        if not isinstance(self.sample_members, bool):
+            raise ValueError(f"DynaPGConfig.sample_members: expected a bool, got {self.sample_members!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)):
+            raise ValueError(f"DynaPGConfig.seed: expected an integer, got {self.seed!r}")
+
+    @property
+    def batch_steps(self) -> int:
+        return self.steps_per_update * self.num_envs
+
+
+@dataclass(frozen=True)
+class ModelRollouts:
+    """The valid transitions of a set of branched model rollouts (flat, ``M`` rows, float64).
+
+    ``obs, next_obs [M, n]``, ``actions [M, m]``, ``rewards [M]``, ``terminated [M]`` bool;
+    ``started`` rows began, ``diverged`` of them were cut at a diverging step.
+    """
+
+    obs: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    next_obs: np.ndarray
+    terminated: np.ndarray
+    started: int
+    diverged: int
+
+
+def branched_rollouts(
+    model: Any,
+    starts: np.ndarray,
+    policy_fn: Callable[[np.ndarray], np.ndarray],
+    *,
+    length: int,
+    reward_fn: Callable[[np.ndarray, np.ndarray], Any],
+    termination_fn: Callable[[np.ndarray, np.ndarray, np.ndarray], Any] | None,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    rng: np.random.Generator,
+) -> ModelRollouts:
+    """Roll ``policy_fn`` out from ``starts [B, n]`` for ``length`` steps in ``model``.
+
+    Each row of each step goes through a member drawn uniformly from ``model.ensemble_size`` with
+    ``rng`` (``model.step_members(obs, actions, members)``). A row whose next observation is not
+    finite or leaves ``[lower, upper]`` (``[n]`` each), or whose reward is not finite, is cut: that
+    transition and the rest of the row are dropped, its earlier transitions kept. A terminated row
+    stops after its terminal transition.
+    """
+    obs = np.asarray(starts, dtype=np.float64)
+    parts: list[tuple[np.ndarray, ...]] = []
+    diverged = 0
+    for _ in range(length):
+        if len(obs) == 0:
+            break
+        actions = np.asarray(policy_fn(obs), dtype=np.float64).reshape(len(obs), -1)
+        members = rng.integers(0, model.ensemble_size, size=len(obs))
+        nxt = np.asarray(model.step_members(obs, actions, members), dtype=np.float64).reshape(obs.shape)
+        with np.errstate(invalid="ignore"):
+            rewards = known_reward(reward_fn, obs, actions)
+            ok = np.isfinite(nxt).all(1) & np.isfinite(rewards)
+            ok &= (nxt >= lower).all(1) & (nxt <= upper).all(1)
+        diverged += int((~ok).sum())
+        # Termination is only asked of valid rows (a diverged next observation is never shown).
+        done = np.zeros(len(obs), dtype=bool)
+        done[ok] = known_termination(termination_fn, obs[ok], actions[ok], nxt[ok])
+        parts.append((obs[ok], actions[ok], rewards[ok], nxt[ok], done[ok]))
+        alive = ok & ~done
+        obs = nxt[alive]
+    if parts:
+        cat = [np.concatenate([p[i] for p in parts]) for i in range(5)]
+    else:  # no starts: empty arrays of the right widths
+        n, m = obs.shape[1], int(getattr(model, "action_dim", 0))
+        cat = [np.zeros((0, n)), np.zeros((0, m)), np.zeros(0), np.zeros((0, n)), np.zeros(0, dtype=bool)]
+    return ModelRollouts(*cat, started=len(starts), diverged=diverged)
+
+
+def _add_many(buffer: ReplayBuffer, obs, actions, rewards, next_obs, terminated) -> None:
+    """Vectorised :meth:`ReplayBuffer.add` (the model buffer takes hundreds of rows per step)."""
+    count = len(rewards)
+    if count == 0:
+        return
+    if count > buffer.capacity:  # only the newest rows fit
+        obs, actions, rewards, next_obs, terminated = (
+            x[-buffer.capacity :] for x in (obs, actions, rewards, next_obs, terminated)
+        )
+        buffer.pos = (buffer.pos + count - buffer.capacity) % buffer.capacity
+        count = buffer.capacity
+    idx = (buffer.pos + np.arange(count)) % buffer.capacity
+    buffer.obs[idx] = obs
+    buffer.actions[idx] = actions
+    buffer.rewards[idx] = rewards
+    buffer.next_obs[idx] = next_obs
+    buffer.terminated[idx] = terminated
+    buffer.pos = int((buffer.pos + count) % buffer.capacity)
+    buffer.size = min(buffer.size + count, buffer.capacity)
+
+
+class MixedReplay:
+    """The inner learner's replay buffer under DynaPG: real transitions are added to ``real``;
+    minibatches are ``round(real_ratio * B)`` real rows and the rest model rows (all real while
+    the model buffer is empty). ``size`` is the real size, so the inner learner's warm-up checks
+    count real data."""
+
+    def __init__(self, real: ReplayBuffer, model: ReplayBuffer, real_ratio: float) -> None:
+        self.real, self.model, self.real_ratio = real, model, float(real_ratio)
+
+    @property
+    def size(self) -> int:
+        return self.real.size
+
+    def add(self, obs, actions, rewards, next_obs, terminated) -> None:
+        self.real.add(obs, actions, rewards, next_obs, terminated)
+
+    def sample(self, batch_size: int, rng: np.random.Generator) -> tuple[torch.Tensor, ...]:
+        if self.model.size == 0:
+            return self.real.sample(batch_size, rng)
+        num_real = int(round(self.real_ratio * batch_size))
+        if num_real == 0:
+            return self.model.sample(batch_size, rng)
+        if num_real == batch_size:
+            return self.real.sample(batch_size, rng)
+        real = self.real.sample(num_real, rng)
+        model = self.model.sample(batch_size - num_real, rng)
+        return tuple(torch.cat([a, b]) for a, b in zip(real, model, strict=True))
+
+    def state(self) -> dict[str, Any]:
+        return {"real": self.real.state(), "model": self.model.state()}
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        self.real.load_state(state["real"])
+        self.model.load_state(state["model"])
+
+
+class DynaPG(BatchLearner):
+    """Dyna / MBPO: an off-policy inner learner trained on real and branched model transitions.
+
+    Args:
+        inner: the learner trained on the mixture: a :class:`DDPG` or :class:`TD3` (TD3 is MBPO's
+            closest fit here). Its ``gradient_steps`` is the number of updates per real step, its
+            ``learning_starts`` the uniformly random real steps, its ``num_envs`` and ``train_freq``
+            must equal the config's ``num_envs`` and ``steps_per_update``. DynaPG takes it over:
+            its replay buffer becomes a :class:`MixedReplay`.
+        reward_fn: the known reward ``(obs [B, n], action [B, m]) -> [B]`` (numpy), e.g.
+            :func:`mbpg.learners.pets.pendulum_observation_reward`.
+        termination_fn: the known termination ``(obs, action, next_obs) -> [B]`` bool; None for
+            never (Pendulum-v1).
+        model: the ensemble (default: an :class:`EnsembleModel` built from the config); anything
+            with its ``fit``, ``step_members``, ``ensemble_size``, ``fitted``, ``state_dict`` and
+            ``load_state_dict``.
+        config: :class:`DynaPGConfig`.
+
+    On-policy learners (PPO, A2C, TRPO, the likelihood-ratio family) are refused: their updates
+    take whole on-policy batches with the collecting policy's log-probabilities, which a replay
+    mixture of real and model rows cannot supply. Train them inside a model with
+    :class:`mbpg.models.ModelEnv` instead.
+    """
+
+    name = "DynaPG"
+    default_config = DynaPGConfig
+
+    def __init__(
+        self,
+        inner: DDPG,
+        *,
+        reward_fn: Callable[[np.ndarray, np.ndarray], Any],
+        termination_fn: Callable[[np.ndarray, np.ndarray, np.ndarray], Any] | None = None,
+        model: Any = None,
+        config: DynaPGConfig | None = None,
+    ) -> None:
+        config = config or self.default_config()
+        if not isinstance(config, DynaPGConfig):
+            raise TypeError(f"config: expected a DynaPGConfig, got {type(config).__name__}")
+        if not isinstance(inner, DDPG):
+            raise TypeError(
+                f"inner: DynaPG trains an off-policy replay learner, DDPG or TD3 (mbpg.learners.ddpg), "
+                f"got {type(inner).__name__}; on-policy learners (PPO, A2C, TRPO, REINFORCE) need whole "
+                "on-policy batches with the collecting policy's log-probabilities: train them inside a "
+                "learned model with mbpg.models.ModelEnv instead"
+            )
+        if inner.config.num_envs != config.num_envs or inner.config.train_freq != config.steps_per_update:
+            raise ValueError(
+                f"inner: expected num_envs={config.num_envs} and train_freq={config.steps_per_update} "
+                f"(DynaPGConfig.num_envs, steps_per_update), got num_envs={inner.config.num_envs} and "
+                f"train_freq={inner.config.train_freq}"
+            )
+        if inner.total_steps or inner.iteration:
+            raise ValueError(f"inner: expected a fresh learner, got one at step {inner.total_steps}")
+        obs_space = inner.policy.observation_space
+        if len(obs_space.shape) != 1:
+            raise TypeError(f"inner: expected a 1-d Box observation space, got {obs_space!r}")
+        if not callable(reward_fn):
+            raise TypeError(
+                f"reward_fn: expected a function (obs [B, n], action [B, m]) -> [B], got {reward_fn!r}"
+            )
+        if termination_fn is not None and not callable(termination_fn):
+            raise TypeError(f"termination_fn: expected None or a function, got {termination_fn!r}")
+        n, m = obs_space.shape[0], len(inner.low)
+        if model is None:
+            model = EnsembleModel(
+                n,
+                m,
+                ensemble_size=config.ensemble_size,
+                hidden_sizes=config.hidden_sizes,
+                learning_rate=config.model_learning_rate,
+                batch_size=config.model_batch_size,
+                sample_members=config.sample_members,
+                seed=config.seed,
+            )
+        else:
+            for attribute in (
+                "fit",
+                "step_members",
+                "ensemble_size",
+                "fitted",
+                "state_dict",
+                "load_state_dict",
+            ):
+                if not hasattr(model, attribute):
+                    raise TypeError(f"model: expected an ensemble with `{attribute}` (as EnsembleModel)")
+        self.inner = inner
+        self.model = model
+        self.reward_fn, self.termination_fn = reward_fn, termination_fn
+        self.model_buffer = ReplayBuffer(config.model_buffer_size, obs_space.shape, m)
+        inner.buffer = MixedReplay(inner.buffer, self.model_buffer, config.real_ratio)
+        self.rng = np.random.default_rng(config.seed + 3)
+        self.fit_count = 0
+        self.steps_since_fit = 0
+        self.diverged_total = 0
+        self.lower = np.full(n, -config.state_bound)
+        self.upper = np.full(n, config.state_bound)
+        self._data: Transitions | None = None
+        super().__init__(inner.policy, config)
+
+    @property
+    def transitions(self) -> Transitions | None:
+        """Every real transition seen so far (None before the first update)."""
+        return self._data
+
+    def _rollout_action(self, obs: np.ndarray) -> np.ndarray:
+        inner = self.inner
+        noise = self.config.rollout_noise
+        noise = inner.config.noise_std if noise is None else noise
+        action = np.asarray(inner.policy.act(obs), dtype=np.float64).reshape(len(obs), -1)
+        if noise > 0:
+            action = action + self.rng.normal(size=action.shape) * noise * (inner.high - inner.low) / 2
+        return np.clip(action, inner.low, inner.high)
+
+    def _sync_inner(self) -> None:
+        # The inner learner's warm-up (random actions, learning_starts) reads its own counters.
+        self.inner.total_steps, self.inner.iteration = self.total_steps, self.iteration
+
+    def collect(self, sampler: Any) -> Batch:
+        self._sync_inner()
+        return sampler.sample(self.inner.explorer, steps=self.config.batch_steps)
+
+    def _fit(self) -> dict[str, float]:
+        cfg, data = self.config, self._data
+        start = time.perf_counter()
+        metrics = self.model.fit(
+            data,
+            epochs=cfg.fit_epochs,
+            holdout_fraction=cfg.holdout_fraction,
+            seed=cfg.seed + 1000 * self.fit_count,
+        )
+        check_finite(self.name, self.iteration, holdout_loss=metrics.holdout_loss)
+        self.fit_count += 1
+        self.steps_since_fit = 0
+        both = np.concatenate([data.states, data.next_states])
+        lo, hi = both.min(0), both.max(0)
+        lower, upper = np.full_like(lo, -cfg.state_bound), np.full_like(hi, cfg.state_bound)
+        if cfg.range_multiple is not None:
+            width = hi - lo
+            lower = np.maximum(lower, lo - cfg.range_multiple * width)
+            upper = np.minimum(upper, hi + cfg.range_multiple * width)
+        self.lower, self.upper = lower, upper
+        return {
+            "model_holdout_mse": metrics.holdout_normalised_mse,
+            "model_holdout_nll": metrics.holdout_loss,
+            "model_epochs": float(metrics.epochs),
+            "fit_time": time.perf_counter() - start,
+        }
+
+    def update(self, batch: Batch) -> dict[str, float]:
+        cfg, inner = self.config, self.inner
+        self._sync_inner()
+        self._data = concat_transitions(self._data, Transitions.from_batch(batch))
+        self.steps_since_fit += batch.num_steps
+        out: dict[str, float] = {}
+        num_holdout = int(len(self._data) * cfg.holdout_fraction)
+        if self.steps_since_fit >= cfg.model_train_freq and num_holdout >= 2:
+            out.update(self._fit())
+        learning = self.total_steps + batch.num_steps >= inner.config.learning_starts
+        diverged = 0
+        start = time.perf_counter()
+        if bool(self.model.fitted) and learning:
+            rows = self.rng.integers(0, len(self._data), size=cfg.rollouts_per_step * batch.num_steps)
+            roll = branched_rollouts(
+                self.model,
+                self._data.states[rows],
+                self._rollout_action,
+                length=cfg.rollout_length,
+                reward_fn=self.reward_fn,
+                termination_fn=self.termination_fn,
+                lower=self.lower,
+                upper=self.upper,
+                rng=self.rng,
+            )
+            _add_many(self.model_buffer, roll.obs, roll.actions, roll.rewards, roll.next_obs, roll.terminated)
+            diverged = roll.diverged
+            out["model_rollout_transitions"] = float(len(roll.rewards))
+        rollout_time = time.perf_counter() - start
+        self.diverged_total += diverged
+        start = time.perf_counter()
+        out.update(inner.update(batch))
+        inner_time = time.perf_counter() - start
+        inner.iteration += 1
+        inner.total_steps += batch.num_steps
+        inner.total_episodes += batch.num_episodes
+        out.update(
+            {
+                "model_diverged": float(diverged),
+                "model_diverged_total": float(self.diverged_total),
+                "model_buffer_size": float(self.model_buffer.size),
+                "rollout_time": rollout_time,
+                "inner_update_time": inner_time,
+                "transitions": float(len(self._data)),
+            }
+        )
+        return out
+
+    def extra_state(self) -> dict[str, Any]:
+        gen = getattr(self.model, "_sample_generator", None)
+        inner = self.inner
+        return {
+            "inner": inner.extra_state(),  # its buffer entry holds the real and the model buffers
+            "inner_counters": [inner.iteration, inner.total_steps, inner.total_episodes],
+            "inner_config": {k: _plain(v) for k, v in dataclasses.asdict(inner.config).items()},
+            "model": self.model.state_dict(),
+            # The members' Gaussian draws, so a resumed run rolls out alike.
+            "model_sample_generator": None if gen is None else gen.get_state(),
+            "transitions": transitions_state(self._data),
+            "rng": numpy_generator_state(self.rng),
+            "fit_count": self.fit_count,
+            "steps_since_fit": self.steps_since_fit,
+            "diverged_total": self.diverged_total,
+            "bounds": torch.from_numpy(np.stack([self.lower, self.upper])),
+        }
+
+    def load_extra_state(self, state: dict[str, Any]) -> None:
+        inner, cfg = self.inner, self.config
+        # Everything comes from the file, the inner learner's configuration too; buffers of another
+        # capacity are rebuilt before they are filled.
+        inner.config = _restore_config(inner.config, state["inner_config"])
+        real = inner.buffer.real
+        if real.capacity != min(inner.config.buffer_size, 10_000_000):
+            real = ReplayBuffer(
+                min(inner.config.buffer_size, 10_000_000), real.obs.shape[1:], real.actions.shape[1]
+            )
+        if self.model_buffer.capacity != cfg.model_buffer_size:
+            self.model_buffer = ReplayBuffer(
+                cfg.model_buffer_size, self.model_buffer.obs.shape[1:], self.model_buffer.actions.shape[1]
+            )
+        inner.buffer = MixedReplay(real, self.model_buffer, cfg.real_ratio)
+        inner.load_extra_state(state["inner"])
+        inner.iteration, inner.total_steps, inner.total_episodes = (int(c) for c in state["inner_counters"])
+        self.model.load_state_dict(state["model"])
+        gen = getattr(self.model, "_sample_generator", None)
+        if gen is not None and state["model_sample_generator"] is not None:
+            gen.set_state(state["model_sample_generator"])
+        self._data = transitions_from_state(state["transitions"])
+        restore_numpy_generator(self.rng, state["rng"])
+        self.fit_count = int(state["fit_count"])
+        self.steps_since_fit = int(state["steps_since_fit"])
+        self.diverged_total = int(state["diverged_total"])
+        bounds = state["bounds"].numpy()
+        self.lower, self.upper = bounds[0].copy(), bounds[1].copy()

@@ -1,0 +1,244 @@
+"""DynaPG (MBPO-style Dyna): config and construction errors, the real/model mixture, divergence cuts,
+real-step counting, checkpoints that continue identically, and (slow) learning Pendulum-v1."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from mbpg.learners.base import flat_parameters
+from mbpg.learners.ddpg import TD3, ReplayBuffer, TD3Config
+from mbpg.learners.dyna import DynaPG, DynaPGConfig, MixedReplay, branched_rollouts
+from mbpg.learners.pets import pendulum_observation_reward
+from mbpg.learners.ppo import PPO, PPOConfig
+from mbpg.policies import DeterministicMLPPolicy, GaussianMLPPolicy
+from mbpg.rollout import evaluate
+
+TINY = DynaPGConfig(
+    model_train_freq=50,
+    fit_epochs=2,
+    ensemble_size=2,
+    hidden_sizes=(16,),
+    rollouts_per_step=8,
+    model_buffer_size=5000,
+)
+
+
+def make(config: DynaPGConfig = TINY, *, seed: int = 0, model=None, **inner_kwargs) -> DynaPG:
+    env = gym.make("Pendulum-v1")
+    torch.manual_seed(seed)  # the networks' initialisation (the test may seed; the library never does)
+    policy = DeterministicMLPPolicy(env.observation_space, env.action_space, hidden_sizes=(16,))
+    options = dict(learning_starts=50, batch_size=32, critic_hidden_sizes=(16,), seed=seed)
+    options.update(inner_kwargs)
+    inner = TD3(policy, TD3Config(**options))
+    config = dataclasses.replace(config, seed=seed)
+    return DynaPG(inner, reward_fn=pendulum_observation_reward, model=model, config=config)
+
+
+class RiggedEnsemble:
+    """An 'ensemble' whose every member multiplies the observation by ``factor`` (NaN if None)."""
+
+    ensemble_size = 3
+    action_dim = 1
+
+    def __init__(self, factor: float | None) -> None:
+        self.factor = factor
+        self.fitted = torch.tensor(False)
+        self.fits = 0
+
+    def fit(self, transitions, *, epochs, holdout_fraction, seed):
+        from mbpg.models.learned import FitMetrics
+
+        self.fitted = torch.tensor(True)
+        self.fits += 1
+        return FitMetrics(0.0, 0.0, 0.0, 1, 1.0, False)
+
+    def step_members(self, obs, actions, members):
+        assert members.shape == (len(obs),) and members.min() >= 0 and members.max() < 3
+        if self.factor is None:
+            return np.full_like(obs, np.nan)
+        return obs * self.factor
+
+    def state_dict(self):
+        return {"fitted": self.fitted.clone()}
+
+    def load_state_dict(self, state):
+        self.fitted = state["fitted"].clone()
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [
+        ("rollout_length", 0),
+        ("rollouts_per_step", 1.5),
+        ("real_ratio", 1.5),
+        ("state_bound", float("inf")),
+        ("range_multiple", -1.0),
+        ("holdout_fraction", 0.0),
+        ("hidden_sizes", ()),
+        ("rollout_noise", float("nan")),
+    ],
+)
+def test_config_errors_name_the_field(field, value):
+    with pytest.raises(ValueError, match=f"DynaPGConfig.{field}"):
+        DynaPGConfig(**{field: value})
+
+
+def test_construction_errors_name_what_fits():
+    env = gym.make("Pendulum-v1")
+    ppo = PPO(GaussianMLPPolicy(env.observation_space, env.action_space), PPOConfig(n_steps=64))
+    with pytest.raises(TypeError, match="DDPG or TD3.*got PPO.*ModelEnv"):
+        DynaPG(ppo, reward_fn=pendulum_observation_reward)
+    policy = DeterministicMLPPolicy(env.observation_space, env.action_space, hidden_sizes=(8,))
+    with pytest.raises(ValueError, match="train_freq"):
+        DynaPG(TD3(policy, TD3Config(train_freq=2)), reward_fn=pendulum_observation_reward)
+    with pytest.raises(TypeError, match="reward_fn"):
+        DynaPG(TD3(policy), reward_fn=None)
+    with pytest.raises(TypeError, match="config"):
+        DynaPG(TD3(policy), reward_fn=pendulum_observation_reward, config={"real_ratio": 0.5})
+    with pytest.raises(TypeError, match="model"):
+        DynaPG(TD3(policy), reward_fn=pendulum_observation_reward, model=object())
+
+
+def test_mixed_replay_draws_the_real_ratio():
+    real, model = ReplayBuffer(100, (1,), 1), ReplayBuffer(100, (1,), 1)
+    z = np.zeros((50, 1))
+    real.add(z, z, np.ones(50), z, np.zeros(50))
+    mixed = MixedReplay(real, model, real_ratio=0.25)
+    rng = np.random.default_rng(0)
+    # Empty model buffer: every row real.
+    assert mixed.sample(40, rng)[2].sum() == 40
+    model.add(z, z, np.zeros(50), z, np.zeros(50))
+    rewards = mixed.sample(40, rng)[2]
+    assert rewards.shape == (40,) and rewards.sum() == 10  # round(0.25 * 40) real rows
+    assert mixed.size == 50
+
+
+def test_branched_rollouts_cut_a_diverging_row_at_its_last_valid_step():
+    starts = np.array([[1.0, 0.0, 0.0], [3.0, 0.0, 0.0], [0.5, 0.0, 0.0]])
+    roll = branched_rollouts(
+        RiggedEnsemble(10.0),
+        starts,
+        lambda obs: np.zeros((len(obs), 1)),
+        length=4,
+        reward_fn=pendulum_observation_reward,
+        termination_fn=None,
+        lower=np.full(3, -50.0),
+        upper=np.full(3, 50.0),
+        rng=np.random.default_rng(0),
+    )
+    # Row 1: 10 (valid), 100 (cut). Row 3: 30, 300 (cut). Row 0.5: 5, 50 (valid), 500 (cut).
+    assert roll.started == 3 and roll.diverged == 3
+    np.testing.assert_array_equal(np.sort(roll.next_obs[:, 0]), [5.0, 10.0, 30.0, 50.0])
+    np.testing.assert_array_equal(np.sort(roll.obs[:, 0]), [0.5, 1.0, 3.0, 5.0])
+    assert np.all(np.isfinite(roll.rewards)) and not roll.terminated.any()
+
+
+def test_branched_rollouts_stop_terminated_rows():
+    roll = branched_rollouts(
+        RiggedEnsemble(1.0),
+        np.ones((4, 3)),
+        lambda obs: np.zeros((len(obs), 1)),
+        length=5,
+        reward_fn=pendulum_observation_reward,
+        termination_fn=lambda o, a, n: np.ones(len(o), dtype=bool),
+        lower=np.full(3, -2.0),
+        upper=np.full(3, 2.0),
+        rng=np.random.default_rng(0),
+    )
+    assert len(roll.rewards) == 4 and roll.terminated.all() and roll.diverged == 0
+
+
+@pytest.mark.parametrize("factor", [None, 1e7])
+def test_a_diverging_model_is_flagged_and_never_trained_on(factor):
+    learner = make(model=RiggedEnsemble(factor), gradient_steps=1)
+    result = learner.learn(gym.make("Pendulum-v1"), total_steps=80, progress=False)
+    # Fitted at step 50, rollouts from then on: every row diverges at its first model step.
+    assert learner.model.fits == 1
+    assert learner.diverged_total == 31 * TINY.rollouts_per_step
+    assert result.updates[-1].values["model_diverged"] == TINY.rollouts_per_step
+    assert learner.model_buffer.size == 0
+    assert all(np.isfinite(u.values.get("critic_loss", 0.0)) for u in result.updates)
+
+
+def test_range_multiple_cuts_rows_leaving_the_data_range():
+    # x 1.5 breaks Pendulum's data range |cos|, |sin| <= 1 by more than a width only from |x| > 2
+    # (range_multiple 0.25 of a width 2 allows [-1.5, 1.5] for cos and sin).
+    config = dataclasses.replace(TINY, range_multiple=0.25, rollout_length=3)
+    learner = make(config, model=RiggedEnsemble(1.5), gradient_steps=1)
+    learner.learn(gym.make("Pendulum-v1"), total_steps=60, progress=False)
+    assert learner.diverged_total > 0
+    size = learner.model_buffer.size
+    stored = learner.model_buffer.next_obs[:size]
+    assert np.all(stored >= learner.lower - 1e-6) and np.all(stored <= learner.upper + 1e-6)
+
+
+def test_counts_real_steps_only():
+    learner = make(gradient_steps=1)
+    result = learner.learn(gym.make("Pendulum-v1"), total_steps=210, progress=False)
+    assert learner.total_steps == 210 and result.updates[-1].steps == 210 and len(result.updates) == 210
+    assert list(result.curve.steps) == [200]  # the curve: the one episode finished (200 steps)
+    assert len(learner.transitions) == 210 and learner.inner.buffer.real.size == 210
+    assert learner.inner.total_steps == 210
+    # Fitted at steps 50, 100, 150, 200; rollouts (length 1) after each of the 161 real steps from 50 on.
+    assert learner.fit_count == 4 and learner.diverged_total == 0
+    assert learner.model_buffer.size == 161 * TINY.rollouts_per_step
+    assert result.updates[-1].values["model_rollout_transitions"] == TINY.rollouts_per_step
+
+
+def test_training_continues_identically_after_a_load(tmp_path):
+    def fresh_env():
+        return gym.make("Pendulum-v1")
+
+    original = make(gradient_steps=2)
+    original.learn(fresh_env(), total_steps=80, progress=False)
+    original.save(tmp_path / "ck.pt")
+    restored = make(seed=5, gradient_steps=1)  # another seed and UTD: everything comes from the file
+    restored.load(tmp_path / "ck.pt")
+    assert restored.inner.config.gradient_steps == 2 and restored.config.seed == 0
+    original.learn(fresh_env(), total_steps=40, progress=False)
+    restored.learn(fresh_env(), total_steps=40, progress=False)
+    assert torch.equal(flat_parameters(original.policy), flat_parameters(restored.policy))
+    assert torch.equal(flat_parameters(original.inner.critics), flat_parameters(restored.inner.critics))
+    assert torch.equal(flat_parameters(original.model), flat_parameters(restored.model))
+    np.testing.assert_array_equal(original.model_buffer.obs, restored.model_buffer.obs)
+    assert original.total_steps == restored.total_steps == 120
+    assert original.fit_count == restored.fit_count == 2
+
+
+def test_same_seed_same_parameters():
+    a, b = make(gradient_steps=1), make(gradient_steps=1)
+    for learner in (a, b):
+        learner.learn(gym.make("Pendulum-v1"), total_steps=70, progress=False)
+    assert torch.equal(flat_parameters(a.policy), flat_parameters(b.policy))
+
+
+def pendulum_dyna(seed: int) -> DynaPG:
+    """The tuned configuration of bench/model_based_vs_model_free.py (make_dyna; kept in step)."""
+    env = gym.make("Pendulum-v1")
+    torch.manual_seed(seed)
+    policy = DeterministicMLPPolicy(env.observation_space, env.action_space, hidden_sizes=(64, 64))
+    inner = TD3(
+        policy,
+        TD3Config(
+            learning_starts=200, gradient_steps=10, batch_size=128, critic_hidden_sizes=(64, 64), seed=seed
+        ),
+    )
+    config = DynaPGConfig(real_ratio=0.5, rollout_length=1, rollouts_per_step=400, model_train_freq=200)
+    return DynaPG(inner, reward_fn=pendulum_observation_reward, config=dataclasses.replace(config, seed=seed))
+
+
+@pytest.mark.slow
+def test_learns_pendulum_in_2000_real_steps():
+    torch.set_num_threads(1)
+    returns = []
+    for seed in range(3):
+        learner = pendulum_dyna(seed)
+        learner.learn(gym.make("Pendulum-v1"), total_steps=2000, progress=False)
+        ev = evaluate(learner.policy, gym.make("Pendulum-v1"), episodes=10, seed=1000 + seed)
+        returns.append(float(ev.returns.mean()))
+    assert sum(r >= -300 for r in returns) >= 2, returns
