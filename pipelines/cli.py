@@ -28,10 +28,9 @@ def _common(p: argparse.ArgumentParser, *, seeds: Sequence[int], runner: str = "
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
-def cmd_mf_vs_mb(args: argparse.Namespace) -> int:
+def _mf_vs_mb(args: argparse.Namespace, out: Path) -> None:
     from pipelines.model_based import DEFAULT_ENTRIES, format_table, run_model_free_vs_model_based
 
-    out = _out(args, "mf-vs-mb")
     result = run_model_free_vs_model_based(
         out,
         entries=args.entries or DEFAULT_ENTRIES,
@@ -40,6 +39,7 @@ def cmd_mf_vs_mb(args: argparse.Namespace) -> int:
         threshold=args.threshold,
         seeds=args.seeds,
         eval_episodes=args.eval_episodes,
+        eval_points=args.eval_points,
         runner=args.runner,
         workers=args.workers,
         progress=not args.quiet,
@@ -49,6 +49,10 @@ def cmd_mf_vs_mb(args: argparse.Namespace) -> int:
     )
     print(format_table(result.rows))
     print(f"wrote {result.paths['csv']}, {result.paths['summary']} and {result.paths['png']}")
+
+
+def cmd_mf_vs_mb(args: argparse.Namespace) -> int:
+    _mf_vs_mb(args, _out(args, "mf-vs-mb"))
     return 0
 
 
@@ -107,26 +111,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     out = Path(args.out)
     print(f"== imitate then refine: {args.env}, LQR expert, BC, PPO ==")
     _imitate_refine(args, out / "imitate_refine", args.budget)
-    from pipelines.model_based import format_table, run_model_free_vs_model_based
-
     print("== model-free against model-based: Pendulum-v1 ==")
-    result = run_model_free_vs_model_based(
-        out / "mf_vs_mb",
-        mb_budget=args.mb_budget,
-        mf_budget=args.mf_budget,
-        entries=("mpc (known model)", "pets", "ppo"),
-        seeds=args.seeds,
-        eval_episodes=2,
-        eval_points=3,
-        runner=args.runner,
-        workers=args.workers,
-        progress=not args.quiet,
-        checkpoint_every=args.checkpoint_every,
-        resume=args.resume,
-        ray_address=args.ray_address,
-    )
-    print(format_table(result.rows))
-    print(f"wrote {', '.join(str(p) for p in result.paths.values())}")
+    _mf_vs_mb(args, out / "mf_vs_mb")
     return 0
 
 
@@ -142,6 +128,16 @@ def cmd_alphago(args: argparse.Namespace) -> int:
     return 0
 
 
+def _mf_vs_mb_options(
+    p: argparse.ArgumentParser, *, mb_budget: int, mf_budget: int, eval_episodes: int, eval_points: int
+) -> None:
+    p.add_argument("--mb-budget", type=int, default=mb_budget, help="real steps of each model-based run")
+    p.add_argument("--mf-budget", type=int, default=mf_budget, help="steps of each model-free run")
+    p.add_argument("--threshold", type=float, default=-300.0, help="the return whose steps are counted")
+    p.add_argument("--eval-episodes", type=int, default=eval_episodes)
+    p.add_argument("--eval-points", type=int, default=eval_points, help="evaluations over each budget")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="mbpg", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -149,11 +145,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("mf-vs-mb", help="model-free against model-based on Pendulum-v1, one plot")
     _common(p, seeds=(0, 1, 2))
+    _mf_vs_mb_options(p, mb_budget=2_000, mf_budget=60_000, eval_episodes=5, eval_points=10)
     p.add_argument("--entries", nargs="+", default=None, help="see pipelines.model_based.ENTRIES")
-    p.add_argument("--mb-budget", type=int, default=2_000, help="real steps of each model-based run")
-    p.add_argument("--mf-budget", type=int, default=60_000, help="steps of each model-free run")
-    p.add_argument("--threshold", type=float, default=-300.0)
-    p.add_argument("--eval-episodes", type=int, default=5)
     add_run_options(p)
     p.set_defaults(fn=cmd_mf_vs_mb)
 
@@ -179,8 +172,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--env", default="InvertedPendulum-v5", choices=("InvertedPendulum-v5",))
     p.add_argument("--budget", type=int, default=20_480, help="PPO steps of the imitate-then-refine jobs")
-    p.add_argument("--mb-budget", type=int, default=600, help="real steps of the model-based runs")
-    p.add_argument("--mf-budget", type=int, default=30_000, help="steps of the model-free runs")
+    # PETS's evaluations dominate the demo's time: fewer, shorter ones than mf-vs-mb's.
+    _mf_vs_mb_options(p, mb_budget=600, mf_budget=30_000, eval_episodes=2, eval_points=3)
+    p.set_defaults(entries=["mpc (known model)", "pets", "ppo"])
     add_run_options(p)
     p.set_defaults(fn=cmd_demo)
 

@@ -1,4 +1,5 @@
-"""Pieces the model-based learners share (PETS, DynaPG): the growing set of real transitions, its
+"""Pieces the model-based learners share (PETS, DynaPG, BackpropThroughModel): the ensemble built
+from their configuration and refitted on the growing set of real transitions, that set's
 checkpoint form, and the check of a known reward function's output.
 
 Kept as small pure functions so each learner file still holds its own algorithm.
@@ -6,15 +7,65 @@ Kept as small pure functions so each learner file still holds its own algorithm.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 import torch
 
-from mbpg.models.learned import Transitions
+from mbpg.learners.base import check_finite
+from mbpg.models.learned import EnsembleModel, Transitions
 
 _FIELDS = ("states", "actions", "next_states", "rewards")
+
+
+def ensemble_from_config(config: Any, state_dim: int, action_dim: int) -> EnsembleModel:
+    """The probabilistic ensemble a model-based learner's config describes (its ``ensemble_size``,
+    ``hidden_sizes``, ``model_learning_rate``, ``model_batch_size``, ``sample_members`` if it has
+    one, and ``seed``)."""
+    return EnsembleModel(
+        state_dim,
+        action_dim,
+        ensemble_size=config.ensemble_size,
+        hidden_sizes=config.hidden_sizes,
+        learning_rate=config.model_learning_rate,
+        batch_size=config.model_batch_size,
+        sample_members=getattr(config, "sample_members", True),
+        seed=config.seed,
+    )
+
+
+def enough_for_holdout(data: Transitions, holdout_fraction: float) -> bool:
+    """Whether ``data`` splits into at least two holdout and two training transitions."""
+    num_holdout = int(len(data) * holdout_fraction)
+    return num_holdout >= 2 and len(data) - num_holdout >= 2
+
+
+def refit_ensemble(learner: Any, data: Transitions) -> dict[str, float]:
+    """Refit ``learner.model`` on ``data`` (warm start, holdout early stopping; the fit's seed is
+    ``seed + 1000 * fit_count``), refuse a non-finite holdout loss naming the learner and its
+    iteration, count the fit, and return the figures worth logging."""
+    cfg = learner.config
+    start = time.perf_counter()
+    metrics = learner.model.fit(
+        data,
+        epochs=cfg.fit_epochs,
+        holdout_fraction=cfg.holdout_fraction,
+        seed=cfg.seed + 1000 * learner.fit_count,
+    )
+    # EnsembleModel.fit restores the model before raising on a non-finite loss; this guards the
+    # reported figures too.
+    check_finite(learner.name, learner.iteration, model_holdout_loss=metrics.holdout_loss)
+    learner.fit_count += 1
+    return {
+        "model_holdout_mse": metrics.holdout_normalised_mse,
+        "model_holdout_nll": metrics.holdout_loss,
+        "model_train_nll": metrics.train_loss,
+        "model_calibration": metrics.calibration,
+        "model_epochs": float(metrics.epochs),
+        "fit_time": time.perf_counter() - start,
+    }
 
 
 def concat_transitions(old: Transitions | None, new: Transitions) -> Transitions:

@@ -45,6 +45,14 @@ from gymnasium import spaces
 
 from mbpg.checkpoint import numpy_generator_state, restore_numpy_generator
 from mbpg.interfaces import DeterministicPolicy, StochasticPolicy
+from mbpg.learners._model_based import (
+    concat_transitions,
+    enough_for_holdout,
+    ensemble_from_config,
+    refit_ensemble,
+    transitions_from_state,
+    transitions_state,
+)
 from mbpg.learners.base import (
     BatchLearner,
     NonFiniteUpdateError,
@@ -317,15 +325,7 @@ class BackpropThroughModel(BatchLearner):
         n, m = obs_space.shape[0], int(np.prod(act_space.shape))
         self.learned = model is None or isinstance(model, EnsembleModel)
         if model is None:
-            model = EnsembleModel(
-                n,
-                m,
-                ensemble_size=config.ensemble_size,
-                hidden_sizes=config.hidden_sizes,
-                learning_rate=config.model_learning_rate,
-                batch_size=config.model_batch_size,
-                seed=config.seed,
-            )
+            model = ensemble_from_config(config, n, m)
         elif isinstance(model, EnsembleModel):
             if (model.state_dim, model.action_dim) != (n, m):
                 raise ValueError(
@@ -365,30 +365,13 @@ class BackpropThroughModel(BatchLearner):
         # batch boundary (initial_steps is rounded up to whole batches).
         return sampler.sample(self._behaviour, steps=self.config.batch_steps)
 
-    def _fit_model(self, data: Transitions) -> dict[str, float]:
-        num_holdout = int(len(data) * self.config.holdout_fraction)
-        if num_holdout < 2 or len(data) - num_holdout < 2:
-            return {}
-        metrics = self.model.fit(
-            data,
-            epochs=self.config.fit_epochs,
-            holdout_fraction=self.config.holdout_fraction,
-            seed=self.config.seed + 1000 * self.fit_count,
-        )
-        check_finite(self.name, self.iteration, model_holdout_loss=metrics.holdout_loss)
-        self.fit_count += 1
-        return {
-            "model_holdout_mse": metrics.holdout_normalised_mse,
-            "model_holdout_nll": metrics.holdout_loss,
-            "model_epochs": float(metrics.epochs),
-        }
-
     def update(self, batch: Batch) -> dict[str, float]:
         new = Transitions.from_batch(batch)
-        data = new if self._data is None else _concat(self._data, new)
+        data = concat_transitions(self._data, new)
         out: dict[str, float] = {"transitions": float(len(data))}
         if self.learned:
-            out.update(self._fit_model(data))
+            if enough_for_holdout(data, self.config.holdout_fraction):
+                out.update(refit_ensemble(self, data))
             if not bool(self.model.fitted):
                 self._data = data
                 return out  # too few transitions for a holdout yet
@@ -464,15 +447,7 @@ class BackpropThroughModel(BatchLearner):
         return out
 
     def extra_state(self) -> dict[str, Any]:
-        data = self._data
-        stored = {}
-        if data is not None:
-            stored = {
-                "states": torch.from_numpy(data.states.copy()),
-                "actions": torch.from_numpy(data.actions.copy()),
-                "next_states": torch.from_numpy(data.next_states.copy()),
-                "rewards": torch.from_numpy(data.rewards.copy()),
-            }
+        stored = transitions_state(self._data)
         state = {
             "transitions": stored,
             "optimiser": self.optimiser.state_dict(),
@@ -490,12 +465,7 @@ class BackpropThroughModel(BatchLearner):
         return state
 
     def load_extra_state(self, state: dict[str, Any]) -> None:
-        stored = state["transitions"]
-        self._data = (
-            Transitions(*(stored[k].numpy() for k in ("states", "actions", "next_states", "rewards")))
-            if stored
-            else None
-        )
+        self._data = transitions_from_state(state["transitions"])
         self.optimiser.load_state_dict(state["optimiser"])
         self.fit_count = int(state["fit_count"])
         restore_numpy_generator(self.rng, state["rng"])
@@ -533,12 +503,3 @@ def _value_mlp(
                 layer.weight.uniform_(-bound, bound, generator=generator)
                 layer.bias.zero_()
     return net
-
-
-def _concat(a: Transitions, b: Transitions) -> Transitions:
-    return Transitions(
-        np.concatenate([a.states, b.states]),
-        np.concatenate([a.actions, b.actions]),
-        np.concatenate([a.next_states, b.next_states]),
-        np.concatenate([a.rewards, b.rewards]),
-    )

@@ -41,8 +41,10 @@ import torch
 from mbpg.checkpoint import numpy_generator_state, restore_numpy_generator
 from mbpg.learners._model_based import (
     concat_transitions,
+    ensemble_from_config,
     known_reward,
     known_termination,
+    refit_ensemble,
     transitions_from_state,
     transitions_state,
 )
@@ -50,12 +52,11 @@ from mbpg.learners.base import (
     BatchLearner,
     _plain,
     _restore_config,
-    check_finite,
     check_positive,
     check_unit_interval,
 )
 from mbpg.learners.ddpg import DDPG, ReplayBuffer
-from mbpg.models.learned import EnsembleModel, Transitions
+from mbpg.models.learned import Transitions
 from mbpg.rollout import Batch
 
 
@@ -339,16 +340,7 @@ class DynaPG(BatchLearner):
             raise TypeError(f"termination_fn: expected None or a function, got {termination_fn!r}")
         n, m = obs_space.shape[0], len(inner.low)
         if model is None:
-            model = EnsembleModel(
-                n,
-                m,
-                ensemble_size=config.ensemble_size,
-                hidden_sizes=config.hidden_sizes,
-                learning_rate=config.model_learning_rate,
-                batch_size=config.model_batch_size,
-                sample_members=config.sample_members,
-                seed=config.seed,
-            )
+            model = ensemble_from_config(config, n, m)
         else:
             for attribute in (
                 "fit",
@@ -398,15 +390,7 @@ class DynaPG(BatchLearner):
 
     def _fit(self) -> dict[str, float]:
         cfg, data = self.config, self._data
-        start = time.perf_counter()
-        metrics = self.model.fit(
-            data,
-            epochs=cfg.fit_epochs,
-            holdout_fraction=cfg.holdout_fraction,
-            seed=cfg.seed + 1000 * self.fit_count,
-        )
-        check_finite(self.name, self.iteration, holdout_loss=metrics.holdout_loss)
-        self.fit_count += 1
+        figures = refit_ensemble(self, data)
         self.steps_since_fit = 0
         both = np.concatenate([data.states, data.next_states])
         lo, hi = both.min(0), both.max(0)
@@ -416,12 +400,7 @@ class DynaPG(BatchLearner):
             lower = np.maximum(lower, lo - cfg.range_multiple * width)
             upper = np.minimum(upper, hi + cfg.range_multiple * width)
         self.lower, self.upper = lower, upper
-        return {
-            "model_holdout_mse": metrics.holdout_normalised_mse,
-            "model_holdout_nll": metrics.holdout_loss,
-            "model_epochs": float(metrics.epochs),
-            "fit_time": time.perf_counter() - start,
-        }
+        return figures
 
     def update(self, batch: Batch) -> dict[str, float]:
         cfg, inner = self.config, self.inner

@@ -33,8 +33,16 @@ import torch
 from gymnasium import spaces
 
 from mbpg.checkpoint import numpy_generator_state, restore_numpy_generator
-from mbpg.learners.base import BatchLearner, check_finite, check_positive
-from mbpg.models.learned import EnsembleModel, Transitions
+from mbpg.learners._model_based import (
+    concat_transitions,
+    enough_for_holdout,
+    ensemble_from_config,
+    refit_ensemble,
+    transitions_from_state,
+    transitions_state,
+)
+from mbpg.learners.base import BatchLearner, check_positive
+from mbpg.models.learned import Transitions
 from mbpg.rollout import Batch
 
 PENDULUM_MAX_TORQUE = 2.0
@@ -241,16 +249,7 @@ class PETS(BatchLearner):
         self.high = action_space.high.astype(np.float64)
         self.reward_fn = reward_fn
         n, m = observation_space.shape[0], action_space.shape[0]
-        self.model = EnsembleModel(
-            n,
-            m,
-            ensemble_size=config.ensemble_size,
-            hidden_sizes=config.hidden_sizes,
-            learning_rate=config.model_learning_rate,
-            batch_size=config.model_batch_size,
-            sample_members=config.sample_members,
-            seed=config.seed,
-        )
+        self.model = ensemble_from_config(config, n, m)
         self.planner = planner(
             self.model,
             horizon=config.horizon,
@@ -298,46 +297,17 @@ class PETS(BatchLearner):
     def update(self, batch: Batch) -> dict[str, float]:
         new = Transitions.from_batch(batch)
         plan_time_per_step = self.plan_time / max(batch.num_steps, 1)
-        data = new if self._data is None else _concat(self._data, new)
-        num_holdout = int(len(data) * self.config.holdout_fraction)
-        if num_holdout < 2 or len(data) - num_holdout < 2:
+        data = concat_transitions(self._data, new)
+        if not enough_for_holdout(data, self.config.holdout_fraction):
             # Too few transitions for a holdout yet: keep them and act at random a while longer.
             self._data = data
             return {"transitions": float(len(data)), "plan_time_per_step": plan_time_per_step}
-        start = time.perf_counter()
-        metrics = self.model.fit(
-            data,
-            epochs=self.config.fit_epochs,
-            holdout_fraction=self.config.holdout_fraction,
-            seed=self.config.seed + 1000 * self.fit_count,
-        )
-        fit_time = time.perf_counter() - start
-        # EnsembleModel.fit restores the model before raising on a non-finite loss; this guards
-        # the reported figures too.
-        check_finite(self.name, self.iteration, holdout_loss=metrics.holdout_loss)
+        figures = refit_ensemble(self, data)
         self._data = data
-        self.fit_count += 1
-        return {
-            "model_holdout_mse": metrics.holdout_normalised_mse,
-            "model_holdout_nll": metrics.holdout_loss,
-            "model_train_nll": metrics.train_loss,
-            "model_calibration": metrics.calibration,
-            "model_epochs": float(metrics.epochs),
-            "fit_time": fit_time,
-            "plan_time_per_step": plan_time_per_step,
-            "transitions": float(len(data)),
-        }
+        return {**figures, "plan_time_per_step": plan_time_per_step, "transitions": float(len(data))}
 
     def extra_state(self) -> dict[str, Any]:
-        data = self._data
-        stored = {}
-        if data is not None:
-            stored = {
-                "states": torch.from_numpy(data.states.copy()),
-                "actions": torch.from_numpy(data.actions.copy()),
-                "next_states": torch.from_numpy(data.next_states.copy()),
-                "rewards": torch.from_numpy(data.rewards.copy()),
-            }
+        stored = transitions_state(self._data)
         return {
             "transitions": stored,
             "fit_count": self.fit_count,
@@ -348,23 +318,9 @@ class PETS(BatchLearner):
         }
 
     def load_extra_state(self, state: dict[str, Any]) -> None:
-        stored = state["transitions"]
-        self._data = (
-            Transitions(*(stored[k].numpy() for k in ("states", "actions", "next_states", "rewards")))
-            if stored
-            else None
-        )
+        self._data = transitions_from_state(state["transitions"])
         self.fit_count = int(state["fit_count"])
         restore_numpy_generator(self.rng, state["rng"])
         restore_numpy_generator(self.planner.rng, state["planner_rng"])
         self.model._sample_generator.set_state(state["model_sample_generator"])
         self.planner.reset()
-
-
-def _concat(a: Transitions, b: Transitions) -> Transitions:
-    return Transitions(
-        np.concatenate([a.states, b.states]),
-        np.concatenate([a.actions, b.actions]),
-        np.concatenate([a.next_states, b.next_states]),
-        np.concatenate([a.rewards, b.rewards]),
-    )
