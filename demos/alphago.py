@@ -2,6 +2,7 @@
 
     .venv/bin/python demos/alphago.py --out runs/alphago            # the default budget (about 20 minutes)
     .venv/bin/python demos/alphago.py --out runs/alphago --quick    # a few minutes
+    .venv/bin/python demos/alphago.py --out runs/ag --seeds 0 1 2   # three seeds as jobs in a process pool
 
 The same as ``mbpg alphago``; writes win_rates.csv, curves.csv, config.csv, networks.pt and alphago.png
 into the folder given. See :func:`pipelines.alphago.run_alphago`.

@@ -38,6 +38,7 @@ import copy
 import csv
 import dataclasses
 import io
+import json
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -946,3 +947,75 @@ def _plot(path: Path, r: AlphaGoResult, game: ConnectFour) -> Path:
         return atomic_write(path, lambda fh: fig.savefig(fh, format="png"))
     finally:
         plt.close(fig)
+
+
+@dataclass(frozen=True)
+class AlphaGoJob:
+    """One seed of :func:`run_alphago` as a job of :func:`mbpg.experiment.run_saved_jobs`."""
+
+    config: AlphaGoConfig
+    out_dir: str
+    entry: str = "alphago"
+
+    @property
+    def seed(self) -> int:
+        return int(self.config.seed)
+
+    @property
+    def result_path(self) -> Path:
+        return Path(self.out_dir) / "jobs" / f"alphago__seed{self.seed}.json"
+
+    def key(self) -> dict[str, Any]:
+        """The whole configuration: a finished seed is reused only under the same settings."""
+        return json.loads(json.dumps(dataclasses.asdict(self.config), default=repr))
+
+
+def alphago_job(job: AlphaGoJob) -> list[dict[str, Any]]:
+    """Run one seed into ``out_dir/seed<k>/``; its match rows (JSON) are the job's result."""
+    result = run_alphago(Path(job.out_dir) / f"seed{job.seed}", job.config, progress=False)
+    return [{"seed": job.seed, **m.row()} for m in result.matches]
+
+
+def run_alphago_seeds(
+    out_dir: str | Path,
+    config: AlphaGoConfig | None = None,
+    *,
+    seeds: Sequence[int] = (0,),
+    runner: str = "process",
+    workers: int | None = None,
+    resume: bool = False,
+    ray_address: str | None = None,
+    progress: bool = True,
+) -> list[dict[str, Any]]:
+    """:func:`run_alphago` for every seed, each an independent job on a runner (``serial``,
+    ``process`` or ``ray``), its run folder ``out_dir/seed<k>/``; a rerun with ``resume=True`` skips
+    the seeds already finished. Writes every seed's matches into ``out_dir/win_rates.csv`` and
+    returns those rows; a failed seed raises :class:`mbpg.experiment.JobsFailed` after the others
+    are written."""
+    from mbpg.experiment import JobFailure, JobsFailed, run_saved_jobs
+
+    config = AlphaGoConfig() if config is None else config
+    seeds = [int(s) for s in seeds]
+    if not seeds or len(set(seeds)) != len(seeds):
+        raise ValueError(f"seeds: expected distinct integers, got {seeds}")
+    jobs = [AlphaGoJob(dataclasses.replace(config, seed=s), str(out_dir)) for s in seeds]
+    results = run_saved_jobs(
+        alphago_job,
+        jobs,
+        resume=resume,
+        runner=runner,
+        workers=workers,
+        ray_address=ray_address,
+        progress=progress,
+    )
+    failures = [r for r in results if isinstance(r, JobFailure)]
+    rows = [row for r in results if not isinstance(r, JobFailure) for row in r]
+    if rows:
+        text = io.StringIO()
+        writer = csv.DictWriter(text, fieldnames=list(rows[0]), lineterminator="\n")
+        writer.writeheader()
+        writer.writerows(rows)
+        atomic_write(Path(out_dir) / "win_rates.csv", lambda fh: fh.write(text.getvalue().encode()))
+    if failures:
+        raise JobsFailed(failures, rows)
+    return rows

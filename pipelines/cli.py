@@ -117,14 +117,26 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_alphago(args: argparse.Namespace) -> int:
-    from pipelines.alphago import AlphaGoConfig, run_alphago
+    from pipelines.alphago import AlphaGoConfig, run_alphago_seeds
 
     out = _out(args, "alphago")
-    config = (AlphaGoConfig.quick if args.quick else AlphaGoConfig)(seed=args.seed)
-    result = run_alphago(out, config, progress=not args.quiet)
-    for m in result.matches:
-        print(f"{m.player} vs {m.opponent}: {m.win_rate:.3f} +- {m.win_rate_se:.3f} ({m.games} games)")
-    print(f"wrote win_rates.csv, curves.csv, config.csv, networks.pt and alphago.png into {out}")
+    config = AlphaGoConfig.quick() if args.quick else AlphaGoConfig()
+    rows = run_alphago_seeds(
+        out,
+        config,
+        seeds=args.seeds,
+        runner=args.runner,
+        workers=args.workers,
+        resume=args.resume,
+        ray_address=args.ray_address,
+        progress=not args.quiet,
+    )
+    for r in rows:
+        print(
+            f"seed {r['seed']}: {r['player']} vs {r['opponent']}: {r['win_rate']:.3f} +- "
+            f"{r['win_rate_se']:.3f} ({r['games']} games)"
+        )
+    print(f"wrote {out / 'win_rates.csv'}; each seed's curves, networks and plot in {out}/seed<k>/")
     return 0
 
 
@@ -181,10 +193,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser(
         "alphago", help="Connect Four: SL policy, REINFORCE self-play, value net, PUCT against UCT"
     )
-    p.add_argument("--out", default=None, help="run folder (default runs/<time>-alphago)")
-    p.add_argument("--quick", action="store_true", help="a few minutes instead of about twenty")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    _common(p, seeds=(0,))
+    p.add_argument("--quick", action="store_true", help="a few minutes a seed instead of about twenty")
+    p.add_argument("--resume", action="store_true", help="skip the seeds finished in --out")
+    p.add_argument("--ray-address", default=None, help="with --runner ray: the cluster to connect to")
     p.set_defaults(fn=cmd_alphago)
     return parser
 

@@ -202,3 +202,19 @@ def test_puct_searches_with_the_trained_networks():
     mcts = MCTS(GAME, num_simulations=20, mode="puct", prior_policy=sl, value_fn=value, mixing=0.5, seed=0)
     res = mcts.search(GAME.initial_state())
     assert res.success and res.visit_counts.sum() == 20
+
+
+def test_seeds_run_as_saved_jobs_and_a_rerun_reads_them_back(tmp_path, monkeypatch):
+    import pipelines.alphago as ag
+
+    rows = ag.run_alphago_seeds(tmp_path, TINY, seeds=(0, 1), runner="serial", progress=False)
+    assert sorted({r["seed"] for r in rows}) == [0, 1] and len(rows) == 8
+    assert (tmp_path / "seed1" / "win_rates.csv").is_file()
+    assert len(list(csv.DictReader(open(tmp_path / "win_rates.csv")))) == 8
+
+    def must_not_run(job):
+        raise AssertionError(f"seed {job.seed} was finished")
+
+    monkeypatch.setattr(ag, "alphago_job", must_not_run)
+    again = ag.run_alphago_seeds(tmp_path, TINY, seeds=(0, 1), runner="serial", progress=False, resume=True)
+    assert again == rows
