@@ -23,7 +23,7 @@ _FIELDS = ("states", "actions", "next_states", "rewards")
 def ensemble_from_config(config: Any, state_dim: int, action_dim: int) -> EnsembleModel:
     """The probabilistic ensemble a model-based learner's config describes (its ``ensemble_size``,
     ``hidden_sizes``, ``model_learning_rate``, ``model_batch_size``, ``sample_members`` if it has
-    one, and ``seed``)."""
+    one (else the model's default, the members' means), and ``seed``)."""
     return EnsembleModel(
         state_dim,
         action_dim,
@@ -31,7 +31,7 @@ def ensemble_from_config(config: Any, state_dim: int, action_dim: int) -> Ensemb
         hidden_sizes=config.hidden_sizes,
         learning_rate=config.model_learning_rate,
         batch_size=config.model_batch_size,
-        sample_members=getattr(config, "sample_members", True),
+        sample_members=getattr(config, "sample_members", False),  # EnsembleModel's own default
         seed=config.seed,
     )
 
