@@ -56,7 +56,6 @@ from mbpg.experiment import Comparison, compare
 from mbpg.learners import PPO, PPOConfig
 from mbpg.learners.critics import ValueNetwork
 from mbpg.policies import GaussianMLPPolicy
-from mbpg.results import Curve
 
 #: The expert each supported environment gets by default.
 DEFAULT_EXPERTS = {"InvertedPendulum-v5": "lqr", "Pendulum-v1": "mpc"}
@@ -453,12 +452,6 @@ def expert_factory(env: gym.Env, seed: int, *, expert: str) -> Any:
 # -- the figures --------------------------------------------------------------------------------
 
 
-def steps_to_reach(curve: Curve, threshold: float) -> int | None:
-    """Environment steps at the first evaluation whose mean return is ``>= threshold`` (None: never)."""
-    hit = np.flatnonzero(curve.return_mean >= threshold)
-    return int(curve.steps[hit[0]]) if len(hit) else None
-
-
 @dataclass(frozen=True)
 class SeedFigures:
     """One seed's figures. ``steps_*`` are the learner's environment steps to the expert's return
@@ -548,8 +541,8 @@ def summarise(
                 scratch_final=float(scratch.return_mean[-1]),
                 refined_final=float(refined.return_mean[-1]),
                 threshold=threshold,
-                steps_scratch=steps_to_reach(scratch, threshold),
-                steps_refined=steps_to_reach(refined, threshold),
+                steps_scratch=scratch.steps_to(threshold),
+                steps_refined=refined.steps_to(threshold),
                 demo_steps=int(demo_steps.get(seed, 0)),
                 min_after_handover=low,
                 min_ratio=(low - bc_return) / max(abs(bc_return), 1e-12),

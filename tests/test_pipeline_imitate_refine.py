@@ -23,7 +23,6 @@ from pipelines.imitate_refine import (
     fit_critic_to_demonstrations,
     make_expert,
     run_imitate_refine,
-    steps_to_reach,
     summarise,
 )
 
@@ -76,8 +75,8 @@ def test_steps_to_reach_and_summary_by_hand():
         n = len(steps)
         return Curve(steps, np.zeros(n), np.zeros(n), returns, np.zeros(n))
 
-    assert steps_to_reach(curve([0, 10, 20], [1.0, 5.0, 9.0]), 5.0) == 10
-    assert steps_to_reach(curve([0, 10], [1.0, 2.0]), 5.0) is None
+    assert curve([0, 10, 20], [1.0, 5.0, 9.0]).steps_to(5.0) == 10
+    assert curve([0, 10], [1.0, 2.0]).steps_to(5.0) is None
 
     class FakeComparison:
         curves = {
