@@ -143,3 +143,12 @@ def test_every_demo_script_reaches_its_pipeline(script):
     proc = subprocess.run([sys.executable, str(path), "--help"], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert "--out" in proc.stdout
+
+
+def test_the_package_exports_every_pipeline_lazily():
+    import pipelines
+
+    for name in pipelines.__all__:
+        assert callable(getattr(pipelines, name)), name
+    with pytest.raises(AttributeError, match="no attribute 'nope'"):
+        pipelines.nope  # noqa: B018
