@@ -340,6 +340,8 @@ class PPO(BatchLearner):
         anchor.eval()
         probe = _probe_observation(policy.observation_space)
         with torch.no_grad():
+            # torch.distributions.kl_divergence raises NotImplementedError for a pair of families
+            # without a registered closed form: refuse such an anchor now, naming both policies.
             try:
                 _anchor_kl(anchor.distribution(probe), policy.distribution(probe))
             except NotImplementedError as exc:
