@@ -3,12 +3,16 @@
 Both use SB3's defaults (PPO: n_steps 2048, batch 64, 10 epochs, lr 3e-4, gamma 0.99, GAE 0.95,
 clip 0.2, Adam eps 1e-5; A2C: n_steps 5, RMSprop lr 7e-4; separate 64-64 tanh actor and critic),
 torch pinned to one thread, the same number of environments, and each seed's final policy
-evaluated deterministically on 20 episodes. Prints env-steps per second and final returns side by
-side, with the ratio.
+evaluated deterministically on 20 episodes. ``A2C-zoo`` is A2C with RL Baselines3 Zoo's tuned
+CartPole-v1 settings (8 environments, 500,000 steps, otherwise the defaults), the budget at which
+A2C is expected to solve the task: with the defaults at 51,200 steps neither library's A2C
+reaches 475 on every seed. Prints env-steps per second and final returns side by side, with the
+ratio.
 
-    .venv/bin/python bench/ppo_vs_sb3.py            # 3 seeds, 51,200 steps, 1 and 4 envs
-    .venv/bin/python bench/ppo_vs_sb3.py --quick    # 1 seed, 20,480 steps, 1 env
+    .venv/bin/python bench/ppo_vs_sb3.py            # 3 seeds: 51,200 steps, 1 and 4 envs; A2C-zoo
+    .venv/bin/python bench/ppo_vs_sb3.py --quick    # 1 seed, 20,480 steps, 1 env, PPO and A2C
     .venv/bin/python bench/ppo_vs_sb3.py --quick --envs 1 4 --algos PPO --steps 10240
+    .venv/bin/python bench/ppo_vs_sb3.py --algos A2C-zoo
 """
 
 from __future__ import annotations
@@ -23,6 +27,9 @@ import torch
 import mbpg
 from mbpg.learners import A2C, PPO, A2CConfig, PPOConfig
 from mbpg.policies import CategoricalMLPPolicy
+
+ALGOS = ("PPO", "A2C", "A2C-zoo")
+ZOO_A2C_ENVS, ZOO_A2C_STEPS = 8, 500_000  # rl-baselines3-zoo hyperparams/a2c.yml, CartPole-v1
 
 
 def run_mbpg(algo: str, seed: int, steps: int, num_envs: int) -> tuple[float, float]:
@@ -63,25 +70,32 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=None)
     parser.add_argument("--steps", type=int, default=None)
     parser.add_argument("--envs", type=int, nargs="+", default=None, help="numbers of environments")
-    parser.add_argument("--algos", nargs="+", default=("PPO", "A2C"), choices=("PPO", "A2C"))
+    parser.add_argument("--algos", nargs="+", default=None, choices=ALGOS)
     args = parser.parse_args()
     torch.set_num_threads(1)
     seeds = range(args.seeds or (1 if args.quick else 3))
     steps = args.steps or (20_480 if args.quick else 51_200)
     env_counts = args.envs or ((1,) if args.quick else (1, 4))
+    algos = args.algos or (("PPO", "A2C") if args.quick else ALGOS)
+    runs = []
+    for algo in algos:
+        if algo == "A2C-zoo":
+            runs.append(("A2C", ZOO_A2C_ENVS, ZOO_A2C_STEPS, "A2C-zoo"))
+        else:
+            runs += [(algo, n, steps, algo) for n in env_counts]
 
     rows = []
-    for algo, num_envs in [(a, n) for a in args.algos for n in env_counts]:
+    for algo, num_envs, budget, label in runs:
         # Interleaved seed by seed, so that a change of machine load falls on both sides alike.
         ours, theirs = [], []
         for s in seeds:
-            ours.append(run_mbpg(algo, s, steps, num_envs))
-            theirs.append(run_sb3(algo, s, steps, num_envs))
+            ours.append(run_mbpg(algo, s, budget, num_envs))
+            theirs.append(run_sb3(algo, s, budget, num_envs))
         r_ours = statistics.median(r for r, _ in ours)
         r_theirs = statistics.median(r for r, _ in theirs)
         rows.append(
             (
-                f"{algo}, {num_envs} env",
+                f"{label}, {num_envs} env, {budget // 1000}k",
                 r_ours,
                 r_theirs,
                 r_ours / r_theirs,
@@ -89,10 +103,10 @@ def main() -> None:
                 [round(x) for _, x in theirs],
             )
         )
-    print(f"CartPole-v1, {steps} steps, seeds {list(seeds)}, torch threads {torch.get_num_threads()}")
-    print(f"{'run':14s} {'mbpg steps/s':>13s} {'SB3 steps/s':>12s} {'ratio':>6s}  mbpg returns / SB3 returns")
+    print(f"CartPole-v1, seeds {list(seeds)}, torch threads {torch.get_num_threads()}")
+    print(f"{'run':24s} {'mbpg steps/s':>13s} {'SB3 steps/s':>12s} {'ratio':>6s}  mbpg returns / SB3 returns")
     for name, a, b, ratio, ra, rb in rows:
-        print(f"{name:14s} {a:13.0f} {b:12.0f} {ratio:6.2f}  {ra} / {rb}")
+        print(f"{name:24s} {a:13.0f} {b:12.0f} {ratio:6.2f}  {ra} / {rb}")
 
 
 if __name__ == "__main__":

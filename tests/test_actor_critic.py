@@ -80,6 +80,8 @@ def test_trpo_step_respects_the_kl_bound():
 def test_non_finite_loss_is_refused_with_parameters_unchanged(make, monkeypatch):
     policy = cartpole_policy()
     learner = make(policy)
+    if isinstance(learner, A2C):  # the patched logits reach the autograd path only (numpy: below)
+        learner.numpy_update = False
     learner.learn("CartPole-v1", total_steps=64, progress=False)
     before, critic_before = params(policy), params(learner.critic)
     original = policy.logits
@@ -89,6 +91,70 @@ def test_non_finite_loss_is_refused_with_parameters_unchanged(make, monkeypatch)
         learner.learn("CartPole-v1", total_steps=64, progress=False)
     assert torch.equal(params(policy), before)
     assert torch.equal(params(learner.critic), critic_before)
+
+
+@pytest.mark.parametrize("numpy_update", [True, False])
+def test_a2c_refuses_an_overflowing_value_loss_on_either_path(numpy_update):
+    policy = cartpole_policy()
+    learner = A2C(policy, A2CConfig(n_steps=8))
+    assert learner.numpy_update  # mbpg's MLP policy on Box observations: the numpy gradient
+    learner.numpy_update = numpy_update
+    learner.learn("CartPole-v1", total_steps=64, progress=False)
+    with torch.no_grad():  # a diverged critic: values of order 1e38, squared errors overflow
+        learner.critic.net[-1].weight.fill_(1e38)
+    before, critic_before = params(policy), params(learner.critic)
+    with pytest.raises(NonFiniteUpdateError, match="A2C: non-finite loss or gradient at iteration 8"):
+        learner.learn("CartPole-v1", total_steps=64, progress=False)
+    assert torch.equal(params(policy), before)
+    assert torch.equal(params(learner.critic), critic_before)
+
+
+def _a2c_case(case):
+    if case.startswith("cartpole"):
+        env = gym.make("CartPole-v1")
+        dtype = torch.float64 if case.endswith("64") else torch.float32
+        torch.manual_seed(0)
+        policy = CategoricalMLPPolicy(env.observation_space, env.action_space, dtype=dtype)
+        # 8 CartPoles autoreset NEXT_STEP: batches hold invalid reset rows.
+        return "CartPole-v1", policy, dict(num_envs=8, ent_coef=0.01, normalize_advantage=True)
+    env = gym.make("Pendulum-v1")
+    torch.manual_seed(0)
+    policy = GaussianMLPPolicy(env.observation_space, env.action_space, learn_std=case != "pendulum-fixed-std")
+    return "Pendulum-v1", policy, dict(num_envs=2, n_steps=16, ent_coef=0.01)
+
+
+@pytest.mark.parametrize("case", ["cartpole", "cartpole-64", "pendulum", "pendulum-fixed-std"])
+def test_a2c_numpy_gradient_equals_autograd_over_several_updates(case):
+    import copy
+
+    env_id, policy, kwargs = _a2c_case(case)
+    ours = A2C(policy, A2CConfig(**kwargs))
+    ref = copy.deepcopy(ours)
+    assert ours.numpy_update and ref.numpy_update
+    ref.numpy_update = False
+    sampler = Sampler(env_id, num_envs=kwargs["num_envs"], seed=0)
+    tol = 1e-10 if case.endswith("64") else 1e-5
+    saw_invalid = False
+    for _ in range(12):  # both learners update on the batches the first collects
+        batch = ours.collect(sampler)
+        saw_invalid |= not batch.valid.all()
+        a, b = ours.update(batch), ref.update(batch)
+        for key in ("policy_loss", "value_loss", "entropy"):
+            assert a[key] == pytest.approx(b[key], rel=tol, abs=tol), key
+        np.testing.assert_allclose(params(ours.policy), params(ref.policy), atol=10 * tol)
+        np.testing.assert_allclose(params(ours.critic), params(ref.critic), atol=10 * tol)
+    assert saw_invalid == case.startswith("cartpole")
+    for pa, pb in zip(ours.optimizer.state.values(), ref.optimizer.state.values(), strict=True):
+        np.testing.assert_allclose(pa["square_avg"], pb["square_avg"], rtol=1e-4, atol=1e-12)
+
+
+def test_a2c_uses_autograd_where_no_numpy_mirror_exists():
+    env = gym.make("CartPole-v1")
+    gelu = CategoricalMLPPolicy(env.observation_space, env.action_space, activation="gelu")
+    learner = A2C(gelu, A2CConfig(n_steps=8))
+    assert not learner.numpy_update
+    res = learner.learn("CartPole-v1", total_steps=32, progress=False)
+    assert np.isfinite(res.updates[-1].values["policy_loss"])
 
 
 @pytest.mark.parametrize("cls", [PPO, A2C, TRPO])

@@ -521,6 +521,38 @@ def test_rollout_actor_follows_the_observation_normaliser_and_refuses_what_it_ca
     assert onehot.rollout_actor(None) is None
 
 
+@pytest.mark.parametrize("activation, dtype, rtol", [("tanh", torch.float32, 1e-5), ("relu", torch.float64, 1e-12)])
+def test_numpy_mlp_forward_and_backward_equal_autograd(activation, dtype, rtol):
+    from mbpg.policies._common import ACTIVATIONS, NumpyMLP, mlp
+
+    torch.manual_seed(0)
+    net = mlp(5, (16, 8), 3, activation=ACTIVATIONS[activation], output_gain=1.0, dtype=dtype)
+    with torch.no_grad():
+        for p in net.parameters():
+            p.add_(0.3 * torch.randn_like(p))  # non-zero biases, so their gradients are tested too
+    x = torch.randn(40, 5, dtype=dtype)
+    dout = torch.randn(40, 3, dtype=dtype)
+    (net(x) * dout).sum().backward()
+    mirror = NumpyMLP.of(net)
+    out = mirror.forward(x.numpy().copy(), keep=True)
+    np.testing.assert_allclose(out, net(x).detach().numpy(), rtol=rtol, atol=rtol)
+    grads = [np.zeros_like(a) for a in mirror.params]
+    mirror.backward(dout.numpy(), grads)
+    for g, p in zip(grads, net.parameters(), strict=True):
+        np.testing.assert_allclose(g, p.grad.numpy(), rtol=rtol, atol=10 * rtol)
+    with torch.no_grad():  # views: a write to the weights is seen by the mirror
+        net[0].weight.mul_(2.0)
+    np.testing.assert_allclose(mirror.forward(x.numpy().copy()), net(x).detach().numpy(), rtol=rtol, atol=rtol)
+
+
+def test_numpy_mlp_refuses_what_is_not_an_mlp():
+    from mbpg.policies._common import NumpyMLP
+
+    assert NumpyMLP.of(torch.nn.Sequential(torch.nn.Linear(3, 4), torch.nn.Tanh(), torch.nn.Tanh())) is None
+    assert NumpyMLP.of(torch.nn.Sequential(torch.nn.Linear(3, 4), torch.nn.GELU(), torch.nn.Linear(4, 1))) is None
+    assert NumpyMLP.of(torch.nn.Sequential(torch.nn.Linear(3, 4, bias=False))) is None
+
+
 @pytest.mark.parametrize("index", range(3))
 def test_log_prob_and_entropy_equal_the_distribution(index):
     pol = _mlp_policies()[index]

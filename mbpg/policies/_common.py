@@ -303,31 +303,81 @@ class CategoricalHead:
 # in blocks, so seeded rollouts stay reproducible. Sampled actions follow the same distribution as
 # ``sample``; stored log-probabilities agree with ``log_prob`` to float rounding (~1e-7).
 
-_NUMPY_ACTIVATIONS = {nn.Tanh: np.tanh, nn.ReLU: lambda x: np.maximum(x, 0.0, out=x)}
+# Activations a numpy pass mirrors: the function (in place) and its derivative from the output.
+_NUMPY_ACTIVATIONS = {
+    nn.Tanh: (lambda x: np.tanh(x, out=x), lambda y: 1.0 - y * y),
+    nn.ReLU: (lambda x: np.maximum(x, 0.0, out=x), lambda y: y > 0),
+}
 # Rows of noise drawn from the generator at a time: the first block small (an A2C batch is a few
 # steps), doubling up to the last size for long batches.
 _NOISE_BLOCKS = (8, 16, 32, 64, 128, 256)
 
 
-def _numpy_layers(net: nn.Sequential) -> list[tuple[np.ndarray, np.ndarray, Any]] | None:
-    """``[(W^T, b, activation or None)]`` views of an :func:`mlp`, or None if it is not one."""
-    layers: list[tuple[np.ndarray, np.ndarray, Any]] = []
-    modules = list(net)
-    for i, m in enumerate(modules):
-        if isinstance(m, nn.Linear):
-            act = None
-            if i + 1 < len(modules):
-                nxt = type(modules[i + 1])
-                if nxt not in _NUMPY_ACTIVATIONS or isinstance(modules[i + 1], nn.Linear):
-                    return None
-                act = _NUMPY_ACTIVATIONS[nxt]
-            if m.weight.device.type != "cpu":
+class NumpyMLP:
+    """The forward and backward pass of an :func:`mlp` (Linear layers with Tanh or ReLU between) in
+    numpy, on views of its weights: an optimiser step or ``load_state_dict`` writes into the same
+    memory, so the views stay current while the parameters are not replaced.
+
+    Used where a handful of rows go through a small network and torch's per-operation dispatch
+    costs more than the arithmetic: rollout steps, and A2C's gradient. ``backward`` gives the
+    gradient of ``sum(dout * forward(x))`` for the last ``forward(..., keep=True)``, as autograd does
+    up to float rounding (``tests/test_policies.py``).
+    """
+
+    def __init__(self, layers: list[tuple[np.ndarray, np.ndarray, Any]]) -> None:
+        self.layers = layers  # [(W [out, in], b [out], (activation, derivative) or None)]
+        self._inputs: list[np.ndarray] = []
+        self._outputs: list[np.ndarray] = []
+
+    @classmethod
+    def of(cls, net: nn.Sequential) -> NumpyMLP | None:
+        """The numpy mirror of ``net``, or None where it is not a CPU :func:`mlp` of those layers."""
+        layers: list[tuple[np.ndarray, np.ndarray, Any]] = []
+        modules = list(net)
+        # Linear layers, each followed by one of the activations except the last.
+        for i in range(0, len(modules), 2):
+            m, act = modules[i], modules[i + 1] if i + 1 < len(modules) else None
+            if type(m) is not nn.Linear or m.bias is None or m.weight.device.type != "cpu":
                 return None
-            # Views, not copies: an optimiser step or load_state_dict writes into the same memory.
-            layers.append((m.weight.detach().numpy().T, m.bias.detach().numpy(), act))
-        elif type(m) not in _NUMPY_ACTIVATIONS:
+            if act is not None and type(act) not in _NUMPY_ACTIVATIONS:
+                return None
+            functions = None if act is None else _NUMPY_ACTIVATIONS[type(act)]
+            layers.append((m.weight.detach().numpy(), m.bias.detach().numpy(), functions))
+        if not layers or layers[-1][2] is not None:  # an mlp ends with a Linear layer
             return None
-    return layers
+        return cls(layers)
+
+    @property
+    def params(self) -> list[np.ndarray]:
+        """The views ``[W_1, b_1, W_2, ...]`` in the order of ``net.parameters()``."""
+        return [a for w, b, _ in self.layers for a in (w, b)]
+
+    def forward(self, x: np.ndarray, *, keep: bool = False) -> np.ndarray:
+        """``net(x)`` for ``x [B, in]``; ``keep`` stores what :meth:`backward` needs."""
+        if keep:
+            self._inputs, self._outputs = [], []
+        for w, b, act in self.layers:
+            if keep:
+                self._inputs.append(x)
+            x = x @ w.T
+            x += b
+            if act is not None:
+                x = act[0](x)
+                if keep:
+                    self._outputs.append(x)
+        return x
+
+    def backward(self, dout: np.ndarray, grads: list[np.ndarray]) -> None:
+        """Write d sum(dout * out) / d params into ``grads`` (arrays shaped as :attr:`params`)."""
+        dh = dout
+        last = len(self.layers) - 1
+        for i in range(last, -1, -1):
+            w, _, _ = self.layers[i]
+            np.matmul(dh.T, self._inputs[i], out=grads[2 * i])
+            np.sum(dh, axis=0, out=grads[2 * i + 1])
+            if i > 0:
+                dh = dh @ w
+                dh *= self.layers[i - 1][2][1](self._outputs[i - 1])
 
 
 def _numpy_normalizer(normalizer: Any, dtype: np.dtype) -> Any:
@@ -350,8 +400,8 @@ def _numpy_normalizer(normalizer: Any, dtype: np.dtype) -> Any:
 class _MLPActor:
     """Shared part of the numpy rollout actors: features and the MLP forward pass."""
 
-    def __init__(self, layers: list, normalize: Any, obs_dim: int, dtype: np.dtype, generator: Any) -> None:
-        self.layers = layers
+    def __init__(self, net: NumpyMLP, normalize: Any, obs_dim: int, dtype: np.dtype, generator: Any) -> None:
+        self.net = net
         self.normalize = normalize
         self.obs_dim = obs_dim
         self.dtype = dtype
@@ -364,12 +414,7 @@ class _MLPActor:
         x = np.asarray(obs).reshape(-1, self.obs_dim).astype(self.dtype)
         if self.normalize is not None:
             x = self.normalize(x)
-        for w_t, b, act in self.layers:
-            x = x @ w_t
-            x += b
-            if act is not None:
-                x = act(x)
-        return x
+        return self.net.forward(x)
 
     def noise(self, shape: tuple[int, ...], draw: Any) -> np.ndarray:
         """One row of noise of ``shape``, from a block drawn with ``draw(block_shape)``."""
@@ -437,11 +482,11 @@ def make_rollout_actor(policy: Any, net: nn.Sequential, cls: type, generator: An
     or None where that cannot be mirrored (non-Box observations, other layers or normalisers)."""
     if not isinstance(policy.observation_space, spaces.Box):
         return None
-    layers = _numpy_layers(net)
-    if layers is None:
+    numpy_net = NumpyMLP.of(net)
+    if numpy_net is None:
         return None
     dtype = np.dtype(np.float32) if policy._dtype() == torch.float32 else np.dtype(np.float64)
     normalize = _numpy_normalizer(policy.obs_normalizer, dtype)
     if normalize is False:
         return None
-    return cls(layers, normalize, policy.obs_dim, dtype, generator, **kwargs)
+    return cls(numpy_net, normalize, policy.obs_dim, dtype, generator, **kwargs)
