@@ -58,6 +58,7 @@ from imitation.demonstrations import Demonstrations, SpaceSpec, expert_name
 from mbpg.interfaces import StochasticPolicy
 from mbpg.learners.base import check_positive
 from mbpg.rollout import Sampler
+from planners.tabular import TabularModel, transition_matrix
 
 OPTIMIZERS = ("gradient", "adam", "lbfgs")
 
@@ -114,25 +115,7 @@ class TabularMDP:
     discount: float = 1.0
 
     def __post_init__(self) -> None:
-        P = self.transitions
-        if scipy.sparse.issparse(P):
-            P2 = scipy.sparse.csr_matrix(P, dtype=np.float64)
-            S = P2.shape[1]
-            if P2.shape[0] % S:
-                raise ValueError(f"transitions: a sparse matrix must be [S * A, S], got shape {P2.shape}")
-            A = P2.shape[0] // S
-            rows, negative = np.asarray(P2.sum(axis=1)).ravel(), P2.data.min(initial=0.0) < 0
-        else:
-            P = np.asarray(P, dtype=np.float64)
-            if P.ndim != 3 or P.shape[0] != P.shape[2]:
-                raise ValueError(f"transitions: expected a dense [S, A, S] array, got shape {P.shape}")
-            S, A = P.shape[0], P.shape[1]
-            P2 = P.reshape(S * A, S)
-            rows, negative = P2.sum(axis=1), P2.min() < 0
-        if negative or not np.allclose(rows, 1.0, atol=1e-8):
-            bad = int(np.flatnonzero(~np.isclose(rows, 1.0, atol=1e-8))[0]) if not negative else -1
-            where = f"(s, a) = {divmod(bad, A)} sums to {rows[bad]}" if bad >= 0 else "a negative entry"
-            raise ValueError(f"transitions: expected probabilities summing to 1 over s', got {where}")
+        P2, S, A = transition_matrix(self.transitions)
         phi = np.asarray(self.features, dtype=np.float64)
         if phi.ndim == 2 and phi.shape[0] == S:
             phi_sa = np.broadcast_to(phi[:, None, :], (S, A, phi.shape[1]))
@@ -162,6 +145,18 @@ class TabularMDP:
         object.__setattr__(self, "start", p0)
         object.__setattr__(self, "_P2", P2)
         object.__setattr__(self, "_phi_sa", phi_sa)
+
+    @classmethod
+    def from_model(
+        cls, model: TabularModel, *, horizon: int | None = None, features: Any = None
+    ) -> TabularMDP:
+        """The MDP of a :class:`planners.TabularModel` (transitions, start, discount), with its
+        features or ``features`` (``[S, K]`` or ``[S, A, K]``) and the infinite discounted horizon
+        or ``horizon`` steps."""
+        phi = model.features if features is None else features
+        if phi is None:
+            raise ValueError("features: the model has none; pass features=[S, K] or [S, A, K]")
+        return cls(model.transitions, phi, model.start_distribution, horizon=horizon, discount=model.discount)
 
     @property
     def num_states(self) -> int:
@@ -443,9 +438,11 @@ class MaxEntIRL:
 
     name = "MaxEntIRL"
 
-    def __init__(self, mdp: TabularMDP, config: MaxEntIRLConfig | None = None) -> None:
+    def __init__(self, mdp: TabularMDP | TabularModel, config: MaxEntIRLConfig | None = None) -> None:
+        if isinstance(mdp, TabularModel):  # its features, the infinite discounted horizon
+            mdp = TabularMDP.from_model(mdp)
         if not isinstance(mdp, TabularMDP):
-            raise TypeError(f"mdp: expected TabularMDP, got {type(mdp).__name__}")
+            raise TypeError(f"mdp: expected TabularMDP or planners.TabularModel, got {type(mdp).__name__}")
         self.mdp = mdp
         self.config = MaxEntIRLConfig() if config is None else config
         if not isinstance(self.config, MaxEntIRLConfig):

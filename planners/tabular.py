@@ -41,8 +41,11 @@ from mbpg.results import PlanResult
 from mbpg.spaces import check_observation
 
 
-def _transitions(value: Any, *, num_actions: int | None = None) -> tuple[scipy.sparse.csr_matrix, int, int]:
-    """``(P [S * A, S] csr, S, A)`` from a sparse ``[S * A, S]`` matrix or a dense ``[S, A, S]``."""
+def transition_matrix(
+    value: Any, *, num_actions: int | None = None
+) -> tuple[scipy.sparse.csr_matrix, int, int]:
+    """``(P [S * A, S] csr, S, A)`` from a sparse ``[S * A, S]`` matrix or a dense ``[S, A, S]``,
+    checked: finite, non-negative, each row ``(s, a)`` summing to 1 (ValueError naming the row)."""
     if scipy.sparse.issparse(value):
         P = scipy.sparse.csr_matrix(value, dtype=np.float64)
         S = P.shape[1]
@@ -100,7 +103,7 @@ class TabularModel:
     def create(
         cls, transitions: Any, start_distribution: Any, discount: float, *, features: Any = None
     ) -> TabularModel:
-        P, S, A = _transitions(transitions)
+        P, S, A = transition_matrix(transitions)
         rho = np.asarray(start_distribution, dtype=np.float64)
         if rho.shape != (S,) or np.any(rho < 0) or abs(rho.sum() - 1.0) > 1e-8:
             raise ValueError(

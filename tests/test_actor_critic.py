@@ -119,7 +119,9 @@ def _a2c_case(case):
         return "CartPole-v1", policy, dict(num_envs=8, ent_coef=0.01, normalize_advantage=True)
     env = gym.make("Pendulum-v1")
     torch.manual_seed(0)
-    policy = GaussianMLPPolicy(env.observation_space, env.action_space, learn_std=case != "pendulum-fixed-std")
+    policy = GaussianMLPPolicy(
+        env.observation_space, env.action_space, learn_std=case != "pendulum-fixed-std"
+    )
     return "Pendulum-v1", policy, dict(num_envs=2, n_steps=16, ent_coef=0.01)
 
 

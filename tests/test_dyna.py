@@ -242,3 +242,26 @@ def test_learns_pendulum_in_2000_real_steps():
         ev = evaluate(learner.policy, gym.make("Pendulum-v1"), episodes=10, seed=1000 + seed)
         returns.append(float(ev.returns.mean()))
     assert sum(r >= -300 for r in returns) >= 2, returns
+
+
+def test_replay_buffer_add_wraps_like_one_row_at_a_time():
+    rng = np.random.default_rng(0)
+    buf = ReplayBuffer(7, (2,), 1)
+    ref = {k: [] for k in ("obs", "actions", "rewards", "next_obs", "terminated")}
+    for count in (3, 0, 5, 1, 9, 2):  # wraps, and one add larger than the capacity
+        rows = (
+            rng.normal(size=(count, 2)),
+            rng.normal(size=(count, 1)),
+            rng.normal(size=count),
+            rng.normal(size=(count, 2)),
+            rng.random(count) < 0.5,
+        )
+        buf.add(*rows)
+        for key, x in zip(ref, rows, strict=True):
+            ref[key].extend(x)
+    total = len(ref["rewards"])
+    assert buf.size == 7 and buf.pos == total % 7
+    for key in ref:  # slot (i mod capacity) holds the newest row i written there
+        stored = getattr(buf, key)[[(total - 7 + j) % 7 for j in range(7)]]
+        expected = np.asarray(ref[key][-7:], dtype=np.float32)
+        np.testing.assert_array_equal(stored, expected.reshape(stored.shape))

@@ -284,7 +284,7 @@ def test_demonstrations_on_a_discrete_space_and_l2():
 def test_bad_input_is_refused():
     P = np.zeros((2, 1, 2))
     P[:, 0, 0] = 0.5
-    with pytest.raises(ValueError, match="transitions.*summing to 1"):
+    with pytest.raises(ValueError, match=r"transitions: row 0 \(state 0, action 0\) sums to 0.5, expected 1"):
         TabularMDP(P, np.eye(2), np.array([1.0, 0.0]), horizon=2)
     mdp = chain(horizon=3)
     with pytest.raises(ValueError, match="features: expected"):
@@ -403,3 +403,22 @@ def test_plugs_into_the_apprenticeship_gridworld_model():
     np.testing.assert_allclose(result.policy, truth.policy, atol=1e-5)
     centred = result.theta - result.theta.mean() - (theta_true - theta_true.mean())
     np.testing.assert_allclose(centred, 0.0, atol=1e-4)
+
+
+def test_a_planners_tabular_model_is_taken_as_the_discounted_mdp():
+    from planners import TabularModel
+
+    mdp = chain(horizon=None, discount=0.9)
+    model = TabularModel.create(mdp.transitions, mdp.start, 0.9, features=mdp.features)
+    ours, ref = MaxEntIRL(model), MaxEntIRL(mdp)
+    assert ours.mdp.horizon is None and ours.mdp.discount == 0.9
+    zeros = np.zeros(4)
+    target = -ref.evaluate(THETA_TRUE, zeros)[1]  # the feature expectations under THETA_TRUE
+    np.testing.assert_array_equal(-ours.evaluate(THETA_TRUE, zeros)[1], target)
+    a, b = ours.fit(expert_features=target), ref.fit(expert_features=target)
+    np.testing.assert_array_equal(a.theta, b.theta)
+    np.testing.assert_allclose(a.theta, THETA_TRUE, atol=1e-3)
+    with pytest.raises(ValueError, match="features: the model has none"):
+        MaxEntIRL(TabularModel.create(mdp.transitions, mdp.start, 0.9))
+    with pytest.raises(TypeError, match="mdp: expected TabularMDP or planners.TabularModel, got dict"):
+        MaxEntIRL({})

@@ -45,9 +45,7 @@ CASES = [
     ("softmax-tabular", lambda: SoftmaxPolicy(DISCRETE_OBS, DISCRETE_ACT), True),
     (
         "softmax-features",
-        lambda: SoftmaxPolicy(
-            BOX_OBS, DISCRETE_ACT, features=lambda x: torch.cat([x, x**2], dim=-1)
-        ),
+        lambda: SoftmaxPolicy(BOX_OBS, DISCRETE_ACT, features=lambda x: torch.cat([x, x**2], dim=-1)),
         True,
     ),
     (
@@ -76,9 +74,7 @@ CASES = [
     ),
     (
         "linear-feedback",
-        lambda: LinearFeedbackPolicy(
-            BOX_OBS, UNBOUNDED_ACT, feedback_gain=np.arange(6.0).reshape(2, 3)
-        ),
+        lambda: LinearFeedbackPolicy(BOX_OBS, UNBOUNDED_ACT, feedback_gain=np.arange(6.0).reshape(2, 3)),
         False,
     ),
     (
@@ -134,9 +130,7 @@ def test_policy_contract(make, bounded):
     x = torch.as_tensor(batch)
     if isinstance(policy, StochasticPolicy):
         g1, g2 = torch.Generator().manual_seed(7), torch.Generator().manual_seed(7)
-        np.testing.assert_array_equal(
-            policy.act(batch, generator=g1), policy.act(batch, generator=g2)
-        )
+        np.testing.assert_array_equal(policy.act(batch, generator=g1), policy.act(batch, generator=g2))
         assert not np.array_equal(policy.act(batch, generator=g1), policy.act(batch, generator=g1))
         sampled = policy.sample(x, generator=torch.Generator().manual_seed(3)).detach()
         log_prob = policy.log_prob(x, sampled)
@@ -316,15 +310,11 @@ def test_tanh_log_prob_matches_transformed_distribution(seed, low, width, std):
         [TanhTransform(), AffineTransform(centre, radius, event_dim=1)],
     )
     # Stay clear of the bounds, where the reference's unclamped atanh is infinite.
-    inner = centre + radius * torch.tanh(
-        torch.clamp(torch.atanh((actions - centre) / radius), -6, 6)
-    )
+    inner = centre + radius * torch.tanh(torch.clamp(torch.atanh((actions - centre) / radius), -6, 6))
     torch.testing.assert_close(policy.log_prob(x, inner), reference.log_prob(inner))
 
 
-@pytest.mark.parametrize(
-    ("low", "high", "std"), [(-1.0, 1.0, 1.0), (-2.0, 0.5, 0.3), (0.0, 4.0, 2.0)]
-)
+@pytest.mark.parametrize(("low", "high", "std"), [(-1.0, 1.0, 1.0), (-2.0, 0.5, 0.3), (0.0, 4.0, 2.0)])
 def test_tanh_density_integrates_to_one_and_entropy(low, high, std):
     policy = _tanh_policy_1d(low, high, std)
     x = torch.zeros(1, 3, dtype=F64)
@@ -521,7 +511,9 @@ def test_rollout_actor_follows_the_observation_normaliser_and_refuses_what_it_ca
     assert onehot.rollout_actor(None) is None
 
 
-@pytest.mark.parametrize("activation, dtype, rtol", [("tanh", torch.float32, 1e-5), ("relu", torch.float64, 1e-12)])
+@pytest.mark.parametrize(
+    "activation, dtype, rtol", [("tanh", torch.float32, 1e-5), ("relu", torch.float64, 1e-12)]
+)
 def test_numpy_mlp_forward_and_backward_equal_autograd(activation, dtype, rtol):
     from mbpg.policies._common import ACTIVATIONS, NumpyMLP, mlp
 
@@ -542,14 +534,19 @@ def test_numpy_mlp_forward_and_backward_equal_autograd(activation, dtype, rtol):
         np.testing.assert_allclose(g, p.grad.numpy(), rtol=rtol, atol=10 * rtol)
     with torch.no_grad():  # views: a write to the weights is seen by the mirror
         net[0].weight.mul_(2.0)
-    np.testing.assert_allclose(mirror.forward(x.numpy().copy()), net(x).detach().numpy(), rtol=rtol, atol=rtol)
+    np.testing.assert_allclose(
+        mirror.forward(x.numpy().copy()), net(x).detach().numpy(), rtol=rtol, atol=rtol
+    )
 
 
 def test_numpy_mlp_refuses_what_is_not_an_mlp():
     from mbpg.policies._common import NumpyMLP
 
     assert NumpyMLP.of(torch.nn.Sequential(torch.nn.Linear(3, 4), torch.nn.Tanh(), torch.nn.Tanh())) is None
-    assert NumpyMLP.of(torch.nn.Sequential(torch.nn.Linear(3, 4), torch.nn.GELU(), torch.nn.Linear(4, 1))) is None
+    assert (
+        NumpyMLP.of(torch.nn.Sequential(torch.nn.Linear(3, 4), torch.nn.GELU(), torch.nn.Linear(4, 1)))
+        is None
+    )
     assert NumpyMLP.of(torch.nn.Sequential(torch.nn.Linear(3, 4, bias=False))) is None
 
 

@@ -21,7 +21,16 @@ import pytest
 import torch
 
 from mbpg.checkpoint import CheckpointError, load_resumable_checkpoint
-from mbpg.learners import GPOMDP, PPO, TD3, LikelihoodRatioConfig, PPOConfig, TD3Config
+from mbpg.learners import (
+    DDPG,
+    GPOMDP,
+    PPO,
+    TD3,
+    DDPGConfig,
+    LikelihoodRatioConfig,
+    PPOConfig,
+    TD3Config,
+)
 from mbpg.learners.base import find_generators
 from mbpg.policies import CategoricalMLPPolicy, DeterministicMLPPolicy, LinearGaussianPolicy
 
@@ -31,6 +40,7 @@ ROOT = Path(__file__).resolve().parents[1]
 RUNS = {
     "ppo": ("CartPole-v1", 64 * 20, 3),
     "td3": ("Pendulum-v1", 300, 30),
+    "ddpg-ou": ("Pendulum-v1", 300, 30),
     "gpomdp": ("mbpg/LinearQuadratic-v0", 50 * 8 * 16, 2),
 }
 
@@ -56,6 +66,17 @@ def build(kind: str, seed: int = 3):
             learning_starts=50, batch_size=16, buffer_size=1000, critic_hidden_sizes=(16,), seed=seed
         )
         return TD3(policy, cfg), env
+    if kind == "ddpg-ou":  # exploration noise with a state (Ornstein-Uhlenbeck)
+        policy = DeterministicMLPPolicy(env.observation_space, env.action_space, hidden_sizes=(16,))
+        cfg = DDPGConfig(
+            learning_starts=50,
+            batch_size=16,
+            buffer_size=1000,
+            critic_hidden_sizes=(16,),
+            noise="ornstein-uhlenbeck",
+            seed=seed,
+        )
+        return DDPG(policy, cfg), env
     policy = LinearGaussianPolicy(env.observation_space, env.action_space)
     cfg = LikelihoodRatioConfig(learning_rate=0.05, optimizer="adam", batch_episodes=8, seed=seed)
     return GPOMDP(policy, cfg), env
@@ -180,7 +201,7 @@ def check_kill_and_resume(kind: str, ck: Path, seed: int, *, fresh_interpreter: 
 @pytest.mark.parametrize("kind", sorted(RUNS))
 def test_killed_run_resumes_bitwise_as_the_uninterrupted_one(kind, tmp_path):
     check_kill_and_resume(
-        kind, tmp_path / "ck", {"gpomdp": 0, "ppo": 1, "td3": 2}[kind], fresh_interpreter=False
+        kind, tmp_path / "ck", {"gpomdp": 0, "ppo": 1, "td3": 2, "ddpg-ou": 3}[kind], fresh_interpreter=False
     )
 
 

@@ -315,7 +315,7 @@ class BatchLearner(abc.ABC):
     def _state(self, **more: Any) -> dict[str, Any]:
         return {
             "learner": self.name,
-            "config": {k: _plain(v) for k, v in dataclasses.asdict(self.config).items()},
+            "config": config_state(self.config),
             "policy": self._policy.state_dict(),
             "counters": [self.iteration, self.total_steps, self.total_episodes],
             "extra": self.extra_state(),
@@ -335,7 +335,7 @@ class BatchLearner(abc.ABC):
         if state.get("learner") != self.name:
             raise ValueError(f"{path}: a checkpoint of {state.get('learner')!r}, not of {self.name!r}")
         self._policy.load_state_dict(state["policy"])
-        self.config = _restore_config(self.config, state["config"])
+        self.config = restore_config(self.config, state["config"])
         self.iteration, self.total_steps, self.total_episodes = (int(c) for c in state["counters"])
         self.load_extra_state(state["extra"])
         if "generators" in state:  # checkpoints written before generators were captured lack them
@@ -448,7 +448,13 @@ def _metrics_from_plain(d: dict[str, Any]) -> UpdateMetrics:
     )
 
 
-def _restore_config(current: Any, saved: dict[str, Any]) -> Any:
+def config_state(config: Any) -> dict[str, Any]:
+    """A config dataclass as plain data for a checkpoint: fields holding other objects (a callable,
+    a module) as their repr. :func:`restore_config` reads it back."""
+    return {k: _plain(v) for k, v in dataclasses.asdict(config).items()}
+
+
+def restore_config(current: Any, saved: dict[str, Any]) -> Any:
     """``current`` with the saved values of every field that was stored as plain data.
 
     Fields holding other objects (a callable, a module) were stored as their repr and keep the

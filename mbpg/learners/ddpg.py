@@ -125,15 +125,24 @@ class ReplayBuffer:
         next_obs: np.ndarray,
         terminated: np.ndarray,
     ) -> None:
-        """Append ``M`` transitions (leading axis)."""
-        for i in range(len(rewards)):
-            self.obs[self.pos] = obs[i]
-            self.actions[self.pos] = actions[i]
-            self.rewards[self.pos] = rewards[i]
-            self.next_obs[self.pos] = next_obs[i]
-            self.terminated[self.pos] = terminated[i]
-            self.pos = (self.pos + 1) % self.capacity
-            self.size = min(self.size + 1, self.capacity)
+        """Append ``M`` transitions (leading axis); past ``capacity`` the oldest are overwritten."""
+        count = len(rewards)
+        if count == 0:
+            return
+        if count > self.capacity:  # only the newest rows fit
+            obs, actions, rewards, next_obs, terminated = (
+                x[-self.capacity :] for x in (obs, actions, rewards, next_obs, terminated)
+            )
+            self.pos = (self.pos + count - self.capacity) % self.capacity
+            count = self.capacity
+        idx = (self.pos + np.arange(count)) % self.capacity
+        self.obs[idx] = obs
+        self.actions[idx] = actions
+        self.rewards[idx] = rewards
+        self.next_obs[idx] = next_obs
+        self.terminated[idx] = terminated
+        self.pos = int((self.pos + count) % self.capacity)
+        self.size = min(self.size + count, self.capacity)
 
     def sample(self, batch_size: int, rng: np.random.Generator) -> tuple[torch.Tensor, ...]:
         idx = rng.integers(0, self.size, size=batch_size)

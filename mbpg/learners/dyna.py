@@ -28,7 +28,6 @@ a real/model mixture. ``learn(env, total_steps=...)`` counts real steps only.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -48,13 +47,7 @@ from mbpg.learners._model_based import (
     transitions_from_state,
     transitions_state,
 )
-from mbpg.learners.base import (
-    BatchLearner,
-    _plain,
-    _restore_config,
-    check_positive,
-    check_unit_interval,
-)
+from mbpg.learners.base import BatchLearner, check_positive, check_unit_interval, config_state, restore_config
 from mbpg.learners.ddpg import DDPG, ReplayBuffer
 from mbpg.models.learned import Transitions
 from mbpg.rollout import Batch
@@ -216,27 +209,6 @@ def branched_rollouts(
         n, m = obs.shape[1], int(getattr(model, "action_dim", 0))
         cat = [np.zeros((0, n)), np.zeros((0, m)), np.zeros(0), np.zeros((0, n)), np.zeros(0, dtype=bool)]
     return ModelRollouts(*cat, started=len(starts), diverged=diverged)
-
-
-def _add_many(buffer: ReplayBuffer, obs, actions, rewards, next_obs, terminated) -> None:
-    """Vectorised :meth:`ReplayBuffer.add` (the model buffer takes hundreds of rows per step)."""
-    count = len(rewards)
-    if count == 0:
-        return
-    if count > buffer.capacity:  # only the newest rows fit
-        obs, actions, rewards, next_obs, terminated = (
-            x[-buffer.capacity :] for x in (obs, actions, rewards, next_obs, terminated)
-        )
-        buffer.pos = (buffer.pos + count - buffer.capacity) % buffer.capacity
-        count = buffer.capacity
-    idx = (buffer.pos + np.arange(count)) % buffer.capacity
-    buffer.obs[idx] = obs
-    buffer.actions[idx] = actions
-    buffer.rewards[idx] = rewards
-    buffer.next_obs[idx] = next_obs
-    buffer.terminated[idx] = terminated
-    buffer.pos = int((buffer.pos + count) % buffer.capacity)
-    buffer.size = min(buffer.size + count, buffer.capacity)
 
 
 class MixedReplay:
@@ -427,7 +399,7 @@ class DynaPG(BatchLearner):
                 upper=self.upper,
                 rng=self.rng,
             )
-            _add_many(self.model_buffer, roll.obs, roll.actions, roll.rewards, roll.next_obs, roll.terminated)
+            self.model_buffer.add(roll.obs, roll.actions, roll.rewards, roll.next_obs, roll.terminated)
             diverged = roll.diverged
             out["model_rollout_transitions"] = float(len(roll.rewards))
         rollout_time = time.perf_counter() - start
@@ -456,7 +428,7 @@ class DynaPG(BatchLearner):
         return {
             "inner": inner.extra_state(),  # its buffer entry holds the real and the model buffers
             "inner_counters": [inner.iteration, inner.total_steps, inner.total_episodes],
-            "inner_config": {k: _plain(v) for k, v in dataclasses.asdict(inner.config).items()},
+            "inner_config": config_state(inner.config),
             "model": self.model.state_dict(),
             # The members' Gaussian draws, so a resumed run rolls out alike.
             "model_sample_generator": None if gen is None else gen.get_state(),
@@ -472,7 +444,7 @@ class DynaPG(BatchLearner):
         inner, cfg = self.inner, self.config
         # Everything comes from the file, the inner learner's configuration too; buffers of another
         # capacity are rebuilt before they are filled.
-        inner.config = _restore_config(inner.config, state["inner_config"])
+        inner.config = restore_config(inner.config, state["inner_config"])
         real = inner.buffer.real
         if real.capacity != min(inner.config.buffer_size, 10_000_000):
             real = ReplayBuffer(
