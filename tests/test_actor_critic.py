@@ -80,7 +80,7 @@ def test_trpo_step_respects_the_kl_bound():
 def test_non_finite_loss_is_refused_with_parameters_unchanged(make, monkeypatch):
     policy = cartpole_policy()
     learner = make(policy)
-    if isinstance(learner, A2C):  # the patched logits reach the autograd path only (numpy: below)
+    if isinstance(learner, (A2C, PPO)):  # the patched logits reach the autograd path only (numpy: below)
         learner.numpy_update = False
     learner.learn("CartPole-v1", total_steps=64, progress=False)
     before, critic_before = params(policy), params(learner.critic)
@@ -93,6 +93,7 @@ def test_non_finite_loss_is_refused_with_parameters_unchanged(make, monkeypatch)
     assert torch.equal(params(learner.critic), critic_before)
 
 
+@pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")  # inf - inf in GAE
 @pytest.mark.parametrize("numpy_update", [True, False])
 def test_a2c_refuses_an_overflowing_value_loss_on_either_path(numpy_update):
     policy = cartpole_policy()
@@ -148,6 +149,55 @@ def test_a2c_numpy_gradient_equals_autograd_over_several_updates(case):
     assert saw_invalid == case.startswith("cartpole")
     for pa, pb in zip(ours.optimizer.state.values(), ref.optimizer.state.values(), strict=True):
         np.testing.assert_allclose(pa["square_avg"], pb["square_avg"], rtol=1e-4, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "case, kwargs",
+    [
+        ("cartpole", dict(ent_coef=0.01)),
+        ("cartpole-64", dict(clip_range_vf=0.2, normalize_observation=True, normalize_reward=True)),
+        ("pendulum", dict(ent_coef=0.01, clip_range_vf=0.5)),
+        ("pendulum-fixed-std", dict(clip_range=None)),
+    ],
+)
+def test_ppo_numpy_gradient_equals_autograd_over_several_updates(case, kwargs):
+    import copy
+
+    env_id, policy, _ = _a2c_case(case)
+    cfg = PPOConfig(n_steps=128, batch_size=32, n_epochs=4, num_envs=2, learning_rate=3e-3, **kwargs)
+    ours = PPO(policy, cfg)
+    ref = copy.deepcopy(ours)
+    assert ours.numpy_update and ref.numpy_update
+    ref.numpy_update = False
+    sampler = Sampler(env_id, num_envs=2, seed=0)
+    tol = 1e-9 if case.endswith("64") else 2e-5
+    clipped = 0.0
+    for _ in range(4):  # both learners update on the batches the first collects
+        batch = ours.collect(sampler)
+        a, b = ours.update(batch), ref.update(batch)
+        for key in ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction"):
+            assert a[key] == pytest.approx(b[key], rel=tol, abs=tol), key
+        clipped += a["clip_fraction"]
+        np.testing.assert_allclose(params(ours.policy), params(ref.policy), atol=10 * tol)
+        np.testing.assert_allclose(params(ours.critic), params(ref.critic), atol=10 * tol)
+    assert clipped > 0 or cfg.clip_range is None  # the clipped branch of the surrogate was exercised
+
+
+@pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")  # inf - inf in GAE
+@pytest.mark.parametrize("numpy_update", [True, False])
+def test_ppo_refuses_an_overflowing_value_loss_on_either_path(numpy_update):
+    policy = cartpole_policy()
+    learner = PPO(policy, PPOConfig(n_steps=64, batch_size=32, n_epochs=1))
+    assert learner.numpy_update
+    learner.numpy_update = numpy_update
+    learner.learn("CartPole-v1", total_steps=64, progress=False)
+    with torch.no_grad():
+        learner.critic.net[-1].weight.fill_(1e38)
+    before, critic_before = params(policy), params(learner.critic)
+    with pytest.raises(NonFiniteUpdateError, match="PPO: non-finite loss or gradient at iteration 1"):
+        learner.learn("CartPole-v1", total_steps=64, progress=False)
+    assert torch.equal(params(policy), before)
+    assert torch.equal(params(learner.critic), critic_before)
 
 
 def test_a2c_uses_autograd_where_no_numpy_mirror_exists():

@@ -10,8 +10,8 @@ with ``A`` by GAE(lambda) (``gae_lambda=1`` gives the paper's n-step returns
 limits, cut at terminal states). Defaults are Stable-Baselines3's (RMSprop, lr 7e-4, n_steps 5);
 RMSprop is stepped on one flat vector (:class:`FlatRMSprop`, bitwise torch's arithmetic). For
 mbpg's MLP policies and critic the loss and its gradient are computed in numpy
-(:class:`NumpyA2CGradient`): an A2C batch is a few dozen rows, where autograd's per-operation
-overhead is most of the update's time.
+(:mod:`mbpg.learners._numpy_ac`): an A2C batch is a few dozen rows, where autograd's
+per-operation overhead is most of the update's time.
 The study-guide seed (002) derives it as the online actor-critic with a critic baseline.
 """
 
@@ -26,6 +26,7 @@ import torch
 
 from mbpg import estimators as est
 from mbpg.interfaces import StochasticPolicy
+from mbpg.learners._numpy_ac import NumpyActorCritic
 from mbpg.learners.base import (
     BatchLearner,
     NonFiniteUpdateError,
@@ -34,8 +35,6 @@ from mbpg.learners.base import (
     require_stochastic,
 )
 from mbpg.learners.critics import ValueNetwork
-from mbpg.policies import CategoricalMLPPolicy, GaussianMLPPolicy
-from mbpg.policies._common import NumpyMLP
 from mbpg.rollout import Batch
 
 OPTIMIZERS = ("rmsprop", "adam")
@@ -110,131 +109,6 @@ class FlatRMSprop(torch.optim.RMSprop):
         return flat
 
 
-class NumpyA2CGradient:
-    """A2C's loss and its gradient in numpy, for a :class:`CategoricalMLPPolicy` or
-    :class:`GaussianMLPPolicy` (Box observations, no observation normaliser) with a
-    :class:`ValueNetwork` critic, both :func:`~mbpg.policies._common.mlp` networks on the CPU.
-
-    Forward and backward run on views of the networks' weights (:class:`NumpyMLP`), and the
-    gradient is written into one flat buffer that the parameters' ``.grad`` are views of, so
-    clipping and the optimiser step are unchanged. The gradient is autograd's up to float
-    rounding (``tests/test_actor_critic.py`` compares both paths over several updates). With the
-    log-softmax ``l`` of the logits, ``p = exp(l)``, advantages ``A`` over ``B`` rows:
-
-    * categorical: ``dL/dz = (-A (onehot(a) - p) + c_e p (l + H)) / B``;
-    * Gaussian, ``u = (a - mu) / sigma``: ``dL/dmu = -A u / (sigma B)``,
-      ``dL/dlog sigma = -sum_rows A (u^2 - 1) / B - c_e``;
-    * critic: ``dL/dV = c_v (V - R) / B`` on the valid rows of the observations.
-    """
-
-    def __init__(self, policy: Any, critic: ValueNetwork, params: list[torch.nn.Parameter]) -> None:
-        categorical = type(policy) is CategoricalMLPPolicy
-        self.actor = NumpyMLP.of(policy.logits_net if categorical else policy.mean_net)
-        self.critic = NumpyMLP.of(critic.net)
-        self.categorical = categorical
-        self.obs_dim = policy.obs_dim
-        self.dtype = params[0].detach().numpy().dtype
-        total = sum(p.numel() for p in params)
-        self.flat_grad = np.zeros(total, dtype=self.dtype)
-        views: dict[int, np.ndarray] = {}
-        off = 0
-        for p in params:
-            views[id(p)] = self.flat_grad[off : off + p.numel()].reshape(p.shape)
-            off += p.numel()
-        self._grad_tensors = [torch.from_numpy(views[id(p)]) for p in params]
-        self._params = params
-        net = policy.logits_net if categorical else policy.mean_net
-        self.actor_grads = [views[id(p)] for p in net.parameters()]
-        self.critic_grads = [views[id(p)] for p in critic.net.parameters()]
-        log_std = None if categorical else policy.log_std
-        self.log_std = None if log_std is None else log_std.detach().numpy()
-        self.log_std_grad = views.get(id(log_std)) if log_std is not None else None
-
-    @classmethod
-    def build(
-        cls, policy: Any, critic: ValueNetwork, params: list[torch.nn.Parameter]
-    ) -> NumpyA2CGradient | None:
-        """The numpy gradient for this pair, or None where it does not apply (autograd is used)."""
-        if type(policy) not in (CategoricalMLPPolicy, GaussianMLPPolicy) or type(critic) is not ValueNetwork:
-            return None
-        from gymnasium import spaces
-
-        if not isinstance(policy.observation_space, spaces.Box) or critic._box_dim != policy.obs_dim:
-            return None
-        if policy.obs_normalizer is not None or critic.normalizer is not None:
-            return None
-        net = policy.logits_net if type(policy) is CategoricalMLPPolicy else policy.mean_net
-        if NumpyMLP.of(net) is None or NumpyMLP.of(critic.net) is None:
-            return None
-        if len({p.dtype for p in params}) != 1 or any(p.device.type != "cpu" for p in params):
-            return None
-        return cls(policy, critic, params)
-
-    def attach(self) -> None:
-        """Make the parameters' ``.grad`` the views of :attr:`flat_grad`."""
-        for p, g in zip(self._params, self._grad_tensors, strict=True):
-            p.grad = g
-
-    def __call__(
-        self,
-        both: np.ndarray,
-        valid_rows: np.ndarray,
-        actions: np.ndarray,
-        adv: np.ndarray,
-        ret: np.ndarray,
-        cfg: A2CConfig,
-    ) -> tuple[float, float, float]:
-        """Gradient into :attr:`flat_grad` for observations ``both`` (``[2M, obs_dim]``, the batch's
-        observations then its next observations) and the losses ``(policy, value, entropy)``.
-
-        Call :meth:`values` on ``both`` first: the backward pass of the critic uses its activations.
-        """
-        dt = self.dtype
-        n = len(valid_rows)
-        a = adv.astype(dt)
-        self.flat_grad.fill(0.0)
-        obs = both[valid_rows]
-        out = self.actor.forward(obs, keep=True)
-        if self.categorical:
-            z = out - out.max(-1, keepdims=True)
-            p = np.exp(z)
-            total = p.sum(-1, keepdims=True)
-            z -= np.log(total)  # log-softmax
-            p /= total
-            rows = np.arange(n)
-            idx = actions.astype(np.int64)
-            logp = z[rows, idx]
-            # Clamped as torch's Categorical.entropy does, so that a -inf logit adds 0, not NaN.
-            zc = np.maximum(z, np.finfo(dt).min)
-            ent = -(p * zc).sum(-1)
-            dz = p * a[:, None]
-            dz[rows, idx] -= a
-            if cfg.ent_coef:
-                dz += dt.type(cfg.ent_coef) * p * (zc + ent[:, None])
-            dz /= dt.type(n)
-            self.actor.backward(dz, self.actor_grads)
-        else:
-            std = np.exp(self.log_std)
-            u = (actions.astype(dt) - out) / std
-            half_log_2pi = 0.5 * math.log(2 * math.pi)
-            logp = (-0.5 * u * u - self.log_std).sum(-1) - dt.type(half_log_2pi * out.shape[-1])
-            ent = np.full(n, (0.5 + half_log_2pi + self.log_std).sum(), dtype=dt)
-            self.actor.backward((-(a[:, None] * u) / std) / dt.type(n), self.actor_grads)
-            if self.log_std_grad is not None:
-                score = (a[:, None] * (u * u - 1.0)).sum(0)
-                self.log_std_grad[:] = -score / dt.type(n) - dt.type(cfg.ent_coef)
-        dv = np.zeros((len(both), 1), dtype=dt)
-        err = self._values[valid_rows] - ret.astype(dt)
-        dv[valid_rows, 0] = dt.type(cfg.vf_coef) * err / dt.type(n)
-        self.critic.backward(dv, self.critic_grads)
-        return float(-(logp * a).mean()), float(0.5 * (err * err).mean()), float(ent.mean())
-
-    def values(self, both: np.ndarray) -> np.ndarray:
-        """``V`` of the rows of ``both`` (kept for the backward pass of :meth:`__call__`)."""
-        self._values = self.critic.forward(both, keep=True)[:, 0]
-        return self._values
-
-
 @dataclass(frozen=True)
 class A2CConfig:
     """Configuration of :class:`A2C`."""
@@ -282,8 +156,8 @@ class A2C(BatchLearner):
     """Synchronous advantage actor-critic on any :class:`StochasticPolicy`, with its own critic.
 
     ``numpy_update`` is True where the loss's gradient is computed in numpy
-    (:class:`NumpyA2CGradient`: mbpg's MLP policies on Box observations); set it False to use
-    autograd, which every other policy uses.
+    (:class:`~mbpg.learners._numpy_ac.NumpyActorCritic`: mbpg's MLP policies on Box observations);
+    set it False to use autograd, which every other policy uses.
     """
 
     name = "A2C"
@@ -302,8 +176,8 @@ class A2C(BatchLearner):
         else:
             self.optimizer = torch.optim.Adam(params, lr=config.learning_rate, foreach=True)
         self._params = params
-        self._numpy_gradient = NumpyA2CGradient.build(policy, self.critic, params)
-        self.numpy_update = self._numpy_gradient is not None
+        self._numpy = NumpyActorCritic.build(policy, self.critic, params)
+        self.numpy_update = self._numpy is not None
 
     def collect(self, sampler: Any) -> Batch:
         return sampler.sample(self._policy, steps=self.config.batch_steps)
@@ -312,14 +186,15 @@ class A2C(BatchLearner):
         cfg = self.config
         T, N = batch.rewards.shape
         v = batch.valid
-        numpy_grad = self._numpy_gradient if self.numpy_update else None
+        nac = self._numpy if self.numpy_update else None
         # One critic pass over the observations and the true next observations: the detached values
         # give the GAE targets (as gae_from_critic computes them), the first half the value loss.
         shape = (T * N, *batch.obs.shape[2:])
         both = np.concatenate([batch.obs.reshape(shape), batch.next_obs.reshape(shape)])
-        if numpy_grad is not None:
-            both = both.reshape(2 * T * N, -1).astype(numpy_grad.dtype, copy=False)
-            v_np = numpy_grad.values(both).astype(np.float64)
+        if nac is not None:
+            x = nac.features(both)
+            values_all = nac.values(x)
+            v_np = values_all.astype(np.float64)
         else:
             values_all = self.critic(torch.as_tensor(both))
             v_np = values_all.detach().double().numpy()
@@ -337,17 +212,12 @@ class A2C(BatchLearner):
         if cfg.normalize_advantage and len(a) > 1:
             a = (a - a.mean()) / (a.std(ddof=1) + 1e-8)  # torch's std: the unbiased estimate
         # Both checks come before optimizer.step(): a refused update leaves the parameters untouched.
-        if numpy_grad is not None:
-            numpy_grad.attach()
-            with np.errstate(all="ignore"):  # non-finite values are caught below, by name
-                rows = np.flatnonzero(v)
-                pg_loss, vf_loss, entropy = numpy_grad(both, rows, batch.actions[v], a, ret[v], cfg)
-                total = float(np.linalg.norm(numpy_grad.flat_grad))
-            loss = pg_loss + cfg.vf_coef * vf_loss - cfg.ent_coef * entropy
-            self._check_finite(math.isfinite(loss) and math.isfinite(total))
-            numpy_grad.flat_grad *= min(1.0, cfg.max_grad_norm / (total + 1e-6))  # clip_grad_norm_
+        if nac is not None:
+            pg_loss, vf_loss, entropy = self._numpy_gradient(
+                nac, x, values_all, v, batch.actions[v], a, ret[v]
+            )
         else:
-            pg_loss, vf_loss, entropy = self._autograd_step(batch, values_all[: T * N], v, a, ret[v])
+            pg_loss, vf_loss, entropy = self._autograd_gradient(batch, values_all[: T * N], v, a, ret[v])
         self.optimizer.step()
         ret_v, val_v = ret[v], values[v]
         explained = 1.0 - float(np.var(ret_v - val_v) / (np.var(ret_v) + 1e-12))
@@ -358,7 +228,41 @@ class A2C(BatchLearner):
             "explained_variance": explained,
         }
 
-    def _autograd_step(
+    def _numpy_gradient(
+        self,
+        nac: NumpyActorCritic,
+        x: np.ndarray,
+        values_all: np.ndarray,
+        v: np.ndarray,
+        actions: np.ndarray,
+        adv: np.ndarray,
+        ret: np.ndarray,
+    ) -> tuple[float, float, float]:
+        """The loss's gradient in numpy (features ``x`` of observations then next observations, the
+        critic's pass on them kept), checked and clipped, into the parameters' ``.grad``."""
+        cfg = self.config
+        nac.attach()
+        dt, rows = nac.dtype, np.flatnonzero(v)
+        n = dt.type(len(rows))
+        with np.errstate(all="ignore"):  # non-finite values are caught below, by name
+            a = adv.astype(dt)
+            logp, ent = nac.log_prob_entropy(x[rows], actions)
+            nac.policy_backward(-a / n, -cfg.ent_coef / len(rows))
+            err = values_all[rows] - ret.astype(dt)
+            dv = np.zeros(len(x), dtype=dt)
+            dv[rows] = dt.type(cfg.vf_coef) * err / n
+            nac.value_backward(dv)
+            pg_loss, vf_loss, entropy = (
+                float(-(logp * a).mean()),
+                float(0.5 * (err * err).mean()),
+                float(ent.mean()),
+            )
+            total = nac.clip_grad_norm(cfg.max_grad_norm)
+        loss = pg_loss + cfg.vf_coef * vf_loss - cfg.ent_coef * entropy
+        self._check_finite(math.isfinite(loss) and math.isfinite(total))
+        return pg_loss, vf_loss, entropy
+
+    def _autograd_gradient(
         self, batch: Batch, value_all: torch.Tensor, v: np.ndarray, adv: np.ndarray, ret: np.ndarray
     ) -> tuple[float, float, float]:
         """The loss's gradient by autograd, checked and clipped, into the parameters' ``.grad``."""

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -33,6 +34,7 @@ import numpy as np
 import torch
 
 from mbpg.interfaces import StochasticPolicy
+from mbpg.learners._numpy_ac import NumpyActorCritic
 from mbpg.learners.base import (
     BatchLearner,
     NonFiniteUpdateError,
@@ -276,6 +278,10 @@ def _clip_grad_norm(params: list[torch.nn.Parameter], max_norm: float) -> torch.
 class PPO(BatchLearner):
     """PPO-clip on any :class:`StochasticPolicy`, with its own MLP critic.
 
+    ``numpy_update`` is True where the minibatch gradients are computed in numpy
+    (:class:`~mbpg.learners._numpy_ac.NumpyActorCritic`: mbpg's MLP policies on Box observations,
+    while no anchor penalty is active); set it False to use autograd, which every other policy uses.
+
     ``anchor_policy`` (a :class:`StochasticPolicy` on the same spaces) is copied and frozen at
     construction; with ``config.anchor_kl_coef > 0`` the loss is penalised by the mean
     ``KL(pi_anchor || pi)`` (see the module docstring). The current coefficient is checkpointed.
@@ -320,6 +326,10 @@ class PPO(BatchLearner):
             **_FAST_ADAM,
         )
         self.generator = torch.Generator().manual_seed(config.seed)
+        self._numpy = NumpyActorCritic.build(
+            policy, self.critic, list(policy.parameters()) + list(self.critic.parameters())
+        )
+        self.numpy_update = self._numpy is not None
 
     def _frozen_anchor(self, policy: StochasticPolicy, anchor_policy: Any) -> StochasticPolicy:
         if not isinstance(anchor_policy, StochasticPolicy):
@@ -368,13 +378,24 @@ class PPO(BatchLearner):
             self.critic, batch, discount=cfg.discount, gae_lambda=cfg.gae_lambda
         )
         v = batch.valid
-        obs = torch.as_tensor(batch.obs[v])
-        actions = torch.as_tensor(batch.actions[v])
-        logp_old = torch.as_tensor(batch.log_probs[v])
-        # Everything in the networks' dtype once, not per minibatch.
+        anchor_coef = self.anchor_kl_coef if self.anchor is not None else 0.0
+        nac = self._numpy if self.numpy_update and anchor_coef == 0 else None
+        # Everything in the networks' dtype once, not per minibatch: the minibatch data are
+        # (observations or the networks' input features, actions, old log-probs, returns, old values).
         dtype = next(self._policy.parameters()).dtype
-        logp_old = logp_old.to(dtype)
-        adv_t, ret_t, v_old = (torch.as_tensor(x[v], dtype=dtype) for x in (adv, ret, values))
+        if nac is not None:
+            data = (
+                nac.features(batch.obs[v]),
+                batch.actions[v],
+                *(x[v].astype(nac.dtype) for x in (batch.log_probs, ret, values)),
+            )
+        else:
+            data = (
+                torch.as_tensor(batch.obs[v]),
+                torch.as_tensor(batch.actions[v]),
+                *(torch.as_tensor(x[v], dtype=dtype) for x in (batch.log_probs, ret, values)),
+            )
+        adv_t = torch.as_tensor(adv[v], dtype=dtype)
         if cfg.anneal_lr:
             frac = max(0.0, 1.0 - self.total_steps / self.target_steps)
             for group in self.optimizer.param_groups:
@@ -386,16 +407,12 @@ class PPO(BatchLearner):
             copy.deepcopy(self.optimizer.state_dict()),
         )
         params = list(self._policy.parameters()) + list(self.critic.parameters())
-        M = len(obs)
+        M = len(adv_t)
         # Figures per minibatch [pg, vf, ent, loss, grad_norm, kl, clip], rows of one tensor per epoch
         # made at the epoch's end (no tensor operations and no conversion per minibatch for them).
         stats: list[torch.Tensor] = []
         anchor_stats: list[torch.Tensor] = []
-        anchor_coef = self.anchor_kl_coef if self.anchor is not None else 0.0
         clip = cfg.clip_range if cfg.clip_range is not None else float("inf")
-        # One pass for log-probs and entropies where the policy offers it (the MLP heads), in fewer
-        # tensor operations than a torch.distributions object; the anchor's KL needs the distribution.
-        fast_eval = getattr(self._policy, "log_prob_and_entropy", None) if anchor_coef == 0 else None
         adam = _AdamStep(self.optimizer, params)
         first_ratio_dev = first_clip = float("nan")
         try:
@@ -403,60 +420,21 @@ class PPO(BatchLearner):
                 perm = torch.randperm(M, generator=self.generator)
                 # Gathered once per epoch; each minibatch is then a contiguous slice (a view). The
                 # same rows as indexing with perm[start:end] minibatch by minibatch.
-                obs_e, act_e, logp_old_e, ret_e = obs[perm], actions[perm], logp_old[perm], ret_t[perm]
                 adv_e = _minibatch_advantages(adv_t[perm], cfg.batch_size, cfg.normalize_advantage)
-                v_old_e = v_old[perm] if cfg.clip_range_vf is not None else None
-                epoch_scalars: list[torch.Tensor] = []
-                epoch_log_ratios: list[torch.Tensor] = []
-                for k, start in enumerate(range(0, M, cfg.batch_size)):
-                    end = start + cfg.batch_size
-                    obs_mb = obs_e[start:end]
-                    if fast_eval is not None:
-                        dist = None
-                        logp, entropies = fast_eval(obs_mb, act_e[start:end])
-                    else:
-                        dist = self._policy.distribution(obs_mb)
-                        logp, entropies = dist.log_prob(act_e[start:end]), dist.entropy()
-                    log_ratio = logp - logp_old_e[start:end]
-                    ratio = log_ratio.exp()
-                    if np.isnan(first_ratio_dev):  # the first minibatch is on-policy: ratio 1, no clipping
-                        first_ratio_dev = float((ratio.detach() - 1).abs().max())
-                        first_clip = float(((ratio.detach() - 1).abs() > clip).float().mean())
-                    a = adv_e[k]
-                    if cfg.clip_range is None:
-                        pg_loss = -(ratio * a).mean()
-                    else:
-                        clipped = ratio.clamp(1 - cfg.clip_range, 1 + cfg.clip_range)
-                        pg_loss = -torch.min(ratio * a, clipped * a).mean()
-                    value = self.critic(obs_mb)
-                    target = ret_e[start:end]
-                    if v_old_e is None:
-                        vf_loss = 0.5 * (value - target).square().mean()
-                    else:
-                        old = v_old_e[start:end]
-                        v_clip = old + (value - old).clamp(-cfg.clip_range_vf, cfg.clip_range_vf)
-                        vf_loss = 0.5 * torch.max((value - target) ** 2, (v_clip - target) ** 2).mean()
-                    entropy = entropies.mean()
-                    loss = pg_loss + cfg.vf_coef * vf_loss
-                    if cfg.ent_coef:
-                        loss = loss - cfg.ent_coef * entropy
-                    if anchor_coef > 0:
-                        with torch.no_grad():
-                            anchor_dist = self.anchor.distribution(obs_mb)
-                        anchor_kl = _anchor_kl(anchor_dist, dist).mean()
-                        loss = loss + anchor_coef * anchor_kl
-                        anchor_stats.append(anchor_kl.detach())
-                    for p in params:  # zero_grad(set_to_none=True), without its per-call overhead
-                        p.grad = None
-                    loss.backward()
-                    grad_norm = _clip_grad_norm(params, cfg.max_grad_norm)
-                    adam.step()
-                    epoch_scalars += (pg_loss, vf_loss, entropy, loss, grad_norm.to(loss.dtype))
-                    epoch_log_ratios.append(log_ratio)
+                if nac is not None:
+                    scalars, log_ratio_all = self._numpy_epoch(
+                        nac, [x[perm.numpy()] for x in data], adv_e, adam
+                    )
+                else:
+                    epoch_data = [x[perm] for x in data]
+                    scalars, log_ratio_all = self._autograd_epoch(
+                        epoch_data, adv_e, params, adam, anchor_coef, anchor_stats
+                    )
                 with torch.no_grad():
-                    scalars = torch.stack(epoch_scalars).view(-1, 5)
-                    log_ratio_all = torch.cat(epoch_log_ratios)
                     d = log_ratio_all.exp() - 1
+                    if np.isnan(first_ratio_dev):  # the first minibatch is on-policy: ratio 1, no clipping
+                        first = d[: cfg.batch_size].abs()
+                        first_ratio_dev, first_clip = float(first.max()), float((first > clip).float().mean())
                     kl = _minibatch_means(d - log_ratio_all, cfg.batch_size)
                     clip_frac = _minibatch_means((d.abs() > clip).to(d.dtype), cfg.batch_size)
                     stats.append(torch.cat([scalars, kl[:, None], clip_frac[:, None]], dim=1))
@@ -494,6 +472,122 @@ class PPO(BatchLearner):
             "first_clip_fraction": first_clip,
             "explained_variance": explained,
         }
+
+    def _autograd_epoch(
+        self,
+        data: list[torch.Tensor],
+        adv_e: list[torch.Tensor],
+        params: list[torch.nn.Parameter],
+        adam: _AdamStep,
+        anchor_coef: float,
+        anchor_stats: list[torch.Tensor],
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """One epoch of minibatch steps by autograd on the shuffled ``data``; returns the figures
+        ``[n_minibatches, 5]`` (pg, vf, entropy, loss, gradient norm) and the log-ratios ``[M]``."""
+        cfg = self.config
+        obs_e, act_e, logp_old_e, ret_e, v_old_e = data
+        # One pass for log-probs and entropies where the policy offers it (the MLP heads), in fewer
+        # tensor operations than a torch.distributions object; the anchor's KL needs the distribution.
+        fast_eval = getattr(self._policy, "log_prob_and_entropy", None) if anchor_coef == 0 else None
+        scalars: list[torch.Tensor] = []
+        log_ratios: list[torch.Tensor] = []
+        for k, start in enumerate(range(0, len(obs_e), cfg.batch_size)):
+            end = start + cfg.batch_size
+            obs_mb = obs_e[start:end]
+            if fast_eval is not None:
+                dist = None
+                logp, entropies = fast_eval(obs_mb, act_e[start:end])
+            else:
+                dist = self._policy.distribution(obs_mb)
+                logp, entropies = dist.log_prob(act_e[start:end]), dist.entropy()
+            log_ratio = logp - logp_old_e[start:end]
+            ratio = log_ratio.exp()
+            a = adv_e[k]
+            if cfg.clip_range is None:
+                pg_loss = -(ratio * a).mean()
+            else:
+                clipped = ratio.clamp(1 - cfg.clip_range, 1 + cfg.clip_range)
+                pg_loss = -torch.min(ratio * a, clipped * a).mean()
+            value = self.critic(obs_mb)
+            target = ret_e[start:end]
+            if cfg.clip_range_vf is None:
+                vf_loss = 0.5 * (value - target).square().mean()
+            else:
+                old = v_old_e[start:end]
+                v_clip = old + (value - old).clamp(-cfg.clip_range_vf, cfg.clip_range_vf)
+                vf_loss = 0.5 * torch.max((value - target) ** 2, (v_clip - target) ** 2).mean()
+            entropy = entropies.mean()
+            loss = pg_loss + cfg.vf_coef * vf_loss
+            if cfg.ent_coef:
+                loss = loss - cfg.ent_coef * entropy
+            if anchor_coef > 0:
+                with torch.no_grad():
+                    anchor_dist = self.anchor.distribution(obs_mb)
+                anchor_kl = _anchor_kl(anchor_dist, dist).mean()
+                loss = loss + anchor_coef * anchor_kl
+                anchor_stats.append(anchor_kl.detach())
+            for p in params:  # zero_grad(set_to_none=True), without its per-call overhead
+                p.grad = None
+            loss.backward()
+            grad_norm = _clip_grad_norm(params, cfg.max_grad_norm)
+            adam.step()
+            scalars += (pg_loss, vf_loss, entropy, loss, grad_norm.to(loss.dtype))
+            log_ratios.append(log_ratio)
+        with torch.no_grad():
+            return torch.stack(scalars).view(-1, 5), torch.cat(log_ratios)
+
+    def _numpy_epoch(
+        self, nac: NumpyActorCritic, data: list[np.ndarray], adv_e: list[torch.Tensor], adam: _AdamStep
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`_autograd_epoch` with the gradients by :class:`NumpyActorCritic` (see its module
+        for the derivatives). Autograd splits ``torch.min``/``max``'s gradient evenly between tied
+        sides, and the sides tie inside the clip ranges, so the gradient there is the full one."""
+        cfg = self.config
+        x_e, act_e, logp_old_e, ret_e, v_old_e = data
+        dt = nac.dtype
+        scalars: list[float] = []
+        log_ratios: list[np.ndarray] = []
+        nac.attach()
+        with np.errstate(all="ignore"):  # non-finite figures are caught by the caller, by name
+            for k, start in enumerate(range(0, len(x_e), cfg.batch_size)):
+                sl = slice(start, start + cfg.batch_size)
+                a = adv_e[k].numpy()
+                n = len(a)
+                logp, ent = nac.log_prob_entropy(x_e[sl], act_e[sl])
+                log_ratio = logp - logp_old_e[sl]
+                ratio = np.exp(log_ratio)
+                if cfg.clip_range is None:
+                    surrogate, active = ratio * a, True
+                else:
+                    clipped = np.clip(ratio, 1 - cfg.clip_range, 1 + cfg.clip_range)
+                    surrogate = np.minimum(ratio * a, clipped * a)
+                    active = ratio * a <= clipped * a  # the unclipped term is the minimum (or ties)
+                nac.policy_backward(-(a * ratio * active) / dt.type(n), -cfg.ent_coef / n)
+                value = nac.values(x_e[sl])
+                err = value - ret_e[sl]
+                if cfg.clip_range_vf is None:
+                    sq, dv = err * err, err
+                else:
+                    old = v_old_e[sl]
+                    inside = np.abs(value - old) <= cfg.clip_range_vf
+                    err_c = old + np.clip(value - old, -cfg.clip_range_vf, cfg.clip_range_vf) - ret_e[sl]
+                    sq = np.maximum(err * err, err_c * err_c)
+                    # Inside the clip range the two terms tie and err_c is err: the full gradient.
+                    dv = np.where(err * err > err_c * err_c, err, err_c * inside)
+                nac.value_backward(dt.type(cfg.vf_coef) * dv / dt.type(n))
+                pg_loss, vf_loss, entropy = (
+                    -float(surrogate.mean()),
+                    0.5 * float(sq.mean()),
+                    float(ent.mean()),
+                )
+                loss = pg_loss + cfg.vf_coef * vf_loss - cfg.ent_coef * entropy
+                grad_norm = nac.clip_grad_norm(cfg.max_grad_norm)
+                if math.isfinite(grad_norm):  # else the caller refuses the update at the epoch's end
+                    adam.step()
+                scalars += (pg_loss, vf_loss, entropy, loss, grad_norm)
+                log_ratios.append(log_ratio)
+        figures = torch.tensor(scalars, dtype=torch.float64).view(-1, 5)
+        return figures, torch.from_numpy(np.concatenate(log_ratios))
 
     def extra_state(self) -> dict[str, Any]:
         state = {
