@@ -126,3 +126,40 @@ def test_mpc_plans_on_the_converted_ensemble(pendulum_ensemble):
         assert action.shape == (1,) and np.all(np.abs(action) <= 2.0 + 1e-9)
         obs, *_ = env.step(action.astype(np.float32))
     assert successes >= 3
+
+
+def test_linearize_matches_finite_differences(pendulum_ensemble):
+    model = pendulum_ensemble
+    rng = np.random.default_rng(4)
+    x, u = rng.normal(size=(6, 3)), rng.uniform(-2, 2, size=(6, 1))
+    A, B = model.linearize(x, u)
+    assert A.shape == (6, 3, 3) and B.shape == (6, 3, 1) and A.dtype == np.float64
+    h = 1e-6
+    for i in range(3):
+        e = np.zeros(3)
+        e[i] = h
+        np.testing.assert_allclose(
+            A[:, :, i], (model.step(x + e, u) - model.step(x - e, u)) / (2 * h), atol=1e-7
+        )
+    np.testing.assert_allclose(B[:, :, 0], (model.step(x, u + h) - model.step(x, u - h)) / (2 * h), atol=1e-7)
+    A1, B1 = model.linearize(x[0], u[0])  # one state: unbatched Jacobians (matmuls of another size)
+    np.testing.assert_allclose(A1, A[0], rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(B1, B[0], rtol=1e-12, atol=1e-15)
+
+
+def test_mpc_takes_the_lqr_terminal_cost_of_an_ensemble_fitted_to_a_linear_system():
+    A_true = np.array([[1.0, 0.1], [0.0, 1.0]])
+    B_true = np.array([[0.0], [0.1]])
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(2000, 2))
+    u = rng.normal(size=(2000, 1))
+    data = Transitions(x, u, x @ A_true.T + u @ B_true.T)
+    model = EnsembleModel(2, 1, ensemble_size=2, hidden_sizes=(32,), dtype=torch.float64, seed=0)
+    model.fit(data, epochs=60, holdout_fraction=0.1, seed=0)
+    A, B = model.linearize(np.zeros(2), np.zeros(1))
+    np.testing.assert_allclose(A, A_true, atol=0.05)
+    np.testing.assert_allclose(B, B_true, atol=0.05)
+    mpc = MPC(model, horizon=5, Q=np.eye(2), R=np.eye(1), dynamics=ensemble_to_casadi(model), max_iter=50)
+    assert mpc.lqr_value is not None  # the Riccati solution of the learned linearisation
+    result = mpc.plan(np.array([1.0, 0.0]))
+    assert result.success and result.actions[0, 0] < 0  # pushes the position back towards 0

@@ -526,6 +526,25 @@ class EnsembleModel(nn.Module):
             raise TypeError(f"state: expected a torch.Tensor, got {type(state).__name__}")
         return self.step(state, action)
 
+    def linearize(self, state: Any, action: Any) -> tuple[np.ndarray, np.ndarray]:
+        """Jacobians of the mean prediction :meth:`step` by autograd, float64 numpy:
+        ``A [B, n, n]`` (d next state / d state) and ``B [B, n, m]`` (d next state / d action), or
+        ``[n, n]``, ``[n, m]`` for one state. What MPC's LQR terminal cost and iLQR need of a model."""
+        x, u, batched, _ = self._inputs(np.asarray(state), np.asarray(action))
+        x, u = x.clone().requires_grad_(True), u.clone().requires_grad_(True)
+        with torch.enable_grad():
+            out = self._members_forward(x, u)[0].mean(0)
+            rows_A, rows_B = [], []
+            # Rows are independent, so the gradient of output j summed over rows is each row's
+            # Jacobian row j: one backward pass per state dimension, for the whole batch.
+            for j in range(self.state_dim):
+                gx, gu = torch.autograd.grad(out[:, j].sum(), (x, u), retain_graph=j + 1 < self.state_dim)
+                rows_A.append(gx)
+                rows_B.append(gu)
+        A = torch.stack(rows_A, 1).detach().cpu().numpy().astype(np.float64)
+        B = torch.stack(rows_B, 1).detach().cpu().numpy().astype(np.float64)
+        return unbatch(A, batched), unbatch(B, batched)
+
     def step_members(self, state: Any, action: Any, members: Any, *, sample: bool | None = None) -> Any:
         """Row ``i`` propagated by member ``members[i]``: ``[B, n]`` (the ensemble protocol of
         :mod:`planners.sampling_mpc`, trajectory sampling TS-infinity).
