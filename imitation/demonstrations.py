@@ -320,17 +320,19 @@ def collect_demonstrations(
     num_envs: int = 1,
     deterministic: bool = True,
     name: str | None = None,
+    env_kwargs: dict[str, Any] | None = None,
 ) -> Demonstrations:
     """``episodes`` complete episodes of ``expert`` on ``env`` (an id, an ``Env`` or a ``VectorEnv``).
 
     Rolled out by :class:`mbpg.rollout.Sampler` (fixed per-environment quotas, so short episodes
-    are not over-represented); ``deterministic`` takes a stochastic expert's mode.
+    are not over-represented); ``deterministic`` takes a stochastic expert's mode. ``env_kwargs``
+    go to ``gymnasium.make`` for an environment id (``{"preset": "cartpole"}``).
     """
     if not isinstance(expert, Policy):
         raise TypeError(
             f"expert: expected an mbpg Policy (act, observation_space, action_space), got {expert!r}"
         )
-    sampler = Sampler(env, num_envs=num_envs, seed=seed)
+    sampler = Sampler(env, num_envs=num_envs, seed=seed, **(env_kwargs or {}))
     try:
         batch = sampler.sample(expert, episodes=episodes, deterministic=deterministic)
     finally:

@@ -53,6 +53,13 @@ def test_collect_records_complete_episodes_and_returns(scalar_demos):
     np.testing.assert_array_equal(merged.episode_lengths, demos.episode_lengths)
 
 
+def test_collect_passes_env_kwargs_to_an_environment_id():
+    _, expert, K = lq_expert("cartpole")
+    demos = collect_demonstrations(expert, LQ, episodes=2, seed=0, env_kwargs={"preset": "cartpole"})
+    assert demos.observation_space.shape == (4,) and demos.num_episodes == 2
+    np.testing.assert_allclose(demos.actions, -demos.observations @ K.T, rtol=0, atol=1e-12)
+
+
 @pytest.mark.parametrize("kind", ["gaussian", "feedback"])
 def test_bc_recovers_the_lqr_gain(scalar_demos, kind):
     demos, K = scalar_demos
