@@ -38,25 +38,11 @@ class Task:
 
 def _make(task: Task, env: gym.Env, seed: int):  # noqa: ANN202
     from mbpg import zoo
-    from mbpg.learners import PPO, PPOConfig
-    from mbpg.policies import GaussianMLPPolicy
+    from pipelines.model_based import pendulum_ppo
 
     if task.learner.startswith("ppo-pendulum"):
-        # RL-Zoo's Pendulum-v1 PPO settings (4 envs, n_steps 1024, gae 0.95, gamma 0.9, 10 epochs,
-        # lr 1e-3, clip 0.2); the ablation arm only removes the clip.
-        clip = None if task.learner.endswith("noclip") else 0.2
-        cfg = PPOConfig(
-            num_envs=4,
-            n_steps=1024,
-            batch_size=64,
-            n_epochs=10,
-            discount=0.9,
-            gae_lambda=0.95,
-            learning_rate=1e-3,
-            clip_range=clip,
-            seed=seed,
-        )
-        return PPO(GaussianMLPPolicy(env.observation_space, env.action_space), cfg)
+        # RL-Zoo's Pendulum-v1 PPO settings; the ablation arm only removes the clip.
+        return pendulum_ppo(env, seed, clip_range=None if task.learner.endswith("noclip") else 0.2)
     return zoo.get(task.learner)(env, seed)
 
 

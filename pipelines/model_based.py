@@ -66,8 +66,9 @@ def pendulum_pets(env: gym.Env, seed: int) -> Any:
     )
 
 
-def pendulum_ppo(env: gym.Env, seed: int) -> Any:
-    """PPO with RL-Zoo's Pendulum-v1 settings (4 envs, n_steps 1024, gamma 0.9, lr 1e-3)."""
+def pendulum_ppo(env: gym.Env, seed: int, *, clip_range: float | None = 0.2) -> Any:
+    """PPO with RL-Zoo's Pendulum-v1 settings (4 envs, n_steps 1024, gamma 0.9, lr 1e-3, clip 0.2;
+    ``clip_range=None`` for the unclipped surrogate of the PPO paper's ablation)."""
     from mbpg.learners import PPO, PPOConfig
     from mbpg.policies import GaussianMLPPolicy
 
@@ -79,7 +80,7 @@ def pendulum_ppo(env: gym.Env, seed: int) -> Any:
         discount=0.9,
         gae_lambda=0.95,
         learning_rate=1e-3,
-        clip_range=0.2,
+        clip_range=clip_range,
         seed=seed,
     )
     return PPO(GaussianMLPPolicy(env.observation_space, env.action_space), config)
