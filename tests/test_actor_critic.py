@@ -95,16 +95,24 @@ def test_non_finite_loss_is_refused_with_parameters_unchanged(make, monkeypatch)
 
 @pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")  # inf - inf in GAE
 @pytest.mark.parametrize("numpy_update", [True, False])
-def test_a2c_refuses_an_overflowing_value_loss_on_either_path(numpy_update):
+@pytest.mark.parametrize(
+    "make, iteration",
+    [
+        (lambda p: A2C(p, A2CConfig(n_steps=8)), 8),
+        (lambda p: PPO(p, PPOConfig(n_steps=64, batch_size=32, n_epochs=1)), 1),
+    ],
+)
+def test_an_overflowing_value_loss_is_refused_on_either_path(make, iteration, numpy_update):
     policy = cartpole_policy()
-    learner = A2C(policy, A2CConfig(n_steps=8))
+    learner = make(policy)
     assert learner.numpy_update  # mbpg's MLP policy on Box observations: the numpy gradient
     learner.numpy_update = numpy_update
     learner.learn("CartPole-v1", total_steps=64, progress=False)
     with torch.no_grad():  # a diverged critic: values of order 1e38, squared errors overflow
         learner.critic.net[-1].weight.fill_(1e38)
     before, critic_before = params(policy), params(learner.critic)
-    with pytest.raises(NonFiniteUpdateError, match="A2C: non-finite loss or gradient at iteration 8"):
+    message = f"{learner.name}: non-finite loss or gradient at iteration {iteration}"
+    with pytest.raises(NonFiniteUpdateError, match=message):
         learner.learn("CartPole-v1", total_steps=64, progress=False)
     assert torch.equal(params(policy), before)
     assert torch.equal(params(learner.critic), critic_before)
@@ -181,23 +189,6 @@ def test_ppo_numpy_gradient_equals_autograd_over_several_updates(case, kwargs):
         np.testing.assert_allclose(params(ours.policy), params(ref.policy), atol=10 * tol)
         np.testing.assert_allclose(params(ours.critic), params(ref.critic), atol=10 * tol)
     assert clipped > 0 or cfg.clip_range is None  # the clipped branch of the surrogate was exercised
-
-
-@pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")  # inf - inf in GAE
-@pytest.mark.parametrize("numpy_update", [True, False])
-def test_ppo_refuses_an_overflowing_value_loss_on_either_path(numpy_update):
-    policy = cartpole_policy()
-    learner = PPO(policy, PPOConfig(n_steps=64, batch_size=32, n_epochs=1))
-    assert learner.numpy_update
-    learner.numpy_update = numpy_update
-    learner.learn("CartPole-v1", total_steps=64, progress=False)
-    with torch.no_grad():
-        learner.critic.net[-1].weight.fill_(1e38)
-    before, critic_before = params(policy), params(learner.critic)
-    with pytest.raises(NonFiniteUpdateError, match="PPO: non-finite loss or gradient at iteration 1"):
-        learner.learn("CartPole-v1", total_steps=64, progress=False)
-    assert torch.equal(params(policy), before)
-    assert torch.equal(params(learner.critic), critic_before)
 
 
 def test_a2c_uses_autograd_where_no_numpy_mirror_exists():
