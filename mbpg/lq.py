@@ -65,8 +65,7 @@ def _symmetric(arr: np.ndarray, *, name: str, definite: bool) -> np.ndarray:
         )
     if not definite and smallest < -_SYMMETRY_TOL * scale:
         raise ValueError(
-            f"{name}: expected a positive semi-definite matrix, got smallest eigenvalue "
-            f"{smallest:.3g}"
+            f"{name}: expected a positive semi-definite matrix, got smallest eigenvalue {smallest:.3g}"
         )
     return arr
 
@@ -97,9 +96,7 @@ def check_system(A: Any, B: Any, Q: Any, R: Any) -> tuple[np.ndarray, ...]:
     return A, B, Q, R
 
 
-def dlqr(
-    A: Any, B: Any, Q: Any, R: Any, *, discount: float = 1.0
-) -> tuple[np.ndarray, np.ndarray]:
+def dlqr(A: Any, B: Any, Q: Any, R: Any, *, discount: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """Optimal gain and value matrix of the discounted infinite-horizon LQR problem.
 
     Minimises ``sum_t gamma^t (x_t' Q x_t + u_t' R u_t)`` subject to ``x_{t+1} = A x_t + B u_t``.
@@ -264,9 +261,7 @@ def linear_policy_cost(
     try:
         P = lyapunov_value(A_cl, M, discount=gamma)
     except ValueError as error:
-        raise ValueError(
-            f"K: the closed loop A - B K is unstable under discount {gamma}: {error}"
-        ) from error
+        raise ValueError(f"K: the closed loop A - B K is unstable under discount {gamma}: {error}") from error
     cost = float(np.sum(P * second0))
     if noisy:
         cost += gamma / (1.0 - gamma) * float(np.sum(P * injected)) + action_cost / (1.0 - gamma)

@@ -178,8 +178,7 @@ def test_lq_presets():
 
 
 def test_lq_overflow_is_an_error_not_an_inf_observation():
-    env = LinearQuadraticEnv(A=[[1e300]], B=[[1.0]], Q=[[1.0]], R=[[1.0]], init_mean=[1e10],
-                             init_cov=[[0.0]])
+    env = LinearQuadraticEnv(A=[[1e300]], B=[[1.0]], Q=[[1.0]], R=[[1.0]], init_mean=[1e10], init_cov=[[0.0]])
     env.reset(seed=0)
     with pytest.raises(FloatingPointError, match="overflowed"):
         env.step(np.array([0.0]))
@@ -195,13 +194,15 @@ def test_lq_closed_forms_on_the_env():
 
 
 def _deterministic_lq(**kwargs):
-    return dict(preset="cartpole", init_mean=[0.1, 0.0, -0.05, 0.2], init_cov=np.zeros((4, 4)),
-                horizon=5, **kwargs)
+    return dict(
+        preset="cartpole", init_mean=[0.1, 0.0, -0.05, 0.2], init_cov=np.zeros((4, 4)), horizon=5, **kwargs
+    )
 
 
 def test_vector_env_is_numpy_batched_and_matches_single_env():
-    vec = gym.make_vec("mbpg/LinearQuadratic-v0", num_envs=8,
-                       vectorization_mode="vector_entry_point", **_deterministic_lq())
+    vec = gym.make_vec(
+        "mbpg/LinearQuadratic-v0", num_envs=8, vectorization_mode="vector_entry_point", **_deterministic_lq()
+    )
     assert isinstance(vec.unwrapped, LinearQuadraticVectorEnv)
     assert vec.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP
     singles = [LinearQuadraticEnv(**_deterministic_lq()) for _ in range(8)]
@@ -234,8 +235,7 @@ def test_vector_env_scalar_path_matches_single_env():
 def test_vector_env_same_step_autoreset_layout_matches_sync_vector_env():
     kwargs = _deterministic_lq()
     native = LinearQuadraticVectorEnv(3, **kwargs)
-    sync = SyncVectorEnv([lambda: LinearQuadraticEnv(**kwargs)] * 3,
-                         autoreset_mode=AutoresetMode.SAME_STEP)
+    sync = SyncVectorEnv([lambda: LinearQuadraticEnv(**kwargs)] * 3, autoreset_mode=AutoresetMode.SAME_STEP)
     native.reset(seed=0)
     sync.reset(seed=0)
     actions = np.array([[1.0], [-2.0], [0.5]])
@@ -290,8 +290,12 @@ def test_two_state_dynamics_and_tables():
     obs, _ = env.reset(seed=0)
     assert obs == 0  # default start: state 0
     steps = [env.step(a)[:4] for a in (0, 1, 0, 1)]  # stay, switch, stay, switch
-    assert steps == [(0, 1.0, False, False), (1, 0.0, False, False), (1, 2.0, False, False),
-                     (0, 0.0, False, True)]
+    assert steps == [
+        (0, 1.0, False, False),
+        (1, 0.0, False, False),
+        (1, 2.0, False, False),
+        (0, 0.0, False, True),
+    ]
     assert env.P.shape == (2, 2, 2) and env.R.tolist() == [[1.0, 0.0], [2.0, 0.0]]
 
 
@@ -416,7 +420,7 @@ def test_rps_reactive_opponents():
     env = RockPaperScissorsEnv(opponent="beats_last", rounds=5)
     env.reset(seed=0)
     env.step(0)  # the opponent's answer to our rock comes next round: paper
-    obs, reward, *_ , info = env.step(0)
+    obs, reward, *_, info = env.step(0)
     assert (obs, reward, info["opponent_action"]) == (1, -1.0, 1)
     obs, reward, *_ = env.step(2)  # we anticipated paper with scissors; it plays paper again
     assert (obs, reward) == (1, 1.0)

@@ -82,8 +82,16 @@ def test_linear_policy_cost_scalar_known_answers():
     injected = s_u2 + s_w2
     expected = m * ((1.5 + g / (1 - g) * injected) / (1 - g * c2)) + 1.0 * s_u2 / (1 - g)
     J = lq.linear_policy_cost(
-        0.9, 1.0, 1.0, 1.0, [[0.5]], sigma=0.3, noise_cov=[[s_w2]], discount=g,
-        init_mean=[1.0], init_cov=[[0.5]],
+        0.9,
+        1.0,
+        1.0,
+        1.0,
+        [[0.5]],
+        sigma=0.3,
+        noise_cov=[[s_w2]],
+        discount=g,
+        init_mean=[1.0],
+        init_cov=[[0.5]],
     )
     assert J == pytest.approx(expected, abs=1e-12)
 

@@ -18,8 +18,7 @@ from mbpg.models import CartPoleModel, LinearModel, ModelEnv
 
 RNG = np.random.default_rng(0)
 STATES = np.column_stack(
-    [RNG.uniform(-1, 1, 16), RNG.uniform(-2, 2, 16), RNG.uniform(-0.6, 0.6, 16),
-     RNG.uniform(-3, 3, 16)]
+    [RNG.uniform(-1, 1, 16), RNG.uniform(-2, 2, 16), RNG.uniform(-0.6, 0.6, 16), RNG.uniform(-3, 3, 16)]
 )
 ACTIONS = RNG.uniform(-20, 20, (16, 1))
 
@@ -28,7 +27,12 @@ def test_models_meet_the_protocol():
     for model in (CartPoleModel(), LinearModel(np.eye(2), np.ones((2, 1)), Q=np.eye(2), R=[[1.0]])):
         assert isinstance(model, DynamicsModel)
         assert capabilities(model) >= {
-            "reward", "linearize", "casadi_step", "torch_step", "observe", "state_from_obs"
+            "reward",
+            "linearize",
+            "casadi_step",
+            "torch_step",
+            "observe",
+            "state_from_obs",
         }
     assert "reward" not in capabilities(LinearModel(np.eye(2), np.ones((2, 1))))
 
@@ -103,9 +107,7 @@ def test_cartpole_torch_step_equals_numpy_and_is_differentiable():
     assert isinstance(out, torch.Tensor) and out.dtype == torch.float64
     np.testing.assert_allclose(out.detach().numpy(), model.step(STATES, ACTIONS), atol=1e-12)
     # Autograd Jacobian of one sample equals the analytic linearisation.
-    jac_x, jac_u = torch.autograd.functional.jacobian(
-        model.torch_step, (x[0].detach(), u[0].detach())
-    )
+    jac_x, jac_u = torch.autograd.functional.jacobian(model.torch_step, (x[0].detach(), u[0].detach()))
     A, B = model.linearize(STATES[0], ACTIONS[0])
     np.testing.assert_allclose(jac_x.numpy(), A, atol=1e-12)
     np.testing.assert_allclose(jac_u.numpy(), B, atol=1e-12)
@@ -165,7 +167,9 @@ def test_model_env_reproduces_the_lq_env():
     kwargs = dict(preset="scalar", noise_std=0.0)
     lq_env = LinearQuadraticEnv(**kwargs)
     model_env = ModelEnv(
-        lq_env.model, init_mean=lq_env.problem.init_mean, init_cov=lq_env.problem.init_cov,
+        lq_env.model,
+        init_mean=lq_env.problem.init_mean,
+        init_cov=lq_env.problem.init_cov,
         horizon=lq_env.horizon,
     )
     _quiet_check_env(model_env)
@@ -184,7 +188,9 @@ def test_model_env_reproduces_the_lq_env():
 def test_model_env_with_noise_and_termination():
     model = CartPoleModel()
     env = ModelEnv(
-        model, init_cov=0.01 * np.eye(4), horizon=50,
+        model,
+        init_cov=0.01 * np.eye(4),
+        horizon=50,
         action_space=gym.spaces.Box(-30.0, 30.0, (1,), np.float64),
         termination_fn=lambda s, a, s2: abs(s2[2]) > np.pi / 6,
         noise_cov=1e-6 * np.eye(4),
@@ -219,8 +225,10 @@ def test_model_env_rejects_divergence_and_bad_options():
     with pytest.raises(ValueError, match="start_fn"):
         ModelEnv(model, start_fn=lambda rng: np.zeros(1), init_mean=[0.0])
     custom = ModelEnv(
-        LinearModel([[1.0]], [[1.0]]), reward_fn=lambda s, a, s2: -abs(float(s2[0])),
-        start_fn=lambda rng: np.array([2.0]), horizon=2,
+        LinearModel([[1.0]], [[1.0]]),
+        reward_fn=lambda s, a, s2: -abs(float(s2[0])),
+        start_fn=lambda rng: np.array([2.0]),
+        horizon=2,
     )
     assert custom.reset(seed=0)[0].tolist() == [2.0]
     obs, reward, *_ = custom.step(np.array([-0.5]))

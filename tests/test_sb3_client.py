@@ -22,8 +22,7 @@ def _one_thread():
 
 def test_ppo_trains_on_linear_quadratic_through_gymnasium_make():
     env = gym.make("mbpg/LinearQuadratic-v0")
-    model = sb3.PPO("MlpPolicy", env, n_steps=64, batch_size=64, n_epochs=2, seed=0,
-                    device="cpu", verbose=0)
+    model = sb3.PPO("MlpPolicy", env, n_steps=64, batch_size=64, n_epochs=2, seed=0, device="cpu", verbose=0)
     model.learn(total_timesteps=256)
     assert model.num_timesteps >= 256
     obs, _ = env.reset(seed=0)
@@ -35,8 +34,7 @@ def test_ppo_trains_on_linear_quadratic_through_gymnasium_make():
 
 def test_ppo_trains_on_the_discrete_two_state_mdp():
     env = gym.make("mbpg/TwoState-v0")
-    model = sb3.PPO("MlpPolicy", env, n_steps=64, batch_size=64, n_epochs=2, seed=0,
-                    device="cpu", verbose=0)
+    model = sb3.PPO("MlpPolicy", env, n_steps=64, batch_size=64, n_epochs=2, seed=0, device="cpu", verbose=0)
     model.learn(total_timesteps=128)
     action, _ = model.predict(env.reset(seed=0)[0], deterministic=True)
     assert env.action_space.contains(int(action))

@@ -80,9 +80,7 @@ class NACCartPoleEnv(gym.Env):
         if failure_cost is not None:
             failure_cost = float(failure_cost)
             if not np.isfinite(failure_cost) or failure_cost < 0:
-                raise ValueError(
-                    f"failure_cost: expected a non-negative number or None, got {failure_cost}"
-                )
+                raise ValueError(f"failure_cost: expected a non-negative number or None, got {failure_cost}")
         self.force_bound, self.horizon = force_bound, int(horizon)
         self.start_std, self.failure_cost = start_std, failure_cost
         self.observation_space = spaces.Box(-np.inf, np.inf, (4,), np.float64)
@@ -114,7 +112,8 @@ class NACCartPoleEnv(gym.Env):
         if terminated:
             per_step = (
                 float(next_state @ self.model.Q @ next_state)
-                if self.failure_cost is None else self.failure_cost
+                if self.failure_cost is None
+                else self.failure_cost
             )
             penalty = per_step * max(self.horizon - self._t, 0)
             reward -= penalty

@@ -106,13 +106,9 @@ class AliasedGridworldEnv(gym.Env):
         self._t += 1
         terminated = bool(self.terminal[self._state])
         truncated = self._t >= self.horizon and not terminated
-        return self.features[self._state].copy(), reward, terminated, truncated, {
-            "true_state": self._state
-        }
+        return self.features[self._state].copy(), reward, terminated, truncated, {"true_state": self._state}
 
-    def expected_return(
-        self, policy: Any, *, discount: float = 1.0, horizon: int | None = None
-    ) -> float:
+    def expected_return(self, policy: Any, *, discount: float = 1.0, horizon: int | None = None) -> float:
         """Exact ``E[sum_{t<H} gamma^t r_t]`` from the start distribution for ``pi[s, a] [8, 4]``.
 
         ``H`` defaults to the environment's horizon; terminal cells earn nothing. To evaluate a

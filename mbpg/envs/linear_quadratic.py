@@ -57,16 +57,29 @@ def linear_quadratic_preset(name: str) -> dict[str, Any]:
     """The keyword arguments of preset ``name`` (see the module docstring), as fresh arrays."""
     if name == "scalar":
         return dict(
-            A=np.array([[0.9]]), B=np.array([[1.0]]), Q=np.array([[1.0]]), R=np.array([[1.0]]),
-            noise_cov=np.array([[0.01]]), horizon=50, discount=0.95,
-            init_mean=np.zeros(1), init_cov=np.array([[1.0]]), action_bound=SCALAR_ACTION_BOUND,
+            A=np.array([[0.9]]),
+            B=np.array([[1.0]]),
+            Q=np.array([[1.0]]),
+            R=np.array([[1.0]]),
+            noise_cov=np.array([[0.01]]),
+            horizon=50,
+            discount=0.95,
+            init_mean=np.zeros(1),
+            init_cov=np.array([[1.0]]),
+            action_bound=SCALAR_ACTION_BOUND,
         )
     if name == "cartpole":
         A, B = CartPoleModel().upright_linearization()
         return dict(
-            A=A, B=B, Q=NAC_STATE_COST.copy(), R=NAC_ACTION_COST.copy(),
-            noise_cov=np.zeros((4, 4)), horizon=CARTPOLE_HORIZON, discount=0.99,
-            init_mean=np.zeros(4), init_cov=np.diag(CARTPOLE_START_STD**2),
+            A=A,
+            B=B,
+            Q=NAC_STATE_COST.copy(),
+            R=NAC_ACTION_COST.copy(),
+            noise_cov=np.zeros((4, 4)),
+            horizon=CARTPOLE_HORIZON,
+            discount=0.99,
+            init_mean=np.zeros(4),
+            init_cov=np.diag(CARTPOLE_START_STD**2),
             action_bound=CARTPOLE_FORCE_BOUND,
         )
     raise ValueError(f"preset: expected one of {list(PRESETS)} or None, got {name!r}")
@@ -103,8 +116,18 @@ class LQProblem:
 
 _UNSET = object()
 _ARGUMENTS = (
-    "preset", "A", "B", "Q", "R", "noise_cov", "noise_std", "horizon", "discount",
-    "init_mean", "init_cov", "action_bound",
+    "preset",
+    "A",
+    "B",
+    "Q",
+    "R",
+    "noise_cov",
+    "noise_std",
+    "horizon",
+    "discount",
+    "init_mean",
+    "init_cov",
+    "action_bound",
 )
 
 
@@ -118,10 +141,7 @@ def make_problem(**kwargs: Any) -> LQProblem:
     """
     reject_unknown(kwargs, _ARGUMENTS, where="LinearQuadraticEnv")
     # None means "not given" except for action_bound, where None is a value (unbounded).
-    given = {
-        k: v for k, v in kwargs.items()
-        if v is not _UNSET and (v is not None or k == "action_bound")
-    }
+    given = {k: v for k, v in kwargs.items() if v is not _UNSET and (v is not None or k == "action_bound")}
     preset = given.pop("preset", None)
     if preset is None and "A" not in given:
         preset = "scalar"
@@ -133,8 +153,12 @@ def make_problem(**kwargs: Any) -> LQProblem:
             raise ValueError(f"{missing[0]}: expected a matrix when A is given without a preset")
         n = lq._matrix(given["A"], name="A").shape[0]
         values = dict(
-            noise_cov=np.zeros((n, n)), horizon=100, discount=1.0, init_mean=np.zeros(n),
-            init_cov=np.eye(n), action_bound=None,
+            noise_cov=np.zeros((n, n)),
+            horizon=100,
+            discount=1.0,
+            init_mean=np.zeros(n),
+            init_cov=np.eye(n),
+            action_bound=None,
         )
     noise_std = given.pop("noise_std", None)
     if noise_std is not None:
@@ -159,9 +183,7 @@ def make_problem(**kwargs: Any) -> LQProblem:
     if bound is not None:
         bound = float(bound)
         if not np.isfinite(bound) or bound <= 0:
-            raise ValueError(
-                f"action_bound: expected a positive finite number or None, got {bound}"
-            )
+            raise ValueError(f"action_bound: expected a positive finite number or None, got {bound}")
     return LQProblem(A, B, Q, R, noise_cov, int(horizon), discount, init_mean, init_cov, bound)
 
 
@@ -213,21 +235,31 @@ class _LQClosedForms:
         _, P = self.riccati()
         if x0 is None:
             return lq.optimal_cost(
-                P, noise_cov=p.noise_cov, discount=p.discount,
-                init_mean=p.init_mean, init_cov=p.init_cov,
+                P,
+                noise_cov=p.noise_cov,
+                discount=p.discount,
+                init_mean=p.init_mean,
+                init_cov=p.init_cov,
             )
         return lq.optimal_cost(P, noise_cov=p.noise_cov, discount=p.discount, init_mean=x0)
 
-    def policy_cost(
-        self, gain: Any, *, action_std: Any = 0.0, horizon: int | None = None
-    ) -> float:
+    def policy_cost(self, gain: Any, *, action_std: Any = 0.0, horizon: int | None = None) -> float:
         """Exact expected discounted cost of ``u = -gain x + N(0, action_std^2)`` from the start
         distribution (:func:`mbpg.lq.linear_policy_cost`); ``horizon=None`` is infinite, pass
         ``env.horizon`` for the truncated episodes the environment runs."""
         p = self.problem
         return lq.linear_policy_cost(
-            p.A, p.B, p.Q, p.R, gain, sigma=action_std, noise_cov=p.noise_cov,
-            discount=p.discount, init_mean=p.init_mean, init_cov=p.init_cov, horizon=horizon,
+            p.A,
+            p.B,
+            p.Q,
+            p.R,
+            gain,
+            sigma=action_std,
+            noise_cov=p.noise_cov,
+            discount=p.discount,
+            init_mean=p.init_mean,
+            init_cov=p.init_cov,
+            horizon=horizon,
         )
 
 
@@ -262,8 +294,17 @@ class LinearQuadraticEnv(_LQClosedForms, gym.Env):
         action_bound: Any = _UNSET,
     ) -> None:
         self.problem = make_problem(
-            preset=preset, A=A, B=B, Q=Q, R=R, noise_cov=noise_cov, noise_std=noise_std,
-            horizon=horizon, discount=discount, init_mean=init_mean, init_cov=init_cov,
+            preset=preset,
+            A=A,
+            B=B,
+            Q=Q,
+            R=R,
+            noise_cov=noise_cov,
+            noise_std=noise_std,
+            horizon=horizon,
+            discount=discount,
+            init_mean=init_mean,
+            init_cov=init_cov,
             action_bound=action_bound,
         )
         self.observation_space, self.action_space = _spaces(self.problem)
@@ -380,9 +421,7 @@ class LinearQuadraticVectorEnv(_LQClosedForms, VectorEnv):
             if not np.isfinite(u).all():
                 raise ValueError(f"actions: expected finite values, got {u!r}")
         elif not (np.abs(u) <= self._bound).all():  # also false for NaN
-            raise ValueError(
-                f"actions: expected finite values in [-{self._bound}, {self._bound}], got {u!r}"
-            )
+            raise ValueError(f"actions: expected finite values in [-{self._bound}, {self._bound}], got {u!r}")
         return u
 
     def step(self, actions: Any):

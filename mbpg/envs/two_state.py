@@ -81,8 +81,7 @@ class TwoStateEnv(gym.Env):
         if variant == "average":
             if discount not in (None, 1, 1.0):
                 raise ValueError(
-                    f"discount: the 'average' variant is undiscounted; expected None, "
-                    f"got {discount}"
+                    f"discount: the 'average' variant is undiscounted; expected None, got {discount}"
                 )
             discount = 1.0
         else:
@@ -101,8 +100,7 @@ class TwoStateEnv(gym.Env):
         start = np.asarray(start_distribution, dtype=np.float64)
         if start.shape != (2,) or np.any(start < 0) or not np.isclose(start.sum(), 1.0):
             raise ValueError(
-                f"start_distribution: expected 2 probabilities summing to 1, "
-                f"got {start_distribution!r}"
+                f"start_distribution: expected 2 probabilities summing to 1, got {start_distribution!r}"
             )
         self.horizon, self.discount, self.variant = int(horizon), discount, variant
         self.start_distribution = start / start.sum()
