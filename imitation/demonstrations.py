@@ -185,6 +185,31 @@ class Demonstrations:
         episode = np.repeat(np.arange(self.num_episodes), self.episode_lengths)
         return np.bincount(episode, weights=self.rewards * discount**t, minlength=self.num_episodes)
 
+    def transitions(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(obs, actions, rewards, next_obs, terminated)`` of every transition whose next
+        observation is known, for a replay buffer (:meth:`mbpg.learners.DDPG.add_transitions`).
+
+        The next observation of step ``t`` is the observation of step ``t + 1``. No final
+        observation is kept, so the last step of a truncated episode is left out; the last step of
+        a terminated episode is kept with its own observation as ``next_obs`` (a terminal
+        transition's target does not look at it) and ``terminated`` 1.
+        """
+        last = self.episode_starts + self.episode_lengths - 1
+        is_last = np.zeros(len(self), dtype=bool)
+        is_last[last] = True
+        keep = ~is_last
+        keep[last[self.terminated]] = True
+        rows = np.flatnonzero(keep)
+        nxt = np.minimum(rows + 1, len(self) - 1)
+        nxt = np.where(is_last[rows], rows, nxt)
+        return (
+            self.observations[rows],
+            self.actions[rows],
+            self.rewards[rows],
+            self.observations[nxt],
+            is_last[rows].astype(np.float64),
+        )
+
     def returns_summary(self, discount: float = 1.0) -> dict[str, float]:
         """``mean``, ``std``, ``min``, ``max`` of :meth:`episode_returns`, and ``episodes``."""
         r = self.episode_returns(discount)

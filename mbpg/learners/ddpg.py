@@ -29,6 +29,7 @@ from mbpg.learners.critics import QNetwork
 from mbpg.rollout import Batch
 
 NOISES = ("gaussian", "ornstein-uhlenbeck")
+WARMUP_ACTIONS = ("uniform", "policy")
 
 
 @dataclass(frozen=True)
@@ -42,7 +43,13 @@ class DDPGConfig:
     buffer_size: int = 1_000_000
     """Transitions kept in the replay buffer (oldest dropped first)."""
     learning_starts: int = 1000
-    """Uniformly random actions for this many steps before learning starts."""
+    """Steps of ``warmup_actions`` before learning starts."""
+    warmup_actions: str = "uniform"
+    """Actions before ``learning_starts``: ``"uniform"`` (random in the box) or ``"policy"`` (the
+    policy plus exploration noise: for an actor that starts trained, e.g. cloned from an expert)."""
+    actor_warmup_updates: int = 0
+    """Critic steps before the actor's first step: a started actor keeps its behaviour while the
+    critic learns its values (the targets still follow the critic by Polyak averaging)."""
     batch_size: int = 256
     """Minibatch size of each gradient step."""
     train_freq: int = 1
@@ -87,8 +94,14 @@ class DDPGConfig:
         check_unit_interval(self, "discount", "tau")
         if self.noise not in NOISES:
             raise ValueError(f"DDPGConfig.noise: expected one of {NOISES}, got {self.noise!r}")
-        if self.learning_starts < 0 or self.target_policy_noise < 0:
-            raise ValueError("DDPGConfig.learning_starts and target_policy_noise: expected values >= 0")
+        if self.warmup_actions not in WARMUP_ACTIONS:
+            raise ValueError(
+                f"DDPGConfig.warmup_actions: expected one of {WARMUP_ACTIONS}, got {self.warmup_actions!r}"
+            )
+        for name in ("learning_starts", "actor_warmup_updates", "target_policy_noise"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or value < 0:
+                raise ValueError(f"DDPGConfig.{name}: expected a value >= 0, got {value!r}")
 
     @property
     def batch_steps(self) -> int:
@@ -185,7 +198,7 @@ class _Explorer:
         lr = self.learner
         low, high = lr.low, lr.high
         n = len(obs)
-        if lr.total_steps < lr.config.learning_starts:
+        if lr.total_steps < lr.config.learning_starts and lr.config.warmup_actions == "uniform":
             return lr.rng.uniform(low, high, size=(n, len(low)))
         action = lr.policy.act(obs)
         scale = lr.config.noise_std * (high - low) / 2
@@ -275,7 +288,12 @@ class DDPG(BatchLearner):
             self.critic_optimizer.step()
             self.critic_updates += 1
             out["critic_loss"] = float(critic_loss.detach())
-            if self.critic_updates % cfg.policy_delay == 0:
+            if (
+                self.critic_updates % cfg.policy_delay == 0
+                and self.critic_updates <= cfg.actor_warmup_updates
+            ):
+                self._polyak()  # the actor waits; the critic's targets move as they would
+            elif self.critic_updates % cfg.policy_delay == 0:
                 actor_loss = -self.critics[0](obs, self._policy(obs)).mean()
                 check_finite(self.name, self.iteration, actor_loss=actor_loss)
                 self.actor_optimizer.zero_grad()
@@ -284,6 +302,31 @@ class DDPG(BatchLearner):
                 out["actor_loss"] = float(actor_loss.detach())
                 self._polyak()
         return out
+
+    def add_transitions(self, obs: Any, actions: Any, rewards: Any, next_obs: Any, terminated: Any) -> None:
+        """Put ``M`` transitions (e.g. demonstrations) into the replay buffer, as if experienced:
+        ``obs``, ``next_obs`` ``[M, *obs_shape]``, ``actions [M, act_dim]``, ``rewards [M]``,
+        ``terminated [M]`` (a time limit is not a termination). They are not counted as steps."""
+        obs_shape = self._policy.observation_space.shape
+        count = len(np.atleast_1d(rewards))
+        shapes = {
+            "obs": (count, *obs_shape),
+            "actions": (count, len(self.low)),
+            "rewards": (count,),
+            "next_obs": (count, *obs_shape),
+            "terminated": (count,),
+        }
+        arrays = {}
+        for name, value in zip(shapes, (obs, actions, rewards, next_obs, terminated), strict=True):
+            arr = np.asarray(value, dtype=np.float64)
+            if arr.shape != shapes[name]:
+                raise ValueError(
+                    f"{name}: expected shape {shapes[name]} (M = {count} rewards), got {arr.shape}"
+                )
+            if not np.all(np.isfinite(arr)):
+                raise ValueError(f"{name}: expected finite values, got NaN or inf")
+            arrays[name] = arr
+        self.buffer.add(**arrays)
 
     def _polyak(self) -> None:
         tau = self.config.tau

@@ -1,0 +1,83 @@
+"""DDPG and TD3: bad input at construction, starting from a trained actor, transitions put in."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from gymnasium import spaces
+
+import mbpg  # noqa: F401
+from mbpg.learners import DDPG, TD3, DDPGConfig, TD3Config
+from mbpg.policies import CategoricalMLPPolicy, DeterministicMLPPolicy
+
+
+def pendulum_td3(**kwargs):
+    env = gym.make("Pendulum-v1")
+    torch.manual_seed(0)
+    policy = DeterministicMLPPolicy(env.observation_space, env.action_space, hidden_sizes=(16,))
+    cfg = TD3Config(batch_size=16, critic_hidden_sizes=(16,), **kwargs)
+    return TD3(policy, cfg), policy
+
+
+def params(module):
+    return torch.nn.utils.parameters_to_vector(module.parameters()).detach().clone()
+
+
+def test_spaces_that_do_not_fit_are_refused_at_construction_naming_what_fits():
+    cartpole = gym.make("CartPole-v1")
+    with pytest.raises(TypeError, match="DDPG: needs a DeterministicPolicy.*got CategoricalMLPPolicy"):
+        DDPG(CategoricalMLPPolicy(cartpole.observation_space, cartpole.action_space))
+    unbounded = spaces.Box(-np.inf, np.inf, shape=(1,))
+    policy = DeterministicMLPPolicy(spaces.Box(-1, 1, shape=(3,)), unbounded)
+    with pytest.raises(TypeError, match="TD3: needs a Box action space with finite bounds.*PPO, A2C or TRPO"):
+        TD3(policy)
+    with pytest.raises(ValueError, match="DDPGConfig.warmup_actions: expected one of"):
+        DDPGConfig(warmup_actions="expert")
+    with pytest.raises(ValueError, match="DDPGConfig.actor_warmup_updates: expected a value >= 0"):
+        DDPGConfig(actor_warmup_updates=-1)
+
+
+def test_policy_warmup_acts_with_the_policy_and_the_actor_waits_for_the_critic():
+    learner, policy = pendulum_td3(
+        learning_starts=64, warmup_actions="policy", actor_warmup_updates=40, noise_std=1e-6
+    )
+    before = params(policy)
+    batch = learner.collect(mbpg.rollout.Sampler("Pendulum-v1", seed=0))
+    # Before learning_starts the behaviour is the policy (noise 1e-6 of the half-range), not uniform.
+    with torch.no_grad():
+        mu = policy(torch.as_tensor(batch.obs.reshape(-1, 3), dtype=torch.float32)).numpy()
+    np.testing.assert_allclose(batch.actions.reshape(-1, 1), mu, atol=1e-4)
+    critic_before = params(learner.critics)
+    learner.learn("Pendulum-v1", total_steps=64 + 16 + 40, progress=False)
+    # One critic step per environment step from step 64 on, about 57 by step 120: past the 40 the
+    # actor waits for, so it has moved (that it does not move before is the run below).
+    assert learner.critic_updates > 40
+    assert not torch.equal(params(learner.critics), critic_before)
+    assert not torch.equal(params(policy), before)
+    waiting, _ = pendulum_td3(learning_starts=64, warmup_actions="policy", actor_warmup_updates=10_000)
+    actor_before, target_before = params(waiting.policy), params(waiting.critic_target)
+    waiting.learn("Pendulum-v1", total_steps=200, progress=False)
+    assert waiting.critic_updates > 0 and torch.equal(params(waiting.policy), actor_before)
+    assert not torch.equal(params(waiting.critic_target), target_before)  # the targets follow the critics
+
+
+def test_uniform_warmup_is_the_default():
+    learner, policy = pendulum_td3(learning_starts=64)
+    batch = learner.collect(mbpg.rollout.Sampler("Pendulum-v1", seed=0))
+    with torch.no_grad():
+        mu = policy(torch.as_tensor(batch.obs.reshape(-1, 3), dtype=torch.float32)).numpy()
+    assert np.abs(batch.actions.reshape(-1, 1) - mu).max() > 0.5  # uniform on [-2, 2], not mu(s)
+
+
+def test_add_transitions_fills_the_buffer_without_counting_steps():
+    learner, _ = pendulum_td3()
+    rng = np.random.default_rng(0)
+    obs, nxt = rng.normal(size=(5, 3)), rng.normal(size=(5, 3))
+    learner.add_transitions(obs, rng.uniform(-2, 2, (5, 1)), rng.normal(size=5), nxt, np.zeros(5))
+    assert learner.buffer.size == 5 and learner.total_steps == 0
+    np.testing.assert_allclose(learner.buffer.next_obs[:5], nxt.astype(np.float32))
+    with pytest.raises(ValueError, match=r"actions: expected shape \(5, 1\) \(M = 5 rewards\), got \(5,\)"):
+        learner.add_transitions(obs, np.zeros(5), np.zeros(5), nxt, np.zeros(5))
+    with pytest.raises(ValueError, match="next_obs: expected finite values"):
+        learner.add_transitions(obs, np.zeros((5, 1)), np.zeros(5), nxt * np.nan, np.zeros(5))
+    assert learner.buffer.size == 5  # a refused call adds nothing
