@@ -83,7 +83,9 @@ def _imitate_refine(args: argparse.Namespace, out: Path, budget: int) -> None:
     from pipelines.imitate_refine import ImitateRefineConfig, run_imitate_refine
 
     # Pendulum's swing-up clones well from 40 MPC episodes; InvertedPendulum's balance from 2.
-    config = ImitateRefineConfig(demo_episodes=40) if args.env == "Pendulum-v1" else ImitateRefineConfig()
+    config = ImitateRefineConfig(
+        demo_episodes=40 if args.env == "Pendulum-v1" else 2, refiner=getattr(args, "refiner", "ppo")
+    )
     result = run_imitate_refine(
         out,
         env_id=args.env,
@@ -169,10 +171,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ray-address", default=None, help="with --runner ray: the cluster to connect to")
     p.set_defaults(fn=cmd_vanilla_natural)
 
-    p = sub.add_parser("imitate-refine", help="expert demonstrations, behaviour cloning, then PPO")
+    p = sub.add_parser("imitate-refine", help="expert demonstrations, behaviour cloning, then PPO or TD3")
     _common(p, seeds=(0, 1, 2))
     p.add_argument("--env", default="InvertedPendulum-v5", choices=("InvertedPendulum-v5", "Pendulum-v1"))
-    p.add_argument("--budget", type=int, default=30_720, help="PPO steps per job")
+    # pipelines.imitate_refine.REFINERS, spelled out: importing it here would load torch for --help.
+    p.add_argument(
+        "--refiner", default="ppo", choices=("ppo", "td3"), help="the RL learner (from scratch too)"
+    )
+    p.add_argument("--budget", type=int, default=30_720, help="refiner steps per job")
     add_run_options(p)
     p.set_defaults(fn=cmd_imitate_refine)
 

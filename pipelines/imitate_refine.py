@@ -10,7 +10,10 @@ self-improvement; Silver et al. 2016, Nature 529, "Supervised learning of policy
    Pendulum-v1 — gives ``demo_episodes`` demonstrations (:func:`imitation.collect_demonstrations`);
 2. :class:`imitation.BehaviourCloning` fits the mean of a Gaussian MLP policy to them;
 3. :class:`mbpg.learners.PPO` refines that policy on the real environment, held near the clone at
-   first by a decaying KL penalty.
+   first by a decaying KL penalty; or, with ``refiner="td3"``, :class:`mbpg.learners.TD3` refines
+   a deterministic clone, with the demonstrations in its replay buffer and its critic learning the
+   clone's values before the actor moves (the DDPG-from-demonstrations recipe of Vecerik et al.
+   2017, without its prioritised replay and n-step returns).
 
 Users of other libraries report the return collapsing right after the hand-over to RL (imitation
 issues #862 and #781, Stable-Baselines3 #543). The switches here, and what they did on
@@ -53,14 +56,16 @@ import torch
 from imitation import BCConfig, BehaviourCloning, Demonstrations, collect_demonstrations
 from mbpg.checkpoint import atomic_write
 from mbpg.experiment import Comparison, compare
-from mbpg.learners import PPO, PPOConfig
+from mbpg.learners import PPO, TD3, PPOConfig, TD3Config
 from mbpg.learners.critics import ValueNetwork
-from mbpg.policies import GaussianMLPPolicy
+from mbpg.policies import DeterministicMLPPolicy, GaussianMLPPolicy
 
 #: The expert each supported environment gets by default.
 DEFAULT_EXPERTS = {"InvertedPendulum-v5": "lqr", "Pendulum-v1": "mpc"}
 #: ``(env_id, expert)`` pairs :func:`make_expert` knows.
 EXPERTS = {("InvertedPendulum-v5", "lqr"), ("Pendulum-v1", "mpc")}
+#: The RL learners that refine the clone (and learn from scratch).
+REFINERS = ("ppo", "td3")
 #: The entries of the comparison, in plotting order.
 SCRATCH, BC_ALONE, BC_RL, EXPERT = "RL from scratch", "BC alone", "BC then RL", "expert"
 
@@ -178,8 +183,17 @@ class ImitateRefineConfig:
     """Weight of PPO's KL penalty towards the cloned policy, ``KL(clone || policy)`` (0: none)."""
     anchor_kl_decay: float = 0.9
     """Factor applied to ``anchor_kl_coef`` after every update (1: no decay; 0.9: 0.2 after 15)."""
+    refiner: str = "ppo"
+    """The RL learner of both arms: ``"ppo"`` (a Gaussian MLP policy, held near the clone by the KL
+    penalty) or ``"td3"`` (a deterministic MLP policy cloned by squared error; the demonstrations go
+    into TD3's replay buffer, it acts with the clone from the first step, and its critic learns the
+    clone's values for ``actor_warmup_updates`` steps before the actor moves)."""
+    td3_hidden_sizes: tuple[int, ...] = (256, 256)
+    """Hidden layers (ReLU) of TD3's actor, cloned and from scratch (TD3's own default)."""
+    actor_warmup_updates: int = 1000
+    """TD3 refiner: critic steps before the cloned actor's first step (0: at once)."""
     n_steps: int = 2048
-    """PPO steps per update (both arms)."""
+    """PPO steps per update (both arms); also the default evaluation interval."""
     discount: float = 0.99
     """PPO's and the critic fit's discount."""
     tolerance: float = 0.05
@@ -225,12 +239,20 @@ class ImitateRefineConfig:
             raise ValueError(
                 f"ImitateRefineConfig.discount: expected a value in (0, 1], got {self.discount!r}"
             )
+        if self.refiner not in REFINERS:
+            raise ValueError(f"ImitateRefineConfig.refiner: expected one of {REFINERS}, got {self.refiner!r}")
+        if isinstance(self.actor_warmup_updates, bool) or self.actor_warmup_updates < 0:
+            raise ValueError(
+                "ImitateRefineConfig.actor_warmup_updates: expected an integer >= 0, got "
+                f"{self.actor_warmup_updates!r}"
+            )
         for name in ("tolerance", "max_drop"):
             if not 0.0 <= getattr(self, name) < 1.0:
                 raise ValueError(
                     f"ImitateRefineConfig.{name}: expected a value in [0, 1), got {getattr(self, name)!r}"
                 )
         object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
+        object.__setattr__(self, "td3_hidden_sizes", tuple(int(h) for h in self.td3_hidden_sizes))
 
 
 # -- the pieces ---------------------------------------------------------------------------------
@@ -359,20 +381,19 @@ def demos_filename(expert: str, seed: int, episodes: int, noise: float) -> str:
 def clone_policy(
     env: gym.Env, demonstrations: Demonstrations, config: ImitateRefineConfig, *, seed: int
 ) -> Any:
-    """A :class:`GaussianMLPPolicy` whose mean is cloned from ``demonstrations`` and whose ``sigma``
-    is ``config.handover_std`` (``scratch_std`` when None).
+    """The policy of ``config.refiner`` cloned from ``demonstrations``: for PPO a
+    :class:`GaussianMLPPolicy` whose mean is cloned and whose ``sigma`` is ``config.handover_std``
+    (``scratch_std`` when None); for TD3 a :class:`DeterministicMLPPolicy` fitted by squared error.
 
-    Only the mean is fitted: on a noise-free expert the likelihood's ``sigma`` would shrink towards
-    0 and leave RL nothing to explore with; ``sigma`` is a hand-over setting, not something the
-    expert shows. The network is initialised from a generator forked off ``seed`` (no global seeding).
+    Only the Gaussian's mean is fitted: on a noise-free expert the likelihood's ``sigma`` would
+    shrink towards 0 and leave RL nothing to explore with; ``sigma`` is a hand-over setting, not
+    something the expert shows. The network is initialised from a generator forked off ``seed`` (no
+    global seeding).
     """
-    std = config.scratch_std if config.handover_std is None else config.handover_std
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(seed)
-        policy = GaussianMLPPolicy(
-            env.observation_space, env.action_space, hidden_sizes=config.hidden_sizes, std=std
-        )
-    policy.log_std.requires_grad_(False)
+    policy = _fresh_policy(env, config, seed=seed, std=config.handover_std)
+    gaussian = isinstance(policy, GaussianMLPPolicy)
+    if gaussian:
+        policy.log_std.requires_grad_(False)
     bc = BehaviourCloning(
         policy,
         BCConfig(
@@ -384,8 +405,25 @@ def clone_policy(
         ),
     )
     bc.fit(demonstrations)
-    policy.log_std.requires_grad_(True)
+    if gaussian:
+        policy.log_std.requires_grad_(True)
     return policy
+
+
+def _fresh_policy(env: gym.Env, config: ImitateRefineConfig, *, seed: int, std: float | None = None) -> Any:
+    """A newly initialised policy of ``config.refiner`` (``std`` None: ``scratch_std``)."""
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        if config.refiner == "td3":
+            return DeterministicMLPPolicy(
+                env.observation_space, env.action_space, hidden_sizes=config.td3_hidden_sizes
+            )
+        return GaussianMLPPolicy(
+            env.observation_space,
+            env.action_space,
+            hidden_sizes=config.hidden_sizes,
+            std=config.scratch_std if std is None else std,
+        )
 
 
 def _ppo_config(config: ImitateRefineConfig, seed: int, *, learning_rate: float) -> PPOConfig:
@@ -395,13 +433,11 @@ def _ppo_config(config: ImitateRefineConfig, seed: int, *, learning_rate: float)
 # -- the entries of the comparison (module level, so the process runner can pickle them) ---------
 
 
-def scratch_factory(env: gym.Env, seed: int, *, config: ImitateRefineConfig) -> PPO:
-    """PPO from a freshly initialised policy."""
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(seed)
-        policy = GaussianMLPPolicy(
-            env.observation_space, env.action_space, hidden_sizes=config.hidden_sizes, std=config.scratch_std
-        )
+def scratch_factory(env: gym.Env, seed: int, *, config: ImitateRefineConfig) -> Any:
+    """The refiner from a freshly initialised policy (TD3 with its uniformly random first steps)."""
+    policy = _fresh_policy(env, config, seed=seed)
+    if config.refiner == "td3":
+        return TD3(policy, TD3Config(seed=seed, discount=config.discount))
     return PPO(policy, _ppo_config(config, seed, learning_rate=config.learning_rate))
 
 
@@ -417,12 +453,23 @@ def bc_factory(
 
 def refine_factory(
     env: gym.Env, seed: int, *, config: ImitateRefineConfig, expert: str, cache_dir: str | None
-) -> PPO:
-    """PPO started from the cloned policy, with the hand-over settings of ``config``."""
+) -> Any:
+    """The refiner started from the cloned policy, with the hand-over settings of ``config``."""
     demos = demonstrations_for(
         env, seed, expert=expert, episodes=config.demo_episodes, noise=config.demo_noise, cache_dir=cache_dir
     )
     policy = clone_policy(env, demos, config, seed=seed)
+    if config.refiner == "td3":
+        td3_cfg = TD3Config(
+            seed=seed,
+            discount=config.discount,
+            learning_starts=0,
+            warmup_actions="policy",
+            actor_warmup_updates=config.actor_warmup_updates,
+        )
+        learner = TD3(policy, td3_cfg)
+        learner.add_transitions(*demos.transitions())
+        return learner
     ppo_cfg = _ppo_config(config, seed, learning_rate=config.refine_learning_rate)
     if config.anchor_kl_coef > 0:
         ppo_cfg = dataclasses.replace(
@@ -576,8 +623,8 @@ def run_imitate_refine(
     """Run the four entries on every seed; write ``curves.csv``, ``curves.png``, ``summary.json``
     (and the demonstrations, ``demos_*.npz``) into ``out_dir``.
 
-    ``expert`` defaults to :data:`DEFAULT_EXPERTS` ``[env_id]``; ``budget`` is PPO's environment
-    steps per job (demonstrations come on top, counted in the summary); evaluation
+    ``expert`` defaults to :data:`DEFAULT_EXPERTS` ``[env_id]``; ``budget`` is the refiner's
+    environment steps per job (demonstrations come on top, counted in the summary); evaluation
     (``eval_episodes`` deterministic episodes, the same starts for every entry of a seed) at the
     start, every ``eval_every`` steps (default ``config.n_steps``, so after every PPO update, which
     is what catches a collapse) and at the end. ``runner``, ``workers``, ``checkpoint_every``,

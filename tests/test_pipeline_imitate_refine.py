@@ -151,3 +151,44 @@ def test_pipeline_smoke_writes_the_run_folder(tmp_path):
     assert fig.demo_steps == 1000 and (tmp_path / "demos_lqr_seed0_1_noise0.1.npz").is_file()
     assert set(result.comparison.entries) == {SCRATCH, BC_ALONE, BC_RL, "expert (LQR)"}
     assert "faster on every seed" in result.table()
+
+
+def test_td3_refiner_starts_from_the_clone_with_the_demonstrations_in_its_buffer(tmp_path):
+    from imitation import collect_demonstrations
+    from mbpg.learners import TD3
+    from mbpg.policies import DeterministicMLPPolicy
+    from pipelines.imitate_refine import refine_factory, scratch_factory
+
+    cfg = ImitateRefineConfig(refiner="td3", demo_episodes=1, bc_epochs=30, actor_warmup_updates=50)
+    env = gym.make("InvertedPendulum-v5")
+    learner = refine_factory(env, 0, config=cfg, expert="lqr", cache_dir=str(tmp_path))
+    assert isinstance(learner, TD3) and isinstance(learner.policy, DeterministicMLPPolicy)
+    # One terminated-free LQR episode of 1000 steps: 999 transitions with a known next observation.
+    assert learner.buffer.size == 999 and learner.total_steps == 0
+    assert learner.config.warmup_actions == "policy" and learner.config.actor_warmup_updates == 50
+    demos = collect_demonstrations(make_expert(env, "lqr"), env, episodes=1, seed=1)
+    err = np.abs(learner.policy.act(demos.observations[:200]) - demos.actions[:200])
+    assert float(err.mean()) < 0.1, float(err.mean())  # the clone acts like the expert
+    scratch = scratch_factory(env, 0, config=cfg)
+    assert (
+        isinstance(scratch, TD3) and scratch.config.warmup_actions == "uniform" and scratch.buffer.size == 0
+    )
+    with pytest.raises(ValueError, match="ImitateRefineConfig.refiner: expected one of"):
+        ImitateRefineConfig(refiner="sac")
+
+
+def test_pipeline_smoke_with_the_td3_refiner(tmp_path):
+    cfg = ImitateRefineConfig(refiner="td3", demo_episodes=1, bc_epochs=10, actor_warmup_updates=20)
+    result = run_imitate_refine(
+        tmp_path,
+        budget=300,
+        seeds=(0,),
+        eval_every=150,
+        eval_episodes=1,
+        config=cfg,
+        runner="serial",
+        progress=False,
+    )
+    (fig,) = result.seeds
+    assert fig.expert_return == 1000.0 and fig.demo_steps == 1000
+    assert result.comparison.curves[BC_RL][0].steps[-1] >= 300
