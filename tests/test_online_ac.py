@@ -322,6 +322,8 @@ def test_same_seed_gives_identical_parameters(kind, tmp_path):
     torch.testing.assert_close(flat_parameters(_value(fresh)), flat_parameters(_value(a)), rtol=0, atol=0)
 
 
+# The bandit's action box is Silver et al.'s (around a* = 4), not gymnasium's recommended [-1, 1].
+@pytest.mark.filterwarnings("ignore:.*symmetric and normalized space:UserWarning")
 def test_continuous_bandit_env():
     env = ContinuousBanditEnv(dim=5, matrix_seed=3)
     check_env(env, skip_render_check=True)
