@@ -192,6 +192,12 @@ class ImitateRefineConfig:
     """Hidden layers (ReLU) of TD3's actor, cloned and from scratch (TD3's own default)."""
     actor_warmup_updates: int = 1000
     """TD3 refiner: critic steps before the cloned actor's first step (0: at once)."""
+    td3_anchor_coef: float = 0.4
+    """TD3 refiner: weight of the actor's squared distance to the clone, relative to ``mean|Q|``
+    (TD3+BC's ``1 / alpha`` = 0.4; 0: none), the deterministic counterpart of ``anchor_kl_coef``."""
+    td3_anchor_decay: float = 0.9998
+    """TD3 refiner: factor on ``td3_anchor_coef`` after every actor step (TD3 steps its actor every
+    other environment step: 0.9998 halves it in about 7,000 environment steps)."""
     n_steps: int = 2048
     """PPO steps per update (both arms); also the default evaluation interval."""
     discount: float = 0.99
@@ -229,6 +235,15 @@ class ImitateRefineConfig:
         if not (math.isfinite(self.anchor_kl_coef) and self.anchor_kl_coef >= 0):
             raise ValueError(
                 f"ImitateRefineConfig.anchor_kl_coef: expected a value >= 0, got {self.anchor_kl_coef!r}"
+            )
+        if not (math.isfinite(self.td3_anchor_coef) and self.td3_anchor_coef >= 0):
+            raise ValueError(
+                f"ImitateRefineConfig.td3_anchor_coef: expected a value >= 0, got {self.td3_anchor_coef!r}"
+            )
+        if not 0.0 <= self.td3_anchor_decay <= 1.0:
+            raise ValueError(
+                "ImitateRefineConfig.td3_anchor_decay: expected a value in [0, 1], got "
+                f"{self.td3_anchor_decay!r}"
             )
         if not 0.0 <= self.anchor_kl_decay <= 1.0:
             raise ValueError(
@@ -466,8 +481,12 @@ def refine_factory(
             learning_starts=0,
             warmup_actions="policy",
             actor_warmup_updates=config.actor_warmup_updates,
+            anchor_coef=config.td3_anchor_coef,
+            anchor_decay=config.td3_anchor_decay,
         )
-        learner = TD3(policy, td3_cfg)
+        # TD3 copies and freezes the anchor: the clone as it was at the hand-over.
+        anchor = policy if config.td3_anchor_coef > 0 else None
+        learner = TD3(policy, td3_cfg, anchor_policy=anchor)
         learner.add_transitions(*demos.transitions())
         return learner
     ppo_cfg = _ppo_config(config, seed, learning_rate=config.refine_learning_rate)

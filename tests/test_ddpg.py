@@ -81,3 +81,73 @@ def test_add_transitions_fills_the_buffer_without_counting_steps():
     with pytest.raises(ValueError, match="next_obs: expected finite values"):
         learner.add_transitions(obs, np.zeros((5, 1)), np.zeros(5), nxt * np.nan, np.zeros(5))
     assert learner.buffer.size == 5  # a refused call adds nothing
+
+
+def _anchored(coef, **kwargs):
+    env = gym.make("Pendulum-v1")
+    torch.manual_seed(0)
+    policy = DeterministicMLPPolicy(env.observation_space, env.action_space, hidden_sizes=(16,))
+    cfg = TD3Config(batch_size=16, critic_hidden_sizes=(16,), learning_starts=50, anchor_coef=coef, **kwargs)
+    return TD3(policy, cfg, anchor_policy=policy if coef > 0 else None)
+
+
+def _distance_to_start(learner, start):
+    obs = torch.as_tensor(np.random.default_rng(0).uniform(-1, 1, (256, 3)), dtype=torch.float32)
+    with torch.no_grad():
+        return float(((learner.policy(obs) - start(obs)) ** 2).mean())
+
+
+def test_the_anchor_holds_the_actor_near_the_frozen_copy_and_decays():
+    import copy
+
+    free, anchored = _anchored(0.0), _anchored(50.0, anchor_decay=0.99)
+    start = copy.deepcopy(free.policy)
+    free.learn("Pendulum-v1", total_steps=400, progress=False)
+    res = anchored.learn("Pendulum-v1", total_steps=400, progress=False)
+    assert _distance_to_start(anchored, start) < 0.2 * _distance_to_start(free, start)
+    coefs = [u.values["anchor_coef"] for u in res.updates if "anchor_coef" in u.values]
+    assert coefs[0] == 50.0 and coefs[1] == pytest.approx(50.0 * 0.99)
+    assert anchored.anchor_coef == pytest.approx(50.0 * 0.99 ** len(coefs))
+    # The anchor is a frozen copy, not the trained policy itself.
+    assert anchored.anchor is not anchored.policy and not any(
+        p.requires_grad for p in anchored.anchor.parameters()
+    )
+
+
+def test_a_zero_anchor_coefficient_trains_bitwise_as_no_anchor():
+    env = gym.make("Pendulum-v1")
+    runs = []
+    for anchor in (False, True):
+        torch.manual_seed(0)
+        policy = DeterministicMLPPolicy(env.observation_space, env.action_space, hidden_sizes=(16,))
+        cfg = TD3Config(batch_size=16, critic_hidden_sizes=(16,), learning_starts=50)
+        learner = TD3(policy, cfg, anchor_policy=policy if anchor else None)
+        learner.learn("Pendulum-v1", total_steps=200, progress=False)
+        runs.append(params(learner.policy))
+    assert torch.equal(runs[0], runs[1])
+
+
+def test_anchor_errors_and_checkpoints(tmp_path):
+    env = gym.make("Pendulum-v1")
+    policy = DeterministicMLPPolicy(env.observation_space, env.action_space, hidden_sizes=(16,))
+    with pytest.raises(ValueError, match="TD3: DDPGConfig.anchor_coef is 1.0 but no anchor_policy"):
+        TD3(policy, TD3Config(anchor_coef=1.0))
+    with pytest.raises(
+        TypeError, match="anchor_policy must be a DeterministicPolicy, got CategoricalMLPPolicy"
+    ):
+        cartpole = gym.make("CartPole-v1")
+        TD3(policy, anchor_policy=CategoricalMLPPolicy(cartpole.observation_space, cartpole.action_space))
+    other = DeterministicMLPPolicy(spaces.Box(-1, 1, shape=(4,)), env.action_space)
+    with pytest.raises(ValueError, match="anchor_policy.observation_space"):
+        TD3(policy, anchor_policy=other)
+    with pytest.raises(ValueError, match="DDPGConfig.anchor_decay"):
+        DDPGConfig(anchor_decay=1.5)
+    learner = _anchored(5.0, anchor_decay=0.9)
+    learner.learn("Pendulum-v1", total_steps=120, progress=False)
+    learner.save(tmp_path / "td3.pt")
+    again = _anchored(5.0, anchor_decay=0.9)
+    again.load(tmp_path / "td3.pt")
+    assert again.anchor_coef == learner.anchor_coef < 5.0
+    assert torch.equal(params(again.anchor), params(learner.anchor))
+    with pytest.raises(ValueError, match="the checkpoint holds an anchor policy but this learner has none"):
+        _anchored(0.0).load(tmp_path / "td3.pt")

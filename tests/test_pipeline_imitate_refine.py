@@ -166,6 +166,7 @@ def test_td3_refiner_starts_from_the_clone_with_the_demonstrations_in_its_buffer
     # One terminated-free LQR episode of 1000 steps: 999 transitions with a known next observation.
     assert learner.buffer.size == 999 and learner.total_steps == 0
     assert learner.config.warmup_actions == "policy" and learner.config.actor_warmup_updates == 50
+    assert learner.anchor is not None and learner.anchor_coef == cfg.td3_anchor_coef == 0.4
     demos = collect_demonstrations(make_expert(env, "lqr"), env, episodes=1, seed=1)
     err = np.abs(learner.policy.act(demos.observations[:200]) - demos.actions[:200])
     assert float(err.mean()) < 0.1, float(err.mean())  # the clone acts like the expert

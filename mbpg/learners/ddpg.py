@@ -50,6 +50,12 @@ class DDPGConfig:
     actor_warmup_updates: int = 0
     """Critic steps before the actor's first step: a started actor keeps its behaviour while the
     critic learns its values (the targets still follow the critic by Polyak averaging)."""
+    anchor_coef: float = 0.0
+    """Weight ``beta_k`` of the actor's penalty towards a frozen ``anchor_policy`` (0: none):
+    ``beta_k mean|Q| mean(((mu(s) - mu_anchor(s)) / half-width)^2)`` on the minibatch states, the
+    deterministic counterpart of PPO's KL anchor (the scale of TD3+BC, Fujimoto & Gu 2021)."""
+    anchor_decay: float = 1.0
+    """Factor applied to the anchor's weight after every actor step (1: no decay)."""
     batch_size: int = 256
     """Minibatch size of each gradient step."""
     train_freq: int = 1
@@ -98,7 +104,8 @@ class DDPGConfig:
             raise ValueError(
                 f"DDPGConfig.warmup_actions: expected one of {WARMUP_ACTIONS}, got {self.warmup_actions!r}"
             )
-        for name in ("learning_starts", "actor_warmup_updates", "target_policy_noise"):
+        check_unit_interval(self, "anchor_decay")
+        for name in ("learning_starts", "actor_warmup_updates", "target_policy_noise", "anchor_coef"):
             value = getattr(self, name)
             if isinstance(value, bool) or value < 0:
                 raise ValueError(f"DDPGConfig.{name}: expected a value >= 0, got {value!r}")
@@ -217,7 +224,13 @@ class DDPG(BatchLearner):
     name = "DDPG"
     default_config = DDPGConfig
 
-    def __init__(self, policy: DeterministicPolicy, config: DDPGConfig | None = None) -> None:
+    def __init__(
+        self,
+        policy: DeterministicPolicy,
+        config: DDPGConfig | None = None,
+        *,
+        anchor_policy: DeterministicPolicy | None = None,
+    ) -> None:
         config = config or self.default_config()
         if not isinstance(policy, DeterministicPolicy):
             raise TypeError(
@@ -251,6 +264,31 @@ class DDPG(BatchLearner):
         self.rng = np.random.default_rng(config.seed)
         self.explorer = _Explorer(self)
         self.critic_updates = 0
+        self.anchor = self._frozen_anchor(policy, anchor_policy, config)
+        self.anchor_coef = float(config.anchor_coef)
+
+    def _frozen_anchor(self, policy: Any, anchor_policy: Any, config: DDPGConfig) -> Any:
+        if anchor_policy is None:
+            if config.anchor_coef > 0:
+                raise ValueError(
+                    f"{self.name}: DDPGConfig.anchor_coef is {config.anchor_coef} but no anchor_policy was "
+                    f"given; pass {self.name}(policy, config, anchor_policy=...) or set anchor_coef=0"
+                )
+            return None
+        if not isinstance(anchor_policy, DeterministicPolicy):
+            raise TypeError(
+                f"{self.name}: anchor_policy must be a DeterministicPolicy, "
+                f"got {type(anchor_policy).__name__}"
+            )
+        for what in ("observation_space", "action_space"):
+            mine, theirs = getattr(policy, what), getattr(anchor_policy, what)
+            if mine != theirs:
+                raise ValueError(
+                    f"{self.name}: anchor_policy.{what} {theirs} does not match the policy's {what} {mine}"
+                )
+        anchor = copy.deepcopy(anchor_policy)  # frozen as it is now
+        anchor.requires_grad_(False)
+        return anchor
 
     def collect(self, sampler: Any) -> Batch:
         return sampler.sample(self.explorer, steps=self.config.batch_steps)
@@ -294,7 +332,17 @@ class DDPG(BatchLearner):
             ):
                 self._polyak()  # the actor waits; the critic's targets move as they would
             elif self.critic_updates % cfg.policy_delay == 0:
-                actor_loss = -self.critics[0](obs, self._policy(obs)).mean()
+                action = self._policy(obs)
+                q = self.critics[0](obs, action)
+                actor_loss = -q.mean()
+                if self.anchor is not None and self.anchor_coef > 0:
+                    with torch.no_grad():
+                        anchor_action = self.anchor(obs)
+                    distance = (((action - anchor_action) / half) ** 2).mean()
+                    actor_loss = actor_loss + self.anchor_coef * q.detach().abs().mean() * distance
+                    out["anchor_distance"] = float(distance.detach())
+                    out["anchor_coef"] = self.anchor_coef
+                    self.anchor_coef *= cfg.anchor_decay
                 check_finite(self.name, self.iteration, actor_loss=actor_loss)
                 self.actor_optimizer.zero_grad()
                 actor_loss.backward()
@@ -345,6 +393,8 @@ class DDPG(BatchLearner):
             "buffer": self.buffer.state(),
             "critic_updates": self.critic_updates,
             "rng": numpy_generator_state(self.rng),
+            "anchor_coef": self.anchor_coef,
+            **({} if self.anchor is None else {"anchor": self.anchor.state_dict()}),
         }
 
     def load_extra_state(self, state: dict[str, Any]) -> None:
@@ -356,6 +406,17 @@ class DDPG(BatchLearner):
         self.buffer.load_state(state["buffer"])
         self.critic_updates = int(state["critic_updates"])
         restore_numpy_generator(self.rng, state["rng"])
+        # Checkpoints written before the anchor penalty existed hold no coefficient: the config's.
+        self.anchor_coef = float(state.get("anchor_coef", self.config.anchor_coef))
+        if ("anchor" in state) != (self.anchor is not None):
+            saved = "holds an" if "anchor" in state else "holds no"
+            here = "none" if self.anchor is None else "one"
+            raise ValueError(
+                f"{self.name}: the checkpoint {saved} anchor policy but this learner has {here}; "
+                "construct it with the same anchor_policy as the run that saved it"
+            )
+        if self.anchor is not None:
+            self.anchor.load_state_dict(state["anchor"])
 
 
 class TD3(DDPG):
