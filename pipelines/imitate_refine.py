@@ -11,9 +11,11 @@ self-improvement; Silver et al. 2016, Nature 529, "Supervised learning of policy
 2. :class:`imitation.BehaviourCloning` fits the mean of a Gaussian MLP policy to them;
 3. :class:`mbpg.learners.PPO` refines that policy on the real environment, held near the clone at
    first by a decaying KL penalty; or, with ``refiner="td3"``, :class:`mbpg.learners.TD3` refines
-   a deterministic clone, with the demonstrations in its replay buffer and its critic learning the
+   a deterministic clone, with the demonstrations in its replay buffer, its critic learning the
    clone's values before the actor moves (the DDPG-from-demonstrations recipe of Vecerik et al.
-   2017, without its prioritised replay and n-step returns).
+   2017, without its prioritised replay and n-step returns) and the actor held near the clone by a
+   decaying squared-distance penalty (without it the clone collapsed on 3 of 3 InvertedPendulum
+   seeds within 2,048 steps; with it, none did).
 
 Users of other libraries report the return collapsing right after the hand-over to RL (imitation
 issues #862 and #781, Stable-Baselines3 #543). The switches here, and what they did on
@@ -186,8 +188,9 @@ class ImitateRefineConfig:
     refiner: str = "ppo"
     """The RL learner of both arms: ``"ppo"`` (a Gaussian MLP policy, held near the clone by the KL
     penalty) or ``"td3"`` (a deterministic MLP policy cloned by squared error; the demonstrations go
-    into TD3's replay buffer, it acts with the clone from the first step, and its critic learns the
-    clone's values for ``actor_warmup_updates`` steps before the actor moves)."""
+    into TD3's replay buffer, it acts with the clone from the first step, its critic learns the
+    clone's values for ``actor_warmup_updates`` steps before the actor moves, and the actor is held
+    near the clone by ``td3_anchor_coef``)."""
     td3_hidden_sizes: tuple[int, ...] = (256, 256)
     """Hidden layers (ReLU) of TD3's actor, cloned and from scratch (TD3's own default)."""
     actor_warmup_updates: int = 1000
