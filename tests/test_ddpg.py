@@ -149,5 +149,11 @@ def test_anchor_errors_and_checkpoints(tmp_path):
     again.load(tmp_path / "td3.pt")
     assert again.anchor_coef == learner.anchor_coef < 5.0
     assert torch.equal(params(again.anchor), params(learner.anchor))
+    plain = _anchored(0.0)
+    plain.learn("Pendulum-v1", total_steps=60, progress=False)
+    before = (params(plain.policy), params(plain.critics), plain.total_steps, plain.buffer.size)
     with pytest.raises(ValueError, match="the checkpoint holds an anchor policy but this learner has none"):
-        _anchored(0.0).load(tmp_path / "td3.pt")
+        plain.load(tmp_path / "td3.pt")
+    # Refused part-way: the learner is as it was (policy, critics, counters, buffer).
+    assert torch.equal(params(plain.policy), before[0]) and torch.equal(params(plain.critics), before[1])
+    assert (plain.total_steps, plain.buffer.size) == before[2:]

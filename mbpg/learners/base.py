@@ -9,6 +9,7 @@ with a checksum, and the guard that refuses a non-finite update — lives here, 
 from __future__ import annotations
 
 import abc
+import copy
 import dataclasses
 import time
 from collections.abc import Callable
@@ -334,6 +335,17 @@ class BatchLearner(abc.ABC):
     def _load_state(self, state: dict[str, Any], path: str | Path) -> None:
         if state.get("learner") != self.name:
             raise ValueError(f"{path}: a checkpoint of {state.get('learner')!r}, not of {self.name!r}")
+        # A checkpoint refused part-way (a mismatched anchor, generator or shape) would leave the
+        # learner half loaded: it is put back as it was before the error is raised.
+        before = copy.deepcopy(self._state())
+        try:
+            self._apply_state(state, path)
+        except Exception:
+            self._apply_state(before, path)
+            raise
+        self._sampler = None
+
+    def _apply_state(self, state: dict[str, Any], path: str | Path) -> None:
         self._policy.load_state_dict(state["policy"])
         self.config = restore_config(self.config, state["config"])
         self.iteration, self.total_steps, self.total_episodes = (int(c) for c in state["counters"])
@@ -346,7 +358,6 @@ class BatchLearner(abc.ABC):
                         f"{path}: holds the generator {key!r}, which this {self.name} learner does not have"
                     )
                 _restore_generator(live[key], saved, key)
-        self._sampler = None
 
 
 # -- generators, found by scanning -----------------------------------------------------------------

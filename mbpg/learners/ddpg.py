@@ -398,6 +398,14 @@ class DDPG(BatchLearner):
         }
 
     def load_extra_state(self, state: dict[str, Any]) -> None:
+        # Checked before anything is loaded: a refused checkpoint leaves the learner as it was.
+        if ("anchor" in state) != (self.anchor is not None):
+            saved = "holds an" if "anchor" in state else "holds no"
+            here = "none" if self.anchor is None else "one"
+            raise ValueError(
+                f"{self.name}: the checkpoint {saved} anchor policy but this learner has {here}; "
+                "construct it with the same anchor_policy as the run that saved it"
+            )
         self.critics.load_state_dict(state["critics"])
         self.actor_target.load_state_dict(state["actor_target"])
         self.critic_target.load_state_dict(state["critic_target"])
@@ -408,13 +416,6 @@ class DDPG(BatchLearner):
         restore_numpy_generator(self.rng, state["rng"])
         # Checkpoints written before the anchor penalty existed hold no coefficient: the config's.
         self.anchor_coef = float(state.get("anchor_coef", self.config.anchor_coef))
-        if ("anchor" in state) != (self.anchor is not None):
-            saved = "holds an" if "anchor" in state else "holds no"
-            here = "none" if self.anchor is None else "one"
-            raise ValueError(
-                f"{self.name}: the checkpoint {saved} anchor policy but this learner has {here}; "
-                "construct it with the same anchor_policy as the run that saved it"
-            )
         if self.anchor is not None:
             self.anchor.load_state_dict(state["anchor"])
 
