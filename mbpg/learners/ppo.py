@@ -279,8 +279,9 @@ class PPO(BatchLearner):
     """PPO-clip on any :class:`StochasticPolicy`, with its own MLP critic.
 
     ``numpy_update`` is True where the minibatch gradients are computed in numpy
-    (:class:`~mbpg.learners._numpy_ac.NumpyActorCritic`: mbpg's MLP policies on Box observations,
-    while no anchor penalty is active); set it False to use autograd, which every other policy uses.
+    (:class:`~mbpg.learners._numpy_ac.NumpyActorCritic`: mbpg's MLP policies on Box observations;
+    with an anchor penalty, where the anchor is of the policy's type and neither normalises its
+    observations); set it False to use autograd, which every other policy uses.
 
     ``anchor_policy`` (a :class:`StochasticPolicy` on the same spaces) is copied and frozen at
     construction; with ``config.anchor_kl_coef > 0`` the loss is penalised by the mean
@@ -330,6 +331,11 @@ class PPO(BatchLearner):
             policy, self.critic, list(policy.parameters()) + list(self.critic.parameters())
         )
         self.numpy_update = self._numpy is not None
+        # The anchor's KL in numpy too, where its network can be mirrored (else autograd while the
+        # penalty is active).
+        self._numpy_anchor = (
+            self._numpy is not None and self.anchor is not None and self._numpy.bind_anchor(self.anchor)
+        )
 
     def _frozen_anchor(self, policy: StochasticPolicy, anchor_policy: Any) -> StochasticPolicy:
         if not isinstance(anchor_policy, StochasticPolicy):
@@ -379,7 +385,7 @@ class PPO(BatchLearner):
         )
         v = batch.valid
         anchor_coef = self.anchor_kl_coef if self.anchor is not None else 0.0
-        nac = self._numpy if self.numpy_update and anchor_coef == 0 else None
+        nac = self._numpy if self.numpy_update and (anchor_coef == 0 or self._numpy_anchor) else None
         # Everything in the networks' dtype once, not per minibatch: the minibatch data are
         # (observations or the networks' input features, actions, old log-probs, returns, old values).
         dtype = next(self._policy.parameters()).dtype
@@ -423,7 +429,7 @@ class PPO(BatchLearner):
                 adv_e = _minibatch_advantages(adv_t[perm], cfg.batch_size, cfg.normalize_advantage)
                 if nac is not None:
                     scalars, log_ratio_all = self._numpy_epoch(
-                        nac, [x[perm.numpy()] for x in data], adv_e, adam
+                        nac, [x[perm.numpy()] for x in data], adv_e, adam, anchor_coef, anchor_stats
                     )
                 else:
                     epoch_data = [x[perm] for x in data]
@@ -537,7 +543,13 @@ class PPO(BatchLearner):
             return torch.stack(scalars).view(-1, 5), torch.cat(log_ratios)
 
     def _numpy_epoch(
-        self, nac: NumpyActorCritic, data: list[np.ndarray], adv_e: list[torch.Tensor], adam: _AdamStep
+        self,
+        nac: NumpyActorCritic,
+        data: list[np.ndarray],
+        adv_e: list[torch.Tensor],
+        adam: _AdamStep,
+        anchor_coef: float,
+        anchor_stats: list[torch.Tensor],
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """:meth:`_autograd_epoch` with the gradients by :class:`NumpyActorCritic` (see its module
         for the derivatives). Autograd splits ``torch.min``/``max``'s gradient evenly between tied
@@ -562,7 +574,12 @@ class PPO(BatchLearner):
                     clipped = np.clip(ratio, 1 - cfg.clip_range, 1 + cfg.clip_range)
                     surrogate = np.minimum(ratio * a, clipped * a)
                     active = ratio * a <= clipped * a  # the unclipped term is the minimum (or ties)
-                nac.policy_backward(-(a * ratio * active) / dt.type(n), -cfg.ent_coef / n)
+                kl_term = 0.0
+                if anchor_coef > 0:
+                    anchor_kl = float(nac.anchor_kl(x_e[sl]).mean())
+                    kl_term = anchor_coef * anchor_kl
+                    anchor_stats.append(torch.tensor(anchor_kl, dtype=torch.float64))
+                nac.policy_backward(-(a * ratio * active) / dt.type(n), -cfg.ent_coef / n, anchor_coef / n)
                 value = nac.values(x_e[sl])
                 err = value - ret_e[sl]
                 if cfg.clip_range_vf is None:
@@ -580,7 +597,7 @@ class PPO(BatchLearner):
                     0.5 * float(sq.mean()),
                     float(ent.mean()),
                 )
-                loss = pg_loss + cfg.vf_coef * vf_loss - cfg.ent_coef * entropy
+                loss = pg_loss + cfg.vf_coef * vf_loss - cfg.ent_coef * entropy + kl_term
                 grad_norm = nac.clip_grad_norm(cfg.max_grad_norm)
                 if math.isfinite(grad_norm):  # else the caller refuses the update at the epoch's end
                     adam.step()
