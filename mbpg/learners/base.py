@@ -459,6 +459,14 @@ def _metrics_from_plain(d: dict[str, Any]) -> UpdateMetrics:
     )
 
 
+def check_same_spaces(learner: str, policy: Any, other: Any, *, what: str) -> None:
+    """ValueError naming ``what`` unless ``other`` has the policy's observation and action spaces."""
+    for space in ("observation_space", "action_space"):
+        mine, theirs = getattr(policy, space), getattr(other, space)
+        if mine != theirs:
+            raise ValueError(f"{learner}: {what}.{space} {theirs} does not match the policy's {space} {mine}")
+
+
 def config_state(config: Any) -> dict[str, Any]:
     """A config dataclass as plain data for a checkpoint: fields holding other objects (a callable,
     a module) as their repr. :func:`restore_config` reads it back."""

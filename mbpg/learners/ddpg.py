@@ -24,7 +24,13 @@ from gymnasium import spaces
 
 from mbpg.checkpoint import numpy_generator_state, restore_numpy_generator
 from mbpg.interfaces import DeterministicPolicy
-from mbpg.learners.base import BatchLearner, check_finite, check_positive, check_unit_interval
+from mbpg.learners.base import (
+    BatchLearner,
+    check_finite,
+    check_positive,
+    check_same_spaces,
+    check_unit_interval,
+)
 from mbpg.learners.critics import QNetwork
 from mbpg.rollout import Batch
 
@@ -280,12 +286,7 @@ class DDPG(BatchLearner):
                 f"{self.name}: anchor_policy must be a DeterministicPolicy, "
                 f"got {type(anchor_policy).__name__}"
             )
-        for what in ("observation_space", "action_space"):
-            mine, theirs = getattr(policy, what), getattr(anchor_policy, what)
-            if mine != theirs:
-                raise ValueError(
-                    f"{self.name}: anchor_policy.{what} {theirs} does not match the policy's {what} {mine}"
-                )
+        check_same_spaces(self.name, policy, anchor_policy, what="anchor_policy")
         anchor = copy.deepcopy(anchor_policy)  # frozen as it is now
         anchor.requires_grad_(False)
         return anchor

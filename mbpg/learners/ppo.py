@@ -39,6 +39,7 @@ from mbpg.learners.base import (
     BatchLearner,
     NonFiniteUpdateError,
     check_positive,
+    check_same_spaces,
     check_unit_interval,
     require_stochastic,
 )
@@ -343,12 +344,7 @@ class PPO(BatchLearner):
                 f"{self.name}: anchor_policy must be a StochasticPolicy (a distribution to take the KL "
                 f"to), got {type(anchor_policy).__name__}"
             )
-        for what in ("observation_space", "action_space"):
-            mine, theirs = getattr(policy, what), getattr(anchor_policy, what)
-            if mine != theirs:
-                raise ValueError(
-                    f"{self.name}: anchor_policy.{what} {theirs} does not match the policy's {what} {mine}"
-                )
+        check_same_spaces(self.name, policy, anchor_policy, what="anchor_policy")
         # Copied before PPO attaches an observation normaliser to the policy: the anchor stays the
         # function of raw observations it was trained as (its own normaliser, if any, frozen).
         anchor = copy.deepcopy(anchor_policy)
