@@ -357,15 +357,41 @@ def collect_demonstrations(
         raise TypeError(
             f"expert: expected an mbpg Policy (act, observation_space, action_space), got {expert!r}"
         )
+    demos, _ = record_episodes(
+        expert,
+        env,
+        episodes=episodes,
+        seed=seed,
+        num_envs=num_envs,
+        deterministic=deterministic,
+        name=expert_name(expert) if name is None else name,
+        env_kwargs=env_kwargs,
+    )
+    return demos
+
+
+def record_episodes(
+    policy: Policy,
+    env: Any,
+    *,
+    episodes: int,
+    seed: int | None,
+    num_envs: int,
+    deterministic: bool,
+    name: str,
+    env_kwargs: dict[str, Any] | None = None,
+) -> tuple[Demonstrations, Any]:
+    """:func:`collect_demonstrations`'s rollout: the :class:`Demonstrations` and the sampler's
+    padded episodes (``.log_probs``, ``.mask``, ``[E, L]``) they were cut from."""
     sampler = Sampler(env, num_envs=num_envs, seed=seed, **(env_kwargs or {}))
     try:
-        batch = sampler.sample(expert, episodes=episodes, deterministic=deterministic)
+        batch = sampler.sample(policy, episodes=episodes, deterministic=deterministic)
     finally:
         if not isinstance(env, (gym.Env, VectorEnv)):
             sampler.close()
     eps = batch.episodes()
     mask = eps.mask
-    return Demonstrations(
+    demos = Demonstrations(
         observations=eps.obs[mask],
         actions=eps.actions[mask],
         rewards=eps.rewards[mask],
@@ -373,5 +399,6 @@ def collect_demonstrations(
         terminated=eps.terminated,
         observation_space=SpaceSpec.of(sampler.observation_space, name="env.observation_space"),
         action_space=SpaceSpec.of(sampler.action_space, name="env.action_space"),
-        name=expert_name(expert) if name is None else name,
+        name=name,
     )
+    return demos, eps

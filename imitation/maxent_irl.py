@@ -51,13 +51,11 @@ import scipy.optimize
 import scipy.sparse
 import scipy.sparse.linalg
 import torch
-from gymnasium.vector import VectorEnv
 from scipy.special import logsumexp, softmax
 
-from imitation.demonstrations import Demonstrations, SpaceSpec, expert_name
+from imitation.demonstrations import Demonstrations, expert_name, record_episodes
 from mbpg.interfaces import StochasticPolicy
 from mbpg.learners.base import check_positive
-from mbpg.rollout import Sampler
 from planners.tabular import TabularModel, transition_matrix
 
 OPTIMIZERS = ("gradient", "adam", "lbfgs")
@@ -578,25 +576,17 @@ def sample_trajectories(
         raise TypeError(
             f"policy: expected a StochasticPolicy (its log-probabilities are needed), got {policy!r}"
         )
-    sampler = Sampler(env, num_envs=num_envs, seed=seed, **env_kwargs)
-    try:
-        batch = sampler.sample(policy, episodes=episodes, deterministic=False)
-    finally:
-        if not isinstance(env, (gym.Env, VectorEnv)):
-            sampler.close()
-    eps = batch.episodes()
-    mask = eps.mask
-    demos = Demonstrations(
-        observations=eps.obs[mask],
-        actions=eps.actions[mask],
-        rewards=eps.rewards[mask],
-        episode_lengths=eps.lengths,
-        terminated=eps.terminated,
-        observation_space=SpaceSpec.of(sampler.observation_space, name="env.observation_space"),
-        action_space=SpaceSpec.of(sampler.action_space, name="env.action_space"),
+    demos, eps = record_episodes(
+        policy,
+        env,
+        episodes=episodes,
+        seed=seed,
+        num_envs=num_envs,
+        deterministic=False,
         name=expert_name(policy),
+        env_kwargs=env_kwargs,
     )
-    return demos, np.where(mask, eps.log_probs, 0.0).sum(axis=1)
+    return demos, np.where(eps.mask, eps.log_probs, 0.0).sum(axis=1)
 
 
 def trajectory_log_probs(policy: StochasticPolicy, trajectories: Any) -> np.ndarray:
