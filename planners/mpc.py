@@ -50,6 +50,12 @@ from planners._rows import first_actions_by_row, observation_state
 
 SHIFTED_PLAN, LQR_ACTION, ZERO_ACTION = "shifted_plan", "lqr", "zero"
 NON_FINITE_STATE = "Invalid_Initial_State: non-finite state (solver not called)"
+SOLVERS = ("ipopt", "sqp", "rti")
+DEFAULT_SOLVER = "sqp"
+_HESSIAN_MARGIN = 1e-7  # smallest eigenvalue of a convexified Hessian block
+#: Largest violation of the linearised constraints and bounds at which an RTI step is accepted.
+RTI_FEASIBILITY_TOL = 1e-6
+_QRQP_QUIET = {"print_iter": False, "print_header": False, "print_info": False, "error_on_fail": False}
 
 
 class PlanningError(RuntimeError):
@@ -170,12 +176,14 @@ def _bounds(value: Any, default: np.ndarray, dim: int, *, name: str) -> np.ndarr
 
 @dataclass
 class _Slot:
-    """Warm start of one trajectory: the shifted last solution and the plan kept for fallback."""
+    """Warm start of one trajectory: the last solution, its multipliers and the plan kept for fallback."""
 
-    X: np.ndarray  # [n, H + 1] initial guess of the states
-    U: np.ndarray  # [m, H] initial guess of the actions
+    w: casadi.DM  # [nw] last solution [vec(X); vec(U)] (or the fallback's trajectory), not yet shifted
+    lam_w: casadi.DM  # [nw] multipliers of the bounds on w
+    lam_g: casadi.DM  # [n (H + 1)] multipliers of the initial-state and dynamics constraints
     plan: np.ndarray | None = None  # [H, m] last successful plan
     plan_age: int = 0  # steps since it was made
+    converged: bool = False  # the last step was a successful solve (the RTI solver may go on from it)
 
 
 class MPC:
@@ -229,6 +237,8 @@ class MPC:
         action_high: Any = None,
         dynamics: Callable[[Any, Any], Any] | None = None,
         strict: bool = False,
+        solver: str = DEFAULT_SOLVER,
+        rti_iterations: int = 1,
         compiled: bool = True,
         max_iter: int = 100,
         tol: float = 1e-8,
@@ -242,6 +252,19 @@ class MPC:
             raise ValueError(f"max_iter: expected a positive integer, got {max_iter!r}")
         if not (isinstance(tol, (int, float)) and math.isfinite(tol) and tol > 0):
             raise ValueError(f"tol: expected a positive number, got {tol!r}")
+        if solver not in SOLVERS:
+            raise ValueError(f"solver: expected one of {', '.join(map(repr, SOLVERS))}, got {solver!r}")
+        if (
+            isinstance(rti_iterations, bool)
+            or not isinstance(rti_iterations, (int, np.integer))
+            or rti_iterations < 1
+        ):
+            raise ValueError(f"rti_iterations: expected a positive integer, got {rti_iterations!r}")
+        if ipopt_options and solver != "ipopt":
+            raise ValueError(
+                f"ipopt_options: only used with solver='ipopt', got {sorted(ipopt_options)} with "
+                f"solver={solver!r}"
+            )
         if dynamics is None and not callable(getattr(model, "casadi_step", None)):
             raise TypeError(
                 f"model: expected a model with casadi_step(x, u) or a dynamics function, got "
@@ -252,6 +275,8 @@ class MPC:
         self.n = n = int(model.state_dim)
         self.m = m = int(model.action_dim)
         self.strict = bool(strict)
+        self.solver = str(solver)
+        self.rti_iterations = int(rti_iterations)
         self.compiled = bool(compiled)
         self.dynamics = dynamics if dynamics is not None else model.casadi_step
         self.angle_dims = tuple(int(d) for d in getattr(model, "angle_dims", ()))
@@ -346,29 +371,87 @@ class MPC:
 
     def _build(self, stage_cost, terminal_cost, max_iter, tol, expand, ipopt_options, solver_options) -> None:
         n, m, H = self.n, self.m, self.horizon
-        opti = casadi.Opti()
-        X, U, x0 = opti.variable(n, H + 1), opti.variable(m, H), opti.parameter(n)
-        xr, ur = casadi.DM(self.state_ref), casadi.DM(self.action_ref)
-
-        def quadratic(x, u):
-            dx, du = x - xr, u - ur
-            return casadi.bilin(casadi.DM(self.Q), dx, dx) + casadi.bilin(casadi.DM(self.R), du, du)
-
-        stage = stage_cost if stage_cost is not None else quadratic
+        xr = casadi.DM(self.state_ref)
+        stage = stage_cost if stage_cost is not None else self._quadratic_stage
         if terminal_cost is None:
             terminal = None
         elif callable(terminal_cost):
             terminal = terminal_cost
         else:
-            P = lq._symmetric(
-                lq._matrix(terminal_cost, name="terminal_cost", shape=(n, n)),
-                name="terminal_cost",
-                definite=False,
+            P = casadi.DM(
+                lq._symmetric(
+                    lq._matrix(terminal_cost, name="terminal_cost", shape=(n, n)),
+                    name="terminal_cost",
+                    definite=False,
+                )
             )
 
             def terminal(x):
-                return casadi.bilin(casadi.DM(P), x - xr, x - xr)
+                return casadi.bilin(P, x - xr, x - xr)
 
+        # The NLP in the vector w = [vec(X); vec(U)] (column k of X is x_k), bounds as bounds on w.
+        X, U, x0 = casadi.MX.sym("X", n, H + 1), casadi.MX.sym("U", m, H), casadi.MX.sym("x0", n)
+        J, defects = 0, [X[:, 0] - x0]
+        for k in range(H):
+            defects.append(X[:, k + 1] - self.dynamics(X[:, k], U[:, k]))
+            J = J + stage(X[:, k], U[:, k])
+        if terminal is not None:
+            J = J + terminal(X[:, H])
+        w = casadi.vertcat(casadi.vec(X), casadi.vec(U))
+        g = casadi.vertcat(*defects)
+        self._nw, self._ng = int(w.shape[0]), int(g.shape[0])
+        self._lbw = np.concatenate([np.tile(self.state_low, H + 1), np.tile(self.action_low, H)])
+        self._ubw = np.concatenate([np.tile(self.state_high, H + 1), np.tile(self.action_high, H)])
+        nlp = {"x": w, "p": x0, "f": J, "g": g}
+        self._cost_fn = casadi.Function("mpc_cost", [X, U], [J])
+        xs, us = casadi.SX.sym("x", n), casadi.SX.sym("u", m)
+        self._step_fn = casadi.Function("mpc_step", [xs, us], [self.dynamics(xs, us)])
+
+        common = dict(solver_options)
+        common.update({"expand": bool(expand), "print_time": False})
+        if self.solver == "ipopt":
+            options = dict(common)
+            options.update({"ipopt." + key: value for key, value in ipopt_options.items()})
+            options.update(
+                {
+                    "ipopt.print_level": 0,
+                    "ipopt.sb": "yes",
+                    "ipopt.max_iter": int(max_iter),
+                    "ipopt.tol": float(tol),
+                }
+            )
+            if self.compiled:
+                self._nlpsol = casadi.nlpsol("mpc_ipopt", "ipopt", nlp, options)
+            else:
+                self._build_opti(stage, terminal, options)
+        else:
+            # Exact Hessian of the Lagrangian, its diagonal blocks clipped to positive definite.
+            options = {
+                "qpsol": "qrqp",
+                "qpsol_options": dict(_QRQP_QUIET),
+                "convexify_strategy": "eigen-clip",
+                "convexify_margin": _HESSIAN_MARGIN,
+                "print_header": False,
+                "print_iteration": False,
+                "print_status": False,
+            }
+            options.update(common)
+            options.update({"max_iter": int(max_iter), "tol_pr": float(tol), "tol_du": float(tol)})
+            self._nlpsol = casadi.nlpsol("mpc_sqp", "sqpmethod", nlp, options)
+        if self.solver == "rti":
+            options.update({"max_iter": 1, "max_iter_ls": 0})
+            self._rti_solver = casadi.nlpsol("mpc_rti", "sqpmethod", nlp, options)
+        self._build_helpers(nlp, expand)
+
+    def _quadratic_stage(self, x: Any, u: Any) -> Any:
+        dx, du = x - casadi.DM(self.state_ref), u - casadi.DM(self.action_ref)
+        return casadi.bilin(casadi.DM(self.Q), dx, dx) + casadi.bilin(casadi.DM(self.R), du, du)
+
+    def _build_opti(self, stage, terminal, options) -> None:
+        """The same NLP in casadi ``Opti``, for ``solver="ipopt", compiled=False`` (``opti.solve()``)."""
+        n, m, H = self.n, self.m, self.horizon
+        opti = casadi.Opti()
+        X, U, x0 = opti.variable(n, H + 1), opti.variable(m, H), opti.parameter(n)
         opti.subject_to(X[:, 0] == x0)
         J = 0
         for k in range(H):
@@ -381,25 +464,63 @@ class MPC:
         for i in range(n):
             _bound_row(opti, X[i, :], self.state_low[i], self.state_high[i])
         opti.minimize(J)
-        options = dict(solver_options)
-        options.update({"ipopt." + key: value for key, value in ipopt_options.items()})
-        options.update(
-            {
-                "expand": bool(expand),
-                "print_time": False,
-                "ipopt.print_level": 0,
-                "ipopt.sb": "yes",
-                "ipopt.max_iter": int(max_iter),
-                "ipopt.tol": float(tol),
-            }
-        )
         opti.solver("ipopt", options)
         self._opti, self._X, self._U, self._x0, self._J = opti, X, U, x0, J
-        if self.compiled:
-            self._solve_fn = opti.to_function("mpc_solve", [x0, X, U], [X, U, J])
-        self._cost_fn = casadi.Function("mpc_cost", [X, U], [J])
-        xs, us = casadi.SX.sym("x", n), casadi.SX.sym("u", m)
-        self._step_fn = casadi.Function("mpc_step", [xs, us], [self.dynamics(xs, us)])
+
+    def _build_helpers(self, nlp: dict[str, Any], expand: bool) -> None:
+        """casadi Functions around the solver, so warm starts stay casadi ``DM`` between steps.
+
+        ``self._prepare(w [nw], lam_w [nw], lam_g [ng], x0 [n]) -> (w0, lam_w0, lam_g0)``: the last
+        solution and its multipliers shifted by one step (the last knot repeated), the angles of the
+        states re-wrapped by ``2 pi k`` to the observation's, and ``x_0 = x0`` (initial value
+        embedding, Diehl et al. 2005, sec. 3.1). ``self._linear_residual(w0, w1, x0)`` is the largest
+        violation, at ``w1``, of the constraints linearised at ``w0`` and of the bounds: zero up to
+        rounding for a solved QP step of the SQP method.
+        """
+        n, m, H = self.n, self.m, self.horizon
+        nx = n * (H + 1)
+        w, lam_w, lam_g, x0 = (
+            casadi.SX.sym(name, size)
+            for name, size in (("w", self._nw), ("lam_w", self._nw), ("lam_g", self._ng), ("x0", n))
+        )
+
+        def shift(v: Any, rows: int, cols: int) -> Any:
+            M = casadi.reshape(v, rows, cols)
+            return casadi.horzcat(M[:, 1:], M[:, cols - 1])
+
+        X = shift(w[:nx], n, H + 1)
+        for d in self.angle_dims:
+            X[d, :] = X[d, :] + 2 * np.pi * casadi.floor((x0[d] - X[d, 0]) / (2 * np.pi) + 0.5)
+        X[:, 0] = x0
+        w0 = casadi.vertcat(casadi.vec(X), casadi.vec(shift(w[nx:], m, H)))
+        lam_w0 = casadi.vertcat(casadi.vec(shift(lam_w[:nx], n, H + 1)), casadi.vec(shift(lam_w[nx:], m, H)))
+        lam_g0 = casadi.vec(shift(lam_g, n, H + 1))
+        self._prepare = casadi.Function(
+            "mpc_prepare",
+            [w, lam_w, lam_g, x0],
+            [w0, lam_w0, lam_g0],
+            ["w", "lam_w", "lam_g", "x0"],
+            ["w0", "lam_w0", "lam_g0"],
+        )
+        self._lbw_dm, self._ubw_dm = casadi.DM(self._lbw), casadi.DM(self._ubw)
+        if self.solver != "rti":
+            return
+        sym = casadi.SX if expand else casadi.MX
+        constraints = casadi.Function("mpc_constraints", [nlp["x"], nlp["p"]], [nlp["g"]])
+        if expand:
+            constraints = constraints.expand()
+        wa, wb, p = sym.sym("w0", self._nw), sym.sym("w1", self._nw), sym.sym("x0", n)
+        g0 = constraints(wa, p)
+        linear = g0 + casadi.jtimes(g0, wa, wb - wa)
+        finite_low, finite_high = np.isfinite(self._lbw), np.isfinite(self._ubw)
+        violation = casadi.vertcat(
+            casadi.fabs(linear),
+            (casadi.DM(self._lbw[finite_low]) - wb[np.flatnonzero(finite_low).tolist()]),
+            (wb[np.flatnonzero(finite_high).tolist()] - casadi.DM(self._ubw[finite_high])),
+        )
+        self._linear_residual = casadi.Function(
+            "mpc_linear_residual", [wa, wb, p], [casadi.mmax(casadi.vertcat(violation, 0))]
+        )
 
     # -- the Planner interface ---------------------------------------------------------------------
 
@@ -428,57 +549,94 @@ class MPC:
 
     # -- one solve ---------------------------------------------------------------------------------
 
+    def _fresh_slot(self, x0: np.ndarray) -> _Slot:
+        H = self.horizon
+        X = np.tile(np.where(np.isfinite(x0), x0, 0.0), H + 1)
+        U = np.tile(np.clip(self.action_ref, self.action_low, self.action_high), H)
+        zeros = casadi.DM.zeros
+        return _Slot(w=casadi.DM(np.concatenate([X, U])), lam_w=zeros(self._nw), lam_g=zeros(self._ng))
+
     def _plan(self, x0: np.ndarray, *, slot: int) -> PlanResult:
         start = time.perf_counter()
+        n, m, H = self.n, self.m, self.horizon
         warm = self._slots.get(slot)
         if warm is None:
-            warm = _Slot(
-                X=np.tile(np.where(np.isfinite(x0), x0, 0.0)[:, None], (1, self.horizon + 1)),
-                U=np.tile(
-                    np.clip(self.action_ref, self.action_low, self.action_high)[:, None], (1, self.horizon)
-                ),
-            )
-            self._slots[slot] = warm
+            warm = self._slots[slot] = self._fresh_slot(x0)
         if not np.isfinite(x0).all():
             return self._fail(x0, warm, NON_FINITE_STATE, start)
-        X_init = warm.X.copy()
-        for d in self.angle_dims:  # the observation's angle may be the plan's shifted by 2 pi k
-            X_init[d] += 2 * np.pi * np.round((x0[d] - X_init[d, 0]) / (2 * np.pi))
-        X_init[:, 0] = x0
+        p = casadi.DM(x0)
+        w0, lam_w0, lam_g0 = self._prepare(warm.w, warm.lam_w, warm.lam_g, p)
         self.solve_count += 1
-        if self.compiled:
-            X, U, J = self._solve_fn(x0, X_init, warm.U)
-            stats = self._solve_fn.stats()
-            status, ok = str(stats.get("return_status", "unknown")), bool(stats.get("success", False))
-            X, U, J = np.array(X), np.array(U), float(J)
+        if self.solver == "ipopt" and not self.compiled:
+            w, lam_w, lam_g, J, status, ok = self._solve_opti(p, w0)
+        elif self.solver == "rti" and warm.converged:
+            w, lam_w, lam_g, J, status, ok = self._rti_steps(p, w0, lam_w0, lam_g0)
         else:
-            opti = self._opti
-            opti.set_value(self._x0, x0)
-            opti.set_initial(self._X, X_init)
-            opti.set_initial(self._U, warm.U)
-            try:
-                sol = opti.solve()
-                X, U, J = sol.value(self._X), sol.value(self._U), float(sol.value(self._J))
-                ok = True
-            except RuntimeError:  # ipopt failed; the status is in opti.stats(), the iterate in opti.debug
-                ok = False
-            status = str(opti.stats().get("return_status", "unknown"))
+            sol = self._nlpsol(
+                x0=w0, p=p, lbx=self._lbw_dm, ubx=self._ubw_dm, lbg=0.0, ubg=0.0, lam_x0=lam_w0, lam_g0=lam_g0
+            )
+            stats = self._nlpsol.stats()
+            status, ok = str(stats.get("return_status", "unknown")), bool(stats.get("success", False))
+            w, lam_w, lam_g, J = sol["x"], sol["lam_x"], sol["lam_g"], float(sol["f"])
         if not ok:
             return self._fail(x0, warm, status, start)
-        X, U = np.reshape(X, (self.n, -1)), np.reshape(U, (self.m, -1))
-        if not (np.isfinite(X).all() and np.isfinite(U).all() and math.isfinite(J)):
+        values = np.array(w.nonzeros())
+        states = values[: n * (H + 1)].reshape(H + 1, n)
+        actions = values[n * (H + 1) :].reshape(H, m)
+        if not (np.isfinite(values).all() and math.isfinite(J)):
             return self._fail(x0, warm, f"{status} (non-finite solution)", start)
-        warm.X = np.hstack([X[:, 1:], X[:, -1:]])
-        warm.U = np.hstack([U[:, 1:], U[:, -1:]])
-        warm.plan, warm.plan_age = U.T.copy(), 0
+        warm.w, warm.lam_w, warm.lam_g = w, lam_w, lam_g
+        warm.plan, warm.plan_age, warm.converged = actions, 0, True
         return PlanResult(
-            actions=U.T.copy(),
-            states=X.T.copy(),
+            actions=actions.copy(),
+            states=states,
             cost=J,
             success=True,
             status=status,
             solve_time=time.perf_counter() - start,
         )
+
+    def _solve_opti(self, p: casadi.DM, w0: casadi.DM):
+        n, m, H = self.n, self.m, self.horizon
+        guess = np.array(w0.nonzeros())
+        opti = self._opti
+        opti.set_value(self._x0, p)
+        opti.set_initial(self._X, guess[: n * (H + 1)].reshape(H + 1, n).T)
+        opti.set_initial(self._U, guess[n * (H + 1) :].reshape(H, m).T)
+        try:
+            sol = opti.solve()
+            X, U, J = sol.value(self._X), sol.value(self._U), float(sol.value(self._J))
+            ok = True
+        except RuntimeError:  # ipopt failed; the status is in opti.stats(), the iterate in opti.debug
+            return w0, None, None, float("nan"), str(opti.stats().get("return_status", "unknown")), False
+        status = str(opti.stats().get("return_status", "unknown"))
+        X, U = np.reshape(X, (n, -1)), np.reshape(U, (m, -1))
+        w = casadi.DM(np.concatenate([X.T.ravel(), U.T.ravel()]))
+        return w, casadi.DM.zeros(self._nw), casadi.DM.zeros(self._ng), J, status, ok
+
+    def _rti_steps(self, p: casadi.DM, w: casadi.DM, lam_w: casadi.DM, lam_g: casadi.DM):
+        """``rti_iterations`` full-step SQP iterations from the shifted guess (Diehl et al. 2005).
+
+        Each iteration is one QP at the current iterate; it is accepted only if its step satisfies
+        the linearised constraints and the bounds to :data:`RTI_FEASIBILITY_TOL` (the QP solver's
+        own failure is not reported through the SQP method's one-iteration status).
+        """
+        status, J = "", float("nan")
+        for _ in range(self.rti_iterations):
+            sol = self._rti_solver(
+                x0=w, p=p, lbx=self._lbw_dm, ubx=self._ubw_dm, lbg=0.0, ubg=0.0, lam_x0=lam_w, lam_g0=lam_g
+            )
+            stats = self._rti_solver.stats()
+            status = str(stats.get("return_status", "unknown"))
+            if status not in ("Solve_Succeeded", "Maximum_Iterations_Exceeded"):
+                return w, lam_w, lam_g, J, f"RTI: {status}", False
+            residual = float(self._linear_residual(w, sol["x"], p))
+            if not residual <= RTI_FEASIBILITY_TOL:
+                return w, lam_w, lam_g, J, f"RTI: QP step infeasible (residual {residual:.3g})", False
+            w, lam_w, lam_g, J = sol["x"], sol["lam_x"], sol["lam_g"], float(sol["f"])
+            if status == "Solve_Succeeded":
+                break
+        return w, lam_w, lam_g, J, "RTI_Step_Succeeded" if status != "Solve_Succeeded" else status, True
 
     def _fail(self, x0: np.ndarray, warm: _Slot, status: str, start: float) -> PlanResult:
         if self.strict:
@@ -508,8 +666,9 @@ class MPC:
             if np.isfinite(states).all():
                 cost = float(self._cost_fn(states.T, actions.T))
                 # The fallback is the best guess left: warm-start the next solve from it.
-                warm.X = np.hstack([states.T[:, 1:], states.T[:, -1:]])
-                warm.U = np.hstack([actions.T[:, 1:], actions.T[:, -1:]])
+                warm.w = casadi.DM(np.concatenate([states.ravel(), actions.ravel()]))
+        warm.lam_w, warm.lam_g = casadi.DM.zeros(self._nw), casadi.DM.zeros(self._ng)
+        warm.converged = False
         self.fallback_count += 1
         self.fallbacks[fallback] += 1
         return PlanResult(
