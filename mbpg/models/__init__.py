@@ -5,6 +5,8 @@ Known: :class:`LinearModel`, :class:`CartPoleModel` (the NAC cart-pole), :class:
 (gymnasium's Pendulum-v1 exactly) and :class:`MujocoModel` (any MuJoCo environment's simulator).
 Learned: :class:`LinearRegressionModel` (ridge least squares) and :class:`EnsembleModel`
 (probabilistic MLP ensemble, PETS/MBPO style), fitted on :class:`Transitions`.
+Known task functions: :func:`task_functions` gives the reward, termination and state <->
+observation maps of gymnasium's MuJoCo tasks (:data:`SUPPORTED_TASKS`) as a :class:`TaskFunctions`.
 """
 
 from mbpg.models.cartpole import NAC_ACTION_COST, NAC_STATE_COST, CartPoleModel
@@ -13,6 +15,7 @@ from mbpg.models.learned import EnsembleModel, FitMetrics, LinearRegressionModel
 from mbpg.models.linear import LinearModel
 from mbpg.models.model_env import ModelEnv
 from mbpg.models.mujoco_model import MujocoModel, UnstableSimulationError
+from mbpg.models.mujoco_tasks import SUPPORTED_TASKS, TaskFunctions, task_functions
 from mbpg.models.pendulum import PendulumModel
 
 __all__ = [
@@ -27,6 +30,9 @@ __all__ = [
     "ModelEnv",
     "MujocoModel",
     "PendulumModel",
+    "SUPPORTED_TASKS",
+    "TaskFunctions",
     "Transitions",
     "UnstableSimulationError",
+    "task_functions",
 ]

@@ -124,13 +124,15 @@ class TaskFunctions:
         state_termination: ``state_termination(state, action, next_state) -> bool [B]``.
         observe: ``observe(state [B, nq + nv]) -> obs [B, n]``.
         state_from_obs: ``state_from_obs(obs [B, n]) -> state [B, nq + nv]``.
-        reward_is_exact: ``reward`` equals the env's reward (to rounding) on every transition.
+        reward_is_exact: ``reward`` equals the env's reward (to rounding) on every transition (and
+            ``termination`` its ``terminated``).
         state_reward_is_exact: ``state_reward`` equals the env's reward on every transition (and
             ``state_termination`` its ``terminated``).
         can_terminate: whether the env can terminate with these options.
         obs_dim, action_dim, nq, nv: ``n``, ``m`` and the state layout (``state_dim = nq + nv``).
         dt: the env's ``dt`` (``timestep * frame_skip``).
-        options: the constructor arguments the functions depend on, as the env was made.
+        options: the constructor arguments the functions depend on, as the env was made (a
+            dict; ``reset_noise_scale`` and the rendering options change none of the functions).
         note: what is approximate and what ``state_from_obs`` cannot recover.
     """
 
@@ -858,29 +860,39 @@ def _build_locomotion(env: Any, options: dict[str, Any], env_id: str) -> TaskFun
         clip_hides = False
     reward_is_exact = skip == 0 and not clip_hides and health != "ant"
     notes = [f"{env_id}:"]
-    if health == "ant":
-        notes.append(
-            "the torso's x is qpos[0] of the free joint (the env reads the body position of the last "
-            "RK4 stage); state_reward leaves out the contact cost (contact forces are not a function "
-            "of the state), reward takes it from next_obs"
-            + ("" if n_cfrc else " and, with include_cfrc_ext_in_observation=False, leaves it out too")
-            + "; observe writes 0 for the contact forces."
-        )
     if skip:
         notes.append(
-            f"the observation leaves out qpos[:{skip}]: reward estimates (x' - x) / dt by the mean of "
+            f"The observation leaves out qpos[:{skip}]: reward estimates (x' - x) / dt by the mean of "
             "qvel[0] in obs and next_obs (approximate); state_from_obs sets the hidden positions to 0."
         )
     else:
-        notes.append("reward reads x from the observations (exact forward reward).")
+        notes.append("reward reads x from the observations.")
     if vel_clip is not None:
         notes.append(
-            f"the observation clips qvel to [-{vel_clip:g}, {vel_clip:g}]: state_from_obs returns the "
+            f"The observation clips qvel to [-{vel_clip:g}, {vel_clip:g}]: state_from_obs returns the "
             "clipped velocities"
-            + ("; the velocity check of termination cannot see beyond the clip." if clip_hides else ".")
+            + (
+                "; the healthy check on observations (termination, healthy reward) cannot see a velocity "
+                "beyond a healthy_state_range bound outside the clip."
+                if clip_hides
+                else "."
+            )
+        )
+    if health == "ant":
+        notes.append(
+            "The torso's x is qpos[0] of the free joint; the env reads the body position of the last "
+            "RK4 stage (approximate). Contact forces are not a function of the state: state_reward "
+            "leaves out the contact cost, "
+            + (
+                "reward takes it from next_obs"
+                if n_cfrc
+                else "and so does reward (no contact forces observed)"
+            )
+            + ", observe writes them as 0. The finiteness check on observations sees the observed entries."
         )
     state_exact = health != "ant"
-    notes.append("state_reward and state_termination are exact." if state_exact else "")
+    if state_exact:
+        notes.append("state_reward and state_termination are exact.")
     return TaskFunctions(
         env_id=env_id,
         reward=functools.partial(_loco_reward, p=p),
