@@ -14,6 +14,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from gymnasium.envs.mujoco.hopper_v5 import HopperEnv
 
 from mbpg.models import SUPPORTED_TASKS, TaskFunctions, task_functions
 
@@ -329,7 +330,9 @@ def test_lookup_by_id_and_through_wrappers():
 
 
 def test_refusals():
-    with pytest.raises(ValueError, match=r"CartPole-v1.*supported: InvertedPendulum-v5, .*HalfCheetah-v5"):
+    with pytest.raises(
+        ValueError, match=r"expected one of .*InvertedPendulum-v5, .*HalfCheetah-v5.*CartPole-v1"
+    ):
         task_functions(gym.make("CartPole-v1"))
     with pytest.raises(ValueError, match="HalfCheetah-v4"):
         task_functions("HalfCheetah-v4")
@@ -339,6 +342,8 @@ def test_refusals():
         task_functions(gym.make("Hopper-v5"), ctrl_cost_weight=1.0)
     with pytest.raises(TypeError, match="gymnasium.Env"):
         task_functions(3)
+    with pytest.raises(ValueError, match="spec None"):
+        task_functions(HopperEnv())  # not made by gymnasium.make: no constructor arguments to read
     with pytest.raises(ValueError, match="xml_file='hopper.xml'"):
         task_functions("HalfCheetah-v5", xml_file="hopper.xml")
     with pytest.raises(ValueError, match="main_body"):

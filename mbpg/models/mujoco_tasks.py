@@ -638,9 +638,12 @@ def _check_kinematics(env: Any, env_id: str, options: Mapping[str, Any], formula
         )
         mujoco.mj_kinematics(model, data)
         state = np.concatenate([data.qpos, np.zeros(model.nv)])
-        if not np.allclose(formula(state), read(data), rtol=0.0, atol=1e-9):
+        error = float(np.max(np.abs(formula(state) - read(data))))
+        if not error <= 1e-9:
             raise _refuse_model(
-                env_id, options, "the forward kinematics of the formula do not match MuJoCo's"
+                env_id,
+                options,
+                f"expected MuJoCo's forward kinematics within 1e-9, got an error of {error:.3g}",
             )
 
 
@@ -919,7 +922,7 @@ def _build_locomotion(env: Any, options: dict[str, Any], env_id: str) -> TaskFun
 
 
 def _unsupported(name: str) -> ValueError:
-    return ValueError(f"env: no known task functions for {name}; supported: {', '.join(SUPPORTED_TASKS)}")
+    return ValueError(f"env: expected one of the supported tasks ({', '.join(SUPPORTED_TASKS)}), got {name}")
 
 
 def task_functions(env: Any, **kwargs: Any) -> TaskFunctions:
