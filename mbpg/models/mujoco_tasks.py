@@ -33,11 +33,12 @@ each builder's docstring. What is exact and what is approximate, per task:
   The env's reward and termination read the pole tip ``site_xpos`` after ``mj_step``; MuJoCo's RK4
   integrator leaves there the kinematics of its last Runge-Kutta stage, not of the final
   ``qpos``. Here the tip is the forward kinematics of the final ``qpos`` (the link lengths read
-  from the model), so ``state_reward`` differs from the env's by that stage's offset (a
-  third-order term in the timestep) and ``state_termination`` only within that offset of the
-  ``y <= 1`` boundary; ``reward`` on observations in addition sees the velocity penalty through
-  the clip. ``observe`` writes 0 for the constraint force (non-zero only while the cart is at its
-  rail limit; it depends on the control and the solver, not on the state alone).
+  from the model), so ``state_reward`` differs from the env's by that stage's offset (third order
+  in the timestep for smooth motion, larger where a constraint acts) and ``state_termination``
+  only within that offset of the ``y <= 1`` boundary; ``reward`` on observations in addition sees
+  the velocity penalty through the clip. ``observe`` writes 0 for the constraint force (non-zero
+  only while the cart is at its rail limit; it depends on the control and the solver, not on the
+  state alone).
   ``state_from_obs``: angles via ``atan2`` (in ``(-pi, pi]``), velocities as clipped.
 * **Reacher-v5** (``reacher_v5.py``): the observation is
   ``(cos th, sin th, target xy, qvel[:2], fingertip - target [:2])``; the last pair is, like the
@@ -73,9 +74,10 @@ each builder's docstring. What is exact and what is approximate, per task:
   sets ``x, y`` to 0. Only ``main_body=1`` (the torso) is supported.
 
 Options that change what the functions compute are honoured (weights, ranges,
-``terminate_when_unhealthy``, ``frame_skip`` through ``dt``, ``exclude_current_positions_from_
-observation``, Ant's ``include_cfrc_ext_in_observation``); a model (``xml_file``) whose joints or
-link geometry differ from what the formulas assume is refused with a ``ValueError`` naming it.
+``terminate_when_unhealthy``, ``frame_skip`` through ``dt``,
+``exclude_current_positions_from_observation``, Ant's ``include_cfrc_ext_in_observation``); a
+model (``xml_file``) whose joints or link geometry differ from what the formulas assume is refused
+with a ``ValueError`` naming it.
 """
 
 from __future__ import annotations
