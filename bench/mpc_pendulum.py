@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import sys
 import time
 import warnings
@@ -94,6 +95,11 @@ class DoMPCController:
             warnings.simplefilter("ignore", FutureWarning)
             mpc.setup()
         self.mpc, self.model = mpc, model
+        X, U = casadi.SX.sym("X", 2, HORIZON + 1), casadi.SX.sym("U", 1, HORIZON)
+        cost = sum(model.casadi_cost(X[:, k], U[:, k]) for k in range(HORIZON))
+        cost += model.casadi_cost(X[:, HORIZON], casadi.DM.zeros(1))
+        cost += ENERGY_WEIGHT * (model.energy(X[:, HORIZON]) - model.upright_energy) ** 2
+        self._cost = casadi.Function("do_mpc_cost", [X, U], [cost])
         self.failures = 0
         self._theta = None
 
@@ -105,6 +111,13 @@ class DoMPCController:
         self.mpc.u0 = np.zeros((1, 1))
         self.mpc.set_initial_guess()
 
+    def solution(self) -> tuple[float, float, bool]:
+        """The last solve's first action, optimal cost (the NLP's objective) and success."""
+        opt = self.mpc.opt_x_num
+        X = np.hstack([np.asarray(opt["_x", k, 0, 0]) for k in range(HORIZON + 1)])
+        U = np.hstack([np.asarray(opt["_u", k, 0]) for k in range(HORIZON)])
+        return float(U[0, 0]), float(self._cost(X, U)), bool(self.mpc.solver_stats["success"])
+
     def act(self, obs: np.ndarray) -> np.ndarray:
         state = self.model.state_from_obs(obs)
         self._theta += (state[0] - self._theta + np.pi) % (2 * np.pi) - np.pi  # unwrap
@@ -114,7 +127,11 @@ class DoMPCController:
         return np.asarray(u, dtype=np.float64).reshape(1)
 
 
-def run_episode(env, seed, act, reset):
+def run_episode(env, seed, act, reset, after=None):
+    """One 200-step episode from ``env.reset(seed=seed)``; CPU and wall seconds per ``act``.
+
+    ``after(obs)``, where given, runs after each timed ``act`` (to record the solution untimed).
+    """
     obs, _ = env.reset(seed=seed)
     reset(obs)
     total, cpu, wall = 0.0, [], []
@@ -123,107 +140,204 @@ def run_episode(env, seed, act, reset):
         action = act(obs)
         cpu.append(time.process_time() - c0)
         wall.append(time.perf_counter() - w0)
+        if after is not None:
+            after(obs)
         obs, reward, *_ = env.step(action)
         total += reward
     return total, cpu, wall
 
 
+def our_modes(model, env, quick):
+    """The solver modes of :class:`planners.mpc.MPC` on the same swing-up NLP, by table name."""
+    common = dict(
+        horizon=HORIZON,
+        energy_weight=ENERGY_WEIGHT,
+        max_iter=MAX_ITER,
+        tol=TOL,
+        observation_space=env.observation_space,
+        action_space=env.action_space,
+    )
+    modes = {
+        "sqp (default)": dict(solver="sqp"),
+        "rti, 1 QP/step": dict(solver="rti"),
+        "rti, 2 QP/step": dict(solver="rti", rti_iterations=2),
+        "ipopt": dict(solver="ipopt", ipopt_options={"mu_init": MU_INIT}),
+        "ipopt, warm duals": dict(
+            solver="ipopt", ipopt_options={"mu_init": MU_INIT, "warm_start_init_point": "yes"}
+        ),
+        "ipopt via Opti": dict(solver="ipopt", compiled=False, ipopt_options={"mu_init": MU_INIT}),
+    }
+    if not quick:
+        modes["ipopt, L-BFGS"] = dict(
+            solver="ipopt", ipopt_options={"mu_init": MU_INIT, "hessian_approximation": "limited-memory"}
+        )
+        modes["sqp, osqp QPs"] = dict(solver="sqp", solver_options={"qpsol": "osqp"})
+        if shutil.which("gcc"):
+            modes["sqp, gcc jit"] = dict(
+                solver="sqp",
+                solver_options={
+                    "jit": True,
+                    "compiler": "shell",
+                    "jit_options": {"compiler": "gcc", "flags": ["-O2"], "verbose": False},
+                },
+            )
+    return {name: pendulum_swing_up_mpc(model, **common, **options) for name, options in modes.items()}
+
+
+def agreement(mpc, states, reference):
+    """Largest ``|u_0 - u_0_ref|`` and relative cost gap of ``mpc`` planning along do-mpc's observations.
+
+    ``mpc`` plans at each of do-mpc's observations in turn (so its warm start follows the same
+    trajectory); steps where either solver failed are left out.
+    """
+    du, dj = [], []
+    for episode, refs in zip(states, reference, strict=True):
+        mpc.reset()
+        for obs, (u_ref, cost_ref, ok_ref) in zip(episode, refs, strict=True):
+            result = mpc.plan(obs)
+            if result.success and ok_ref:
+                du.append(abs(float(result.actions[0, 0]) - u_ref))
+                dj.append(abs(result.cost - cost_ref) / max(abs(cost_ref), 1e-9))
+    return (max(du), max(dj), len(du)) if du else (float("nan"), float("nan"), 0)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="5 seeds instead of 20")
+    parser.add_argument("--quick", action="store_true", help="5 seeds and the main modes only")
     parser.add_argument("--seeds", type=int, default=None, help="number of random starts")
     parser.add_argument("--output", type=Path, default=None, help="folder for a JSON of the figures")
     parser.add_argument("--no-do-mpc", action="store_true", help="skip do-mpc (if it is not installed)")
+    parser.add_argument("--no-sampling", action="store_true", help="skip CEM and MPPI")
     args = parser.parse_args()
     torch.set_num_threads(1)
     seeds = args.seeds if args.seeds is not None else (5 if args.quick else 20)
     model = PendulumModel()
     env = gym.make("Pendulum-v1")
-    ours = pendulum_swing_up_mpc(
-        model,
-        horizon=HORIZON,
-        energy_weight=ENERGY_WEIGHT,
-        max_iter=MAX_ITER,
-        tol=TOL,
-        ipopt_options={"mu_init": MU_INIT},
-        observation_space=env.observation_space,
-        action_space=env.action_space,
-    )
-    sampling = dict(
-        horizon=HORIZON,
-        num_samples=200,
-        observation_space=env.observation_space,
-        action_space=env.action_space,
-        seed=0,
-    )
-    cem = CEM(model, num_elites=20, iterations=4, **sampling)
-    mppi = MPPI(model, iterations=2, temperature=1.0, **sampling)
-    methods = {
-        "casadi MPC (ours)": (ours.act, lambda obs: ours.reset()),
-    }
+    ours = our_modes(model, env, args.quick)
+    methods = {name: (mpc.act, lambda obs, mpc=mpc: mpc.reset()) for name, mpc in ours.items()}
     do = None
     if not args.no_do_mpc:
         do = DoMPCController(model)
-        methods[f"do-mpc {do.version}"] = (do.act, do.reset)
-    methods["CEM (ours, 200x4)"] = (cem.act, lambda obs: cem.reset())
-    methods["MPPI (ours, 200x2)"] = (mppi.act, lambda obs: mppi.reset())
+        do_name = f"do-mpc {do.version}"
+        methods[do_name] = (do.act, do.reset)
+    planners = dict(ours)
+    if not args.no_sampling:
+        sampling = dict(
+            horizon=HORIZON,
+            num_samples=200,
+            observation_space=env.observation_space,
+            action_space=env.action_space,
+            seed=0,
+        )
+        planners["CEM (200x4)"] = cem = CEM(model, num_elites=20, iterations=4, **sampling)
+        planners["MPPI (200x2)"] = mppi = MPPI(model, iterations=2, temperature=1.0, **sampling)
+        methods["CEM (200x4)"] = (cem.act, lambda obs: cem.reset())
+        methods["MPPI (200x2)"] = (mppi.act, lambda obs: mppi.reset())
 
     load_before = os.getloadavg()
     results = {name: {"returns": [], "cpu": [], "wall": []} for name in methods}
+    do_states, do_reference = [], []
     start = time.perf_counter()
     for seed in range(seeds):
         for name, (act, reset) in methods.items():
-            total, cpu, wall = run_episode(env, seed, act, reset)
+            after = None
+            if do is not None and name == do_name:
+                states, reference = [], []
+                do_states.append(states)
+                do_reference.append(reference)
+
+                def after(obs, states=states, reference=reference):
+                    states.append(obs)
+                    reference.append(do.solution())
+
+            total, cpu, wall = run_episode(env, seed, act, reset, after)
             results[name]["returns"].append(total)
             results[name]["cpu"] += cpu
             results[name]["wall"] += wall
     elapsed = time.perf_counter() - start
+    agree = {}
+    if do is not None:
+        for name, mpc in ours.items():
+            agree[name] = agreement(mpc, do_states, do_reference)
     load_after = os.getloadavg()
 
-    failures = {
-        "casadi MPC (ours)": f"{ours.fallback_count} fallbacks",
-        "CEM (ours, 200x4)": f"{cem.fallback_count} fallbacks",
-        "MPPI (ours, 200x2)": f"{mppi.fallback_count} fallbacks",
-    }
-    if do is not None:
-        failures[f"do-mpc {do.version}"] = f"{do.failures} failed solves"
     print(
-        f"Pendulum-v1 swing-up, {seeds} seeds x 200 steps, horizon {HORIZON}; "
-        f"load average {load_before[0]:.1f} before, {load_after[0]:.1f} after ({os.cpu_count()} cores); "
-        f"{elapsed:.0f} s"
+        f"Pendulum-v1 swing-up, seeds 0..{seeds - 1} x 200 steps (the same starts for every method), horizon "
+        f"{HORIZON}; load average {load_before[0]:.1f} before, {load_after[0]:.1f} after "
+        f"({os.cpu_count()} cores); {elapsed:.0f} s"
     )
-    header = (
-        f"| {'method':<22} | {'mean return':>11} | {'worst':>7} | {'CPU ms median':>13} | "
-        f"{'CPU ms p90':>10} | {'wall ms median':>14} | {'failures':<18} |"
-    )
-    print(header)
-    print("|" + "|".join("-" * (len(c)) for c in header.split("|")[1:-1]) + "|")
+    columns = [
+        ("method", 20, "s"),
+        ("CPU ms med", 10, ".3f"),
+        ("CPU ms mean", 11, ".3f"),
+        ("wall ms med", 11, ".3f"),
+        ("do-mpc/x CPU", 12, ".1f"),
+        ("do-mpc/x wall", 13, ".1f"),
+        ("mean return", 11, ".2f"),
+        ("worst", 7, ".1f"),
+        ("max |du0|", 9, ".1e"),
+        ("max cost rel", 12, ".1e"),
+        ("failures", 20, "s"),
+    ]
+    print("| " + " | ".join(f"{c:>{w}}" if f != "s" else f"{c:<{w}}" for c, w, f in columns) + " |")
+    print("|" + "|".join("-" * (w + 2) for _, w, _ in columns) + "|")
+    ref = results[do_name] if do is not None else None
+    ref_cpu = float(np.median(ref["cpu"])) if ref else float("nan")
+    ref_wall = float(np.median(ref["wall"])) if ref else float("nan")
     summary = {}
     for name, r in results.items():
-        cpu, wall = 1e3 * np.array(r["cpu"]), 1e3 * np.array(r["wall"])
+        cpu, wall = np.array(r["cpu"]), np.array(r["wall"])
+        if name in planners:
+            p = planners[name]
+            failures = f"{p.fallback_count} fallbacks"
+        else:
+            failures = f"{do.failures} failed solves"
+        du, dj, compared = agree.get(name, (float("nan"), float("nan"), 0))
         row = {
+            "cpu_ms_median": 1e3 * float(np.median(cpu)),
+            "cpu_ms_mean": 1e3 * float(np.mean(cpu)),
+            "cpu_ms_p90": 1e3 * float(np.percentile(cpu, 90)),
+            "wall_ms_median": 1e3 * float(np.median(wall)),
+            "wall_ms_mean": 1e3 * float(np.mean(wall)),
+            "ratio_cpu_median": ref_cpu / float(np.median(cpu)),
+            "ratio_wall_median": ref_wall / float(np.median(wall)),
             "mean_return": float(np.mean(r["returns"])),
             "worst_return": float(np.min(r["returns"])),
-            "cpu_ms_median": float(np.median(cpu)),
-            "cpu_ms_p90": float(np.percentile(cpu, 90)),
-            "wall_ms_median": float(np.median(wall)),
+            "max_first_action_gap": du,
+            "max_cost_rel_gap": dj,
+            "steps_compared": compared,
             "returns": [float(x) for x in r["returns"]],
-            "failures": failures[name],
+            "failures": failures,
         }
         summary[name] = row
+        values = [
+            name,
+            row["cpu_ms_median"],
+            row["cpu_ms_mean"],
+            row["wall_ms_median"],
+            row["ratio_cpu_median"],
+            row["ratio_wall_median"],
+            row["mean_return"],
+            row["worst_return"],
+            du,
+            dj,
+            failures,
+        ]
         print(
-            f"| {name:<22} | {row['mean_return']:>11.1f} | {row['worst_return']:>7.1f} | "
-            f"{row['cpu_ms_median']:>13.2f} | {row['cpu_ms_p90']:>10.2f} | {row['wall_ms_median']:>14.2f} | "
-            f"{failures[name]:<18} |"
+            "| "
+            + " | ".join(
+                f"{v:<{w}}" if f == "s" else ("-" * w if not np.isfinite(v) else f"{v:>{w}{f}}")
+                for v, (_, w, f) in zip(values, columns, strict=True)
+            )
+            + " |"
         )
     if do is not None:
-        ref, mine = summary[f"do-mpc {do.version}"], summary["casadi MPC (ours)"]
-        ratio = ref["cpu_ms_median"] / mine["cpu_ms_median"]
+        mine = summary["sqp (default)"]
         print(
-            f"speed-up of ours over do-mpc: {ratio:.2f}x (CPU median), "
-            f"{ref['cpu_ms_p90'] / mine['cpu_ms_p90']:.2f}x (CPU p90), "
-            f"{ref['wall_ms_median'] / mine['wall_ms_median']:.2f}x (wall median); "
-            f"return {mine['mean_return']:.1f} vs {ref['mean_return']:.1f}"
+            f"default (sqp) against do-mpc: {mine['ratio_cpu_median']:.1f}x faster per step (CPU median), "
+            f"{1e3 * np.mean(ref['cpu']) / mine['cpu_ms_mean']:.1f}x (CPU mean), "
+            f"{mine['ratio_wall_median']:.1f}x (wall median); mean return {mine['mean_return']:.2f} vs "
+            f"{summary[do_name]['mean_return']:.2f}"
         )
     if args.output is not None:
         args.output.mkdir(parents=True, exist_ok=True)

@@ -1,4 +1,4 @@
-"""Gradient-based nonlinear MPC: multiple shooting with casadi ``Opti`` and ipopt.
+"""Gradient-based nonlinear MPC: multiple shooting in casadi, solved by SQP, real-time iterations or ipopt.
 
 At each step the planner solves, from the current state ``x0``,
 
@@ -12,14 +12,35 @@ casadi function; ``V_f`` is by default the LQR value ``(x - x_r)' P (x - x_r)`` 
 linearisation at the reference (Chen & Allgöwer 1998: with the exact linear model and inactive
 constraints the horizon-H problem then equals the infinite-horizon one and ``u_0 = -K x0``).
 
-The NLP is built once with ``x0`` as an ``opti.parameter()``; each step re-solves it, warm-started
-from the previous solution shifted by one step (primal only: passing the previous multipliers with
-ipopt's ``warm_start_init_point`` was measured slower on the pendulum swing-up, 5.7 vs 4.1 ms).
-With ``compiled=True`` (default) the problem is turned into one casadi Function by
-``opti.to_function``, which skips ``Opti``'s Python-side bookkeeping per solve.
+The NLP is built once in the vector ``w = [vec(X); vec(U)]`` with ``x0`` as its parameter and the
+box bounds as bounds on ``w``, and handed to casadi's ``nlpsol``; each step calls that Function
+directly, warm-started from the previous solution and its multipliers shifted by one step (the last
+knot repeated; a casadi Function does the shift, so nothing leaves casadi between steps). Three
+solvers, ``MPC(solver=...)``:
 
-Failure is never silent. When ipopt does not report success (or ``x0`` is not finite) the plan has
-``success=False``, ipopt's ``return_status``, and a fallback, in this order:
+* ``"sqp"`` (default) — sequential quadratic programming (Nocedal & Wright 2006, *Numerical
+  Optimization*, ch. 18: the local SQP method, Algorithm 18.1, with a line search on a merit
+  function as in Algorithm 18.3) by casadi's
+  ``sqpmethod``: the exact Hessian of the Lagrangian, whose diagonal blocks (one per stage
+  ``(x_k, u_k)``, multiple shooting makes it block diagonal) have their eigenvalues clipped to be
+  positive, and each QP solved by casadi's active-set ``qrqp``. Iterates to ``tol`` like ipopt, so
+  it finds the same local solution; from a warm start close to it one or two QPs suffice.
+* ``"rti"`` — the real-time iteration (Diehl, Bock & Schlöder 2005, "A real-time iteration scheme
+  for nonlinear optimization in optimal feedback control", SIAM J. Control Optim. 43(5)):
+  ``rti_iterations`` full-step SQP iterations per step (one QP each) from the shifted solution,
+  with the measured state entering the QP linearly through the constraint ``x_0 = x0`` (their
+  initial value embedding). It does not iterate to convergence, so the plan's dynamics defects are
+  of second order in the step rather than zero; the first step of a trajectory, and the step after
+  any failure, solve with ``"sqp"`` to ``tol`` instead. A step counts as failed when the SQP method
+  reports anything but convergence or its iteration limit, or when the QP step violates the
+  linearised constraints or the bounds by more than :data:`RTI_FEASIBILITY_TOL` (the SQP method
+  does not report a failed QP as such after one iteration).
+* ``"ipopt"`` — the interior-point method of Wächter & Biegler 2006 (Math. Program. 106(1)); with
+  ``compiled=False`` through casadi ``Opti`` and ``opti.solve()`` (the bounds as constraints).
+  Shifted multipliers are passed too, which ipopt uses with ``warm_start_init_point="yes"``.
+
+Failure is never silent. When the solver does not report success (or ``x0`` is not finite) the plan
+has ``success=False``, the solver's ``return_status``, and a fallback, in this order:
 
 1. ``"shifted_plan"`` — the last successful plan shifted by the number of steps since it was made
    (its last action repeated to fill the horizon), while it still has planned actions left;
@@ -56,6 +77,7 @@ _HESSIAN_MARGIN = 1e-7  # smallest eigenvalue of a convexified Hessian block
 #: Largest violation of the linearised constraints and bounds at which an RTI step is accepted.
 RTI_FEASIBILITY_TOL = 1e-6
 _QRQP_QUIET = {"print_iter": False, "print_header": False, "print_info": False, "error_on_fail": False}
+_OSQP_QUIET = {"osqp": {"verbose": False}, "error_on_fail": False}
 
 
 class PlanningError(RuntimeError):
@@ -211,11 +233,17 @@ class MPC:
         dynamics: ``(x, u) -> next x`` in casadi, instead of ``model.casadi_step`` (for example
             ``lambda x, u: pendulum.casadi_step(x, u, clip=False)``, or :func:`torch_mlp_to_casadi`).
         strict: raise :class:`PlanningError` on failure instead of falling back.
-        compiled: solve through ``opti.to_function`` (faster) instead of ``opti.solve()``.
-        max_iter, tol: ipopt's iteration limit and tolerance.
+        solver: ``"sqp"`` (default), ``"rti"`` or ``"ipopt"``, as in the module docstring.
+        rti_iterations: SQP iterations per step with ``solver="rti"`` (Diehl et al. 2005 take one).
+        compiled: with ``solver="ipopt"``, call the ``nlpsol`` Function directly (``True``) or go
+            through casadi ``Opti`` and ``opti.solve()`` (``False``); the other solvers ignore it.
+        max_iter, tol: the solver's iteration limit and tolerance (ipopt's ``tol``; the SQP method's
+            ``tol_pr`` and ``tol_du``, the largest constraint violation and Lagrangian gradient).
         expand: expand the NLP's expressions to casadi SX (faster function evaluations).
-        ipopt_options: further ipopt options by ipopt's own names (``{"mu_strategy": "adaptive"}``).
-        solver_options: further casadi ``nlpsol`` options (``{"jit": True, "compiler": "shell"}``).
+        ipopt_options: further ipopt options by ipopt's own names (``{"mu_init": 1e-3}``); only with
+            ``solver="ipopt"``.
+        solver_options: further casadi ``nlpsol`` options (``{"jit": True, "compiler": "shell"}``;
+            ``{"qpsol": "osqp"}`` for the SQP method's QPs).
     """
 
     def __init__(
@@ -426,9 +454,10 @@ class MPC:
                 self._build_opti(stage, terminal, options)
         else:
             # Exact Hessian of the Lagrangian, its diagonal blocks clipped to positive definite.
+            quiet = {"qrqp": _QRQP_QUIET, "osqp": _OSQP_QUIET}.get(common.get("qpsol", "qrqp"), {})
             options = {
                 "qpsol": "qrqp",
-                "qpsol_options": dict(_QRQP_QUIET),
+                "qpsol_options": dict(quiet),
                 "convexify_strategy": "eigen-clip",
                 "convexify_margin": _HESSIAN_MARGIN,
                 "print_header": False,
@@ -470,10 +499,10 @@ class MPC:
     def _build_helpers(self, nlp: dict[str, Any], expand: bool) -> None:
         """casadi Functions around the solver, so warm starts stay casadi ``DM`` between steps.
 
-        ``self._prepare(w [nw], lam_w [nw], lam_g [ng], x0 [n]) -> (w0, lam_w0, lam_g0)``: the last
+        ``self._prepare(w [nw], lam_w [nw], lam_g [ng], x0 [n]) -> (w0, lam_w0, lam_g0, x0)``: the last
         solution and its multipliers shifted by one step (the last knot repeated), the angles of the
         states re-wrapped by ``2 pi k`` to the observation's, and ``x_0 = x0`` (initial value
-        embedding, Diehl et al. 2005, sec. 3.1). ``self._linear_residual(w0, w1, x0)`` is the largest
+        embedding of Diehl et al. 2005). ``self._linear_residual(w0, w1, x0)`` is the largest
         violation, at ``w1``, of the constraints linearised at ``w0`` and of the bounds: zero up to
         rounding for a solved QP step of the SQP method.
         """
@@ -498,9 +527,9 @@ class MPC:
         self._prepare = casadi.Function(
             "mpc_prepare",
             [w, lam_w, lam_g, x0],
-            [w0, lam_w0, lam_g0],
+            [w0, lam_w0, lam_g0, x0],
             ["w", "lam_w", "lam_g", "x0"],
-            ["w0", "lam_w0", "lam_g0"],
+            ["w0", "lam_w0", "lam_g0", "p"],
         )
         self._lbw_dm, self._ubw_dm = casadi.DM(self._lbw), casadi.DM(self._ubw)
         if self.solver != "rti":
@@ -564,8 +593,8 @@ class MPC:
             warm = self._slots[slot] = self._fresh_slot(x0)
         if not np.isfinite(x0).all():
             return self._fail(x0, warm, NON_FINITE_STATE, start)
-        p = casadi.DM(x0)
-        w0, lam_w0, lam_g0 = self._prepare(warm.w, warm.lam_w, warm.lam_g, p)
+        # x0 comes back as a DM too: converting numpy to casadi once costs more than the call.
+        w0, lam_w0, lam_g0, p = self._prepare(warm.w, warm.lam_w, warm.lam_g, x0)
         self.solve_count += 1
         if self.solver == "ipopt" and not self.compiled:
             w, lam_w, lam_g, J, status, ok = self._solve_opti(p, w0)
@@ -617,9 +646,9 @@ class MPC:
     def _rti_steps(self, p: casadi.DM, w: casadi.DM, lam_w: casadi.DM, lam_g: casadi.DM):
         """``rti_iterations`` full-step SQP iterations from the shifted guess (Diehl et al. 2005).
 
-        Each iteration is one QP at the current iterate; it is accepted only if its step satisfies
-        the linearised constraints and the bounds to :data:`RTI_FEASIBILITY_TOL` (the QP solver's
-        own failure is not reported through the SQP method's one-iteration status).
+        Each iteration is one QP at the current iterate, accepted only if its step satisfies the
+        linearised constraints and the bounds to :data:`RTI_FEASIBILITY_TOL`; returns
+        ``(w, lam_w, lam_g, cost, status, ok)``.
         """
         status, J = "", float("nan")
         for _ in range(self.rti_iterations):
@@ -715,9 +744,10 @@ def pendulum_swing_up_mpc(
     default 0.9 is ``0.1 (e - e_up)^2`` in the per-inertia units ``e = theta_dot^2 / 2 + 15 cos``):
     without it the horizon-30 plan gets stuck at full torque from some starts. Dynamics unclipped
     with ``|u| <= 2`` and ``|theta_dot| <= 8`` as bounds (see the model's docstring). ``Q, R`` are the
-    cost's quadratic part at the upright rest, for the LQR fallback. ``options`` go to :class:`MPC`;
-    ipopt's ``mu_init`` defaults to 1e-3 here (the warm start is close: 4.5 instead of 5.6
-    iterations per solve on the swing-up).
+    cost's quadratic part at the upright rest, for the LQR fallback. ``options`` go to :class:`MPC`
+    (``solver="sqp"`` by default); with ``solver="ipopt"``, ipopt's ``mu_init`` is 1e-3 unless
+    ``ipopt_options`` sets it (the shifted warm start is close to the solution, so the barrier
+    parameter can start small).
     """
     from mbpg.models.pendulum import PendulumModel
 
@@ -734,6 +764,8 @@ def pendulum_swing_up_mpc(
         observation_space = spaces.Box(-high, high, dtype=np.float32)
     if action_space is None:
         action_space = spaces.Box(-model.max_torque, model.max_torque, (1,), np.float32)
+    if options.get("solver", DEFAULT_SOLVER) == "ipopt":
+        options["ipopt_options"] = {"mu_init": 1e-3, **(options.get("ipopt_options") or {})}
     return MPC(
         model,
         horizon=horizon,
