@@ -74,6 +74,8 @@ NON_FINITE_STATE = "Invalid_Initial_State: non-finite state (solver not called)"
 SOLVERS = ("ipopt", "sqp", "rti")
 DEFAULT_SOLVER = "sqp"
 _HESSIAN_MARGIN = 1e-7  # smallest eigenvalue of a convexified Hessian block
+#: Statuses of a successful RTI step: it met the tolerance, or (the usual case) it did not yet.
+RTI_CONVERGED, RTI_STEP = "RTI_Converged", "RTI_Step_Succeeded"
 #: Largest violation of the linearised constraints and bounds at which an RTI step is accepted.
 RTI_FEASIBILITY_TOL = 1e-6
 _QRQP_QUIET = {"print_iter": False, "print_header": False, "print_info": False, "error_on_fail": False}
@@ -305,6 +307,7 @@ class MPC:
         self.strict = bool(strict)
         self.solver = str(solver)
         self.rti_iterations = int(rti_iterations)
+        self.ipopt_options = dict(ipopt_options or {})
         self.compiled = bool(compiled)
         self.dynamics = dynamics if dynamics is not None else model.casadi_step
         self.angle_dims = tuple(int(d) for d in getattr(model, "angle_dims", ()))
@@ -665,7 +668,7 @@ class MPC:
             w, lam_w, lam_g, J = sol["x"], sol["lam_x"], sol["lam_g"], float(sol["f"])
             if status == "Solve_Succeeded":
                 break
-        return w, lam_w, lam_g, J, "RTI_Step_Succeeded" if status != "Solve_Succeeded" else status, True
+        return w, lam_w, lam_g, J, RTI_CONVERGED if status == "Solve_Succeeded" else RTI_STEP, True
 
     def _fail(self, x0: np.ndarray, warm: _Slot, status: str, start: float) -> PlanResult:
         if self.strict:

@@ -28,14 +28,24 @@ def lq_mpc(horizon=5, **kwargs):
     return MPC(LinearModel(A, B), horizon=horizon, Q=Q, R=R, **kwargs)
 
 
-@pytest.mark.parametrize("compiled", [True, False])
-def test_terminal_lqr_cost_reproduces_the_lqr_gain(compiled):
-    mpc = lq_mpc(horizon=5, compiled=compiled)
+SOLVER_CASES = [
+    pytest.param({"solver": "sqp"}, id="sqp"),
+    pytest.param({"solver": "rti"}, id="rti"),
+    pytest.param({"solver": "ipopt"}, id="ipopt"),
+    pytest.param({"solver": "ipopt", "compiled": False}, id="ipopt-opti"),
+]
+
+
+@pytest.mark.parametrize("options", SOLVER_CASES)
+def test_terminal_lqr_cost_reproduces_the_lqr_gain(options):
+    mpc = lq_mpc(horizon=5, **options)
     assert isinstance(mpc, Planner)
     np.testing.assert_allclose(mpc.lqr_value, P)
     for x0 in X0S:
         result = mpc.plan(x0)
-        assert result.success and result.status == "Solve_Succeeded" and result.fallback == ""
+        # The rti solver's first solve is a full one; later ones are RTI steps, exact on an LQ problem.
+        assert result.success and result.status in ("Solve_Succeeded", "RTI_Converged")
+        assert result.fallback == ""
         np.testing.assert_allclose(result.actions[0], -K @ x0, rtol=0, atol=1e-6)
         # With the exact terminal value the finite-horizon cost is the infinite-horizon one.
         assert result.cost == pytest.approx(x0 @ P @ x0, rel=1e-6)
@@ -46,6 +56,32 @@ def test_terminal_lqr_cost_reproduces_the_lqr_gain(compiled):
         for k in range(5):
             np.testing.assert_allclose(result.actions[k], -K @ x, atol=1e-6)
             x = A @ x + B @ result.actions[k]
+
+
+def finite_horizon_lqr(horizon, terminal):
+    """Backward Riccati recursion (Bertsekas, DP and Optimal Control, vol. 1, sec. 4.1): K_0, P_0."""
+    P_next = terminal
+    for _ in range(horizon):
+        gain = np.linalg.solve(R + B.T @ P_next @ B, B.T @ P_next @ A)
+        P_next = Q + A.T @ P_next @ (A - B @ gain)
+    return gain, P_next
+
+
+@pytest.mark.parametrize("options", SOLVER_CASES)
+@pytest.mark.parametrize("terminal", ["none", "matrix"])
+def test_unconstrained_linear_quadratic_mpc_is_finite_horizon_lqr(options, terminal):
+    P_f = np.zeros((2, 2)) if terminal == "none" else np.array([[3.0, 0.5], [0.5, 1.0]])
+    mpc = lq_mpc(horizon=7, terminal_cost=None if terminal == "none" else P_f, **options)
+    gain, value = finite_horizon_lqr(7, P_f)
+    x = X0S[1].copy()
+    for step in range(6):  # the first solve, then warm-started ones (one RTI step each for "rti")
+        result = mpc.plan(x)
+        assert result.success, result.status
+        np.testing.assert_allclose(result.actions[0], -gain @ x, rtol=0, atol=1e-6)
+        assert result.cost == pytest.approx(x @ value @ x, rel=1e-6, abs=1e-10)
+        x = A @ x + B @ result.actions[0] + 0.05 * np.array([np.cos(step), np.sin(step)])  # off the plan
+    if options["solver"] == "rti":  # one QP solves a linear-quadratic problem
+        assert result.status == "RTI_Converged"
 
 
 def test_inactive_bounds_do_not_change_the_answer():
@@ -96,10 +132,10 @@ def test_act_single_and_batched_with_separate_warm_starts():
         mpc.act(np.zeros(3))
 
 
-@pytest.mark.parametrize("compiled", [True, False])
-def test_iteration_limit_is_a_reported_failure_with_lqr_fallback(compiled):
+@pytest.mark.parametrize("options", SOLVER_CASES)
+def test_iteration_limit_is_a_reported_failure_with_lqr_fallback(options):
     model = PendulumModel()
-    mpc = pendulum_swing_up_mpc(model, horizon=20, max_iter=1, compiled=compiled)
+    mpc = pendulum_swing_up_mpc(model, horizon=20, max_iter=1, **options)
     obs = model.observe(np.array([np.pi - 0.1, 0.0]))
     result = mpc.plan(obs)
     assert not result.success
@@ -153,6 +189,90 @@ def test_infeasible_initial_state_is_a_failure_not_a_solution():
     assert result.status != "Solve_Succeeded" and result.status
     assert result.fallback == "lqr"
     np.testing.assert_allclose(result.actions[0], -K @ np.array([3.0, 0.0]))
+
+
+def test_warm_start_is_the_shifted_solution_and_its_multipliers():
+    model = PendulumModel()
+    mpc = pendulum_swing_up_mpc(model, horizon=10)
+    first = mpc.plan(model.observe(np.array([2.5, 1.0])))
+    assert first.success
+    slot = mpc._slots[0]
+    x1 = first.states[1] + np.array([2 * np.pi, 0.0])  # the same state, its angle 2 pi further on
+    w0, lam_w0, lam_g0, _ = mpc._prepare(slot.w, slot.lam_w, slot.lam_g, x1)
+    w0 = np.array(w0.nonzeros())
+    X0, U0 = w0[:22].reshape(11, 2), w0[22:].reshape(10, 1)
+    np.testing.assert_allclose(X0[0], x1)
+    np.testing.assert_allclose(X0[1:-1], first.states[2:] + [2 * np.pi, 0.0], atol=1e-12)
+    np.testing.assert_allclose(X0[-1], X0[-2])
+    np.testing.assert_allclose(U0[:-1], first.actions[1:])
+    np.testing.assert_allclose(U0[-1], first.actions[-1])
+    lam_g, lam_g0 = np.array(slot.lam_g.nonzeros()).reshape(11, 2), np.array(lam_g0.nonzeros()).reshape(11, 2)
+    assert np.abs(lam_g).max() > 0
+    np.testing.assert_allclose(lam_g0[:-1], lam_g[1:])
+    # From the predicted next state the shifted solution is nearly optimal: one or two QPs.
+    second = mpc.plan(model.observe(first.states[1]))
+    assert second.success and mpc._nlpsol.stats()["iter_count"] <= 2
+    np.testing.assert_allclose(second.actions[:-1], first.actions[1:], atol=1e-4)
+
+
+def test_sqp_and_rti_agree_with_ipopt_on_the_swing_up():
+    env = gym.make("Pendulum-v1")
+    spaces_ = dict(observation_space=env.observation_space, action_space=env.action_space)
+    planners = {s: pendulum_swing_up_mpc(solver=s, **spaces_) for s in ("ipopt", "sqp", "rti")}
+    obs, _ = env.reset(seed=0)
+    for _ in range(25):
+        results = {s: mpc.plan(obs) for s, mpc in planners.items()}
+        assert all(r.success for r in results.values()), {s: r.status for s, r in results.items()}
+        for s in ("sqp", "rti"):
+            np.testing.assert_allclose(results[s].actions[0], results["ipopt"].actions[0], atol=2e-3)
+        # ipopt stays inside weakly active bounds by up to ~1e-5, the active-set QPs sit on them.
+        np.testing.assert_allclose(results["sqp"].actions, results["ipopt"].actions, atol=1e-4)
+        assert results["sqp"].cost == pytest.approx(results["ipopt"].cost, rel=1e-6, abs=1e-9)
+        obs, *_ = env.step(results["ipopt"].actions[0].astype(np.float32))
+
+
+def test_failed_rti_step_is_not_applied_and_the_next_step_solves_fully():
+    mpc = lq_mpc(horizon=5, state_low=-4.0, state_high=4.0, solver="rti")
+    first = mpc.plan(np.array([1.0, 0.0]))
+    assert first.success and first.status == "Solve_Succeeded"
+    assert mpc.plan(first.states[1]).status == "RTI_Converged"
+    failed = mpc.plan(np.array([6.0, 0.0]))  # outside the state bounds: the QP is infeasible
+    assert not failed.success and failed.status.startswith("RTI:") and failed.fallback == "shifted_plan"
+    assert not mpc._slots[0].converged
+    again = mpc.plan(np.array([0.5, 0.0]))  # a full solve again, not an RTI step from the fallback
+    assert again.success and again.status == "Solve_Succeeded"
+    np.testing.assert_allclose(again.actions[0], -K @ np.array([0.5, 0.0]), atol=1e-6)
+    strict = lq_mpc(horizon=5, state_low=-4.0, state_high=4.0, solver="rti", strict=True)
+    strict.plan(np.array([1.0, 0.0]))
+    with pytest.raises(PlanningError, match="RTI"):
+        strict.plan(np.array([6.0, 0.0]))
+
+
+def test_pendulum_ipopt_gets_mu_init_unless_given():
+    assert pendulum_swing_up_mpc(horizon=5, solver="ipopt").ipopt_options == {"mu_init": 1e-3}
+    given = pendulum_swing_up_mpc(
+        horizon=5, solver="ipopt", ipopt_options={"mu_init": 0.1, "max_cpu_time": 1}
+    )
+    assert given.ipopt_options == {"mu_init": 0.1, "max_cpu_time": 1}
+    assert pendulum_swing_up_mpc(horizon=5).ipopt_options == {}
+
+
+@pytest.mark.parametrize("solver", ["sqp", "rti"])
+def test_pendulum_swing_up_from_a_few_starts(solver):
+    env = gym.make("Pendulum-v1")
+    mpc = pendulum_swing_up_mpc(
+        solver=solver, observation_space=env.observation_space, action_space=env.action_space
+    )
+    for seed in (0, 2, 4):
+        obs, _ = env.reset(seed=seed)
+        mpc.reset()
+        total = 0.0
+        for _ in range(200):
+            obs, reward, *_ = env.step(mpc.act(obs))
+            total += reward
+        assert abs(np.arctan2(obs[1], obs[0])) < 0.05, f"seed {seed} did not end upright"
+        assert total > -250, (seed, total)
+    assert mpc.fallback_count == 0
 
 
 def test_strict_raises_with_the_status():
@@ -258,12 +378,21 @@ def test_bad_arguments_are_named():
         MPC(model, horizon=3, Q=Q, R=R, action_low=1.0, action_high=-1.0)
     with pytest.raises(TypeError, match="casadi_step"):
         MPC(object(), horizon=3, Q=Q, R=R)
+    with pytest.raises(ValueError, match="solver"):
+        MPC(model, horizon=3, Q=Q, R=R, solver="newton")
+    with pytest.raises(ValueError, match="rti_iterations"):
+        MPC(model, horizon=3, Q=Q, R=R, solver="rti", rti_iterations=0)
+    with pytest.raises(ValueError, match="ipopt_options"):
+        MPC(model, horizon=3, Q=Q, R=R, solver="sqp", ipopt_options={"mu_init": 1e-3})
 
 
 @pytest.mark.slow
-def test_pendulum_swing_up_from_random_starts():
+@pytest.mark.parametrize("solver", ["sqp", "rti", "ipopt"])
+def test_pendulum_swing_up_from_random_starts(solver):
     env = gym.make("Pendulum-v1")
-    mpc = pendulum_swing_up_mpc(observation_space=env.observation_space, action_space=env.action_space)
+    mpc = pendulum_swing_up_mpc(
+        solver=solver, observation_space=env.observation_space, action_space=env.action_space
+    )
     returns = []
     for seed in range(10):
         obs, _ = env.reset(seed=seed)
