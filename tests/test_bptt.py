@@ -242,8 +242,13 @@ def test_construction_rejects_what_does_not_fit():
     policy = DeterministicMLPPolicy(_space(3), spaces.Box(-2.0, 2.0, (1,)), hidden_sizes=(4,))
     with pytest.raises(TypeError, match="torch_step"):
         BackpropThroughModel(policy, reward_fn=reward, model=object())
-    with pytest.raises(TypeError, match="reward_fn"):
+    with pytest.raises(TypeError, match="reward_fn: expected a differentiable function.*PendulumModel"):
         BackpropThroughModel(policy, reward_fn=None, model=PendulumModel())
+    with pytest.raises(TypeError, match=r"reward_fn: expected a function reward_fn\(obs.*next_obs.*\(o, a\)"):
+        BackpropThroughModel(policy, reward_fn=lambda o, a: o[:, 0], model=PendulumModel())
+    with pytest.raises(TypeError, match="model: expected an ensemble with predict_reward=True"):
+        BackpropThroughModel(policy, reward_fn=None, model=EnsembleModel(3, 1))
+    assert BackpropThroughModel(policy, reward_fn=None).model.predict_reward
     with pytest.raises(ValueError, match="EnsembleModel on"):
         BackpropThroughModel(policy, reward_fn=reward, model=EnsembleModel(2, 1))
     unbounded = LinearFeedbackPolicy(_space(1), _space(1))
@@ -263,9 +268,9 @@ def test_a_non_finite_gradient_is_refused_and_the_parameters_stay():
     model = LinearModel(p.A, p.B, Q=p.Q, R=p.R)
     calls = {"n": 0}
 
-    def reward(obs, action):
+    def reward(obs, action, next_obs):
         calls["n"] += 1
-        r = model.reward(obs, action)
+        r = model.reward(obs, action, next_obs)
         # Finite for the first gradient steps, NaN later: the steps already taken are undone too.
         return r * float("nan") if calls["n"] > 3 * 5 else r
 
@@ -279,13 +284,42 @@ def test_a_non_finite_gradient_is_refused_and_the_parameters_stay():
     assert learner.transitions is None and learner.total_steps == 0  # the refused batch is not kept
 
 
-def _pendulum(policy_factory, model, seed=0, **overrides):
+def test_imagined_return_differentiates_through_the_members_predicted_reward():
+    from mbpg.models.learned import Transitions
+
+    rng = np.random.default_rng(0)
+    obs = PendulumModel().observe(np.column_stack([rng.uniform(-np.pi, np.pi, 300), rng.uniform(-8, 8, 300)]))
+    actions = rng.uniform(-2, 2, (300, 1))
+    nxt = rng.normal(size=(300, 3)) * 0.1 + obs
+    model = EnsembleModel(3, 1, ensemble_size=2, hidden_sizes=(16,), predict_reward=True, dtype=torch.float64)
+    model.fit(Transitions(obs, actions, nxt, pendulum_observation_reward(obs, actions, nxt)), epochs=2)
+    policy = DeterministicMLPPolicy(_space(3), spaces.Box(-2.0, 2.0, (1,)), hidden_sizes=(4,))
+    policy = policy.to(torch.float64)
+    start = torch.as_tensor(obs[:4])
+    members = torch.tensor([0, 1, 1, 0])
+    ret = imagined_return(policy, model, None, start, horizon=3, discount=0.9, members=members)
+    # By hand: each row's reward is its member's mean reward, the state its member's mean step.
+    expected, state = torch.zeros(4, dtype=torch.float64), start
+    for t in range(3):
+        state, reward, _ = model.transition_members(state, policy(state), members, sample=False)
+        expected = expected + 0.9**t * reward
+    torch.testing.assert_close(ret, expected)
+    ret.sum().backward()
+    grads = [p.grad for p in policy.parameters()]
+    assert all(g is not None and torch.isfinite(g).all() for g in grads) and any(
+        g.abs().sum() > 0 for g in grads
+    )
+    with pytest.raises(ValueError, match="reward_fn: expected a function.*predict_reward=True"):
+        imagined_return(policy, PendulumModel(), None, start, horizon=3, discount=0.9)
+
+
+def _pendulum(policy_factory, model, seed=0, reward_fn=pendulum_observation_reward, **overrides):
     env = gym.make("Pendulum-v1")
     cfg = BackpropThroughModelConfig(
         horizon=5, rollouts=8, gradient_steps=2, batch_steps=50, seed=seed, **overrides
     )
     policy = policy_factory(env)
-    return env, BackpropThroughModel(policy, reward_fn=pendulum_observation_reward, model=model, config=cfg)
+    return env, BackpropThroughModel(policy, reward_fn=reward_fn, model=model, config=cfg)
 
 
 POLICIES = {
@@ -312,7 +346,9 @@ def test_every_policy_kind_trains_through_the_known_pendulum(name):
     assert np.isfinite(result.updates[-1].values["imagined_return_last"])
 
 
-@pytest.mark.parametrize("kind", ["lq-known-linear", "known-deterministic", "learned-stochastic"])
+@pytest.mark.parametrize(
+    "kind", ["lq-known-linear", "known-deterministic", "learned-stochastic", "learned-reward"]
+)
 def test_training_continues_identically_after_a_load(kind, tmp_path):
     def make(seed):
         if kind == "lq-known-linear":  # as tests/test_contracts.py runs the zoo's learners
@@ -334,6 +370,7 @@ def test_training_continues_identically_after_a_load(kind, tmp_path):
             POLICIES["gaussian-mlp"],
             None,
             seed=seed,
+            reward_fn=None if kind == "learned-reward" else pendulum_observation_reward,
             initial_steps=50,
             ensemble_size=2,
             hidden_sizes=(16,),
@@ -353,7 +390,8 @@ def test_training_continues_identically_after_a_load(kind, tmp_path):
     if kind == "lq-known-linear":
         for p, q in zip(original.value.parameters(), restored.value.parameters(), strict=True):
             assert torch.equal(p, q)
-    if kind == "learned-stochastic":
+    if kind in ("learned-stochastic", "learned-reward"):
+        assert original.model.predict_reward == (kind == "learned-reward")
         assert original.fit_count == restored.fit_count >= 3
         for p, q in zip(original.model.parameters(), restored.model.parameters(), strict=True):
             assert torch.equal(p, q)

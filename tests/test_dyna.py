@@ -1,5 +1,6 @@
 """DynaPG (MBPO-style Dyna): config and construction errors, the real/model mixture, divergence cuts,
-real-step counting, checkpoints that continue identically, and (slow) learning Pendulum-v1."""
+real-step counting, checkpoints that continue identically, the learned reward and termination, and
+(slow) learning Pendulum-v1."""
 
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ from mbpg.learners.pets import pendulum_observation_reward
 from mbpg.learners.ppo import PPO, PPOConfig
 from mbpg.policies import DeterministicMLPPolicy, GaussianMLPPolicy
 from mbpg.rollout import evaluate
+from tests.toy_envs import BoundedDriftEnv
 
 TINY = DynaPGConfig(
     model_train_freq=50,
@@ -28,15 +30,32 @@ TINY = DynaPGConfig(
 )
 
 
-def make(config: DynaPGConfig = TINY, *, seed: int = 0, model=None, **inner_kwargs) -> DynaPG:
-    env = gym.make("Pendulum-v1")
+def make(
+    config: DynaPGConfig = TINY,
+    *,
+    seed: int = 0,
+    model=None,
+    reward_fn=pendulum_observation_reward,
+    env_id: str = "Pendulum-v1",
+    termination_fn=None,
+    learn_termination: bool = False,
+    **inner_kwargs,
+) -> DynaPG:
+    env = gym.make(env_id)
     torch.manual_seed(seed)  # the networks' initialisation (the test may seed; the library never does)
     policy = DeterministicMLPPolicy(env.observation_space, env.action_space, hidden_sizes=(16,))
     options = dict(learning_starts=50, batch_size=32, critic_hidden_sizes=(16,), seed=seed)
     options.update(inner_kwargs)
     inner = TD3(policy, TD3Config(**options))
     config = dataclasses.replace(config, seed=seed)
-    return DynaPG(inner, reward_fn=pendulum_observation_reward, model=model, config=config)
+    return DynaPG(
+        inner,
+        reward_fn=reward_fn,
+        termination_fn=termination_fn,
+        learn_termination=learn_termination,
+        model=model,
+        config=config,
+    )
 
 
 class RiggedEnsemble:
@@ -96,8 +115,18 @@ def test_construction_errors_name_what_fits():
     policy = DeterministicMLPPolicy(env.observation_space, env.action_space, hidden_sizes=(8,))
     with pytest.raises(ValueError, match="train_freq"):
         DynaPG(TD3(policy, TD3Config(train_freq=2)), reward_fn=pendulum_observation_reward)
-    with pytest.raises(TypeError, match="reward_fn"):
-        DynaPG(TD3(policy), reward_fn=None)
+    with pytest.raises(TypeError, match=r"reward_fn: expected a function reward_fn\(obs.*next_obs.*\(o, a\)"):
+        DynaPG(TD3(policy), reward_fn=lambda o, a: o[:, 0])
+    with pytest.raises(TypeError, match="reward_fn: expected None"):
+        DynaPG(TD3(policy), reward_fn=3.0)
+    with pytest.raises(ValueError, match="learn_termination: expected False when termination_fn"):
+        DynaPG(
+            TD3(policy), reward_fn=None, termination_fn=lambda o, a, n: o[:, 0] > 1, learn_termination=True
+        )
+    with pytest.raises(TypeError, match="model: expected an ensemble with predict_reward=True"):
+        DynaPG(TD3(policy), reward_fn=None, model=RiggedEnsemble(1.0))
+    learned = DynaPG(TD3(policy), reward_fn=None, learn_termination=True)
+    assert learned.model.predict_reward and learned.model.predict_termination
     with pytest.raises(TypeError, match="config"):
         DynaPG(TD3(policy), reward_fn=pendulum_observation_reward, config={"real_ratio": 0.5})
     with pytest.raises(TypeError, match="model"):
@@ -265,3 +294,84 @@ def test_replay_buffer_add_wraps_like_one_row_at_a_time():
         stored = getattr(buf, key)[[(total - 7 + j) % 7 for j in range(7)]]
         expected = np.asarray(ref[key][-7:], dtype=np.float32)
         np.testing.assert_array_equal(stored, expected.reshape(stored.shape))
+
+
+def test_learned_reward_and_termination_run_and_resume(tmp_path):
+    # BoundedDriftEnv ends an episode when |x_0| leaves 1: real terminal transitions for the
+    # termination head; the reward is learned too.
+    def build(seed=0):
+        return make(
+            seed=seed,
+            reward_fn=None,
+            env_id="test/BoundedDrift-v0",
+            learn_termination=True,
+            gradient_steps=1,
+        )
+
+    learner = build()
+    result = learner.learn(gym.make("test/BoundedDrift-v0"), total_steps=200, progress=False)
+    assert learner.total_steps == 200 and learner.fit_count == 4
+    assert learner.transitions.terminated.any()  # the random phase left the strip
+    fit = next(u.values for u in result.updates if "model_reward_holdout_mse" in u.values)
+    assert np.isfinite(fit["model_reward_holdout_mse"]) and np.isfinite(fit["model_termination_accuracy"])
+    assert learner.model_buffer.size > 0 and learner.diverged_total == 0
+    assert np.all(np.isfinite(learner.model_buffer.rewards[: learner.model_buffer.size]))
+    learner.save(tmp_path / "ck.pt")
+    restored = build(seed=5)
+    restored.load(tmp_path / "ck.pt")
+    learner.learn(gym.make("test/BoundedDrift-v0"), total_steps=60, progress=False)
+    restored.learn(gym.make("test/BoundedDrift-v0"), total_steps=60, progress=False)
+    assert torch.equal(flat_parameters(learner.policy), flat_parameters(restored.policy))
+    assert torch.equal(flat_parameters(learner.model), flat_parameters(restored.model))
+    np.testing.assert_array_equal(learner.model_buffer.rewards, restored.model_buffer.rewards)
+
+
+def test_branched_rollouts_take_the_members_reward_and_termination():
+    from mbpg.models.learned import EnsembleModel, Transitions
+
+    rng = np.random.default_rng(0)
+    x, a = rng.uniform(-1.3, 1.3, (400, 2)), rng.uniform(-1, 1, (400, 2))
+    nxt = x + 0.2 * a
+    model = EnsembleModel(
+        2, 2, ensemble_size=2, hidden_sizes=(16,), predict_reward=True, predict_termination=True
+    )
+    model.fit(
+        Transitions(x, a, nxt, BoundedDriftEnv.reward(x, a), BoundedDriftEnv.terminated(x, a, nxt)), epochs=3
+    )
+    starts = x[:50]
+
+    def policy(obs):
+        return np.zeros((len(obs), 2))
+
+    roll = branched_rollouts(
+        model,
+        starts,
+        policy,
+        length=1,
+        reward_fn=None,
+        termination_fn=None,
+        lower=np.full(2, -1e6),
+        upper=np.full(2, 1e6),
+        rng=np.random.default_rng(3),
+        learned_termination=True,
+    )
+    members = np.random.default_rng(3).integers(0, 2, size=50)  # the rollout's member draws
+    assert roll.rewards.shape == (50,) and roll.terminated.dtype == bool and roll.diverged == 0
+    # The model's means (sample_members is off): each row's reward and termination from its member.
+    next_obs, reward, prob = model.transition_members(starts, policy(starts), members)
+    np.testing.assert_array_equal(roll.next_obs, next_obs)
+    np.testing.assert_array_equal(roll.rewards, reward)
+    np.testing.assert_array_equal(roll.terminated, prob > 0.5)
+    with pytest.raises(ValueError, match="learned_termination: expected False when a termination_fn"):
+        branched_rollouts(
+            model,
+            starts,
+            policy,
+            length=1,
+            reward_fn=None,
+            termination_fn=BoundedDriftEnv.terminated,
+            lower=np.full(2, -1e6),
+            upper=np.full(2, 1e6),
+            rng=np.random.default_rng(3),
+            learned_termination=True,
+        )

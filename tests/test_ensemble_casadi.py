@@ -163,3 +163,17 @@ def test_mpc_takes_the_lqr_terminal_cost_of_an_ensemble_fitted_to_a_linear_syste
     assert mpc.lqr_value is not None  # the Riccati solution of the learned linearisation
     result = mpc.plan(np.array([1.0, 0.0]))
     assert result.success and result.actions[0, 0] < 0  # pushes the position back towards 0
+
+
+def test_a_reward_predicting_ensemble_converts_its_state_part():
+    # The reward head is a separate map of the shared features, so the casadi function of the
+    # state part still equals step().
+    data = _random_pendulum_transitions(200, seed=3)
+    rewards = -(np.arctan2(data.states[:, 1], data.states[:, 0]) ** 2)
+    model = EnsembleModel(
+        3, 1, ensemble_size=2, hidden_sizes=(16,), dtype=torch.float64, predict_reward=True, seed=0
+    )
+    model.fit(Transitions(data.states, data.actions, data.next_states, rewards), epochs=3, seed=0)
+    f = ensemble_to_casadi(model)
+    x, u = data.states[:20], data.actions[:20]
+    np.testing.assert_allclose(np.array(f(x.T, u.T)).T, model.step(x, u), rtol=0, atol=1e-10)

@@ -12,6 +12,7 @@ from mbpg.models.learned import EnsembleModel, FitMetrics, LinearRegressionModel
 from mbpg.models.pendulum import PendulumModel
 from mbpg.rollout import Batch
 from planners.sampling_mpc import CEM
+from tests.toy_envs import BoundedDriftEnv
 
 
 def random_linear_system(seed: int, n: int = 3, m: int = 2, num: int = 200, noise: float = 0.0):
@@ -63,6 +64,15 @@ def test_transitions_validation_names_the_field():
     with pytest.raises(ValueError, match=r"states: expected shape \[N, dim\]"):
         Transitions(np.zeros((5, 2, 1)), u, x)
     assert Transitions(x, np.zeros(5), x).actions.shape == (5, 1)
+    with pytest.raises(ValueError, match=r"terminated: expected shape \(5,\), got \(4,\)"):
+        Transitions(x, u, x, np.zeros(5), np.zeros(4, bool))
+    with pytest.raises(ValueError, match=r"terminated: expected booleans"):
+        Transitions(x, u, x, None, np.full(5, 0.5))
+    flags = Transitions(x, u, x, None, np.array([0, 1, 0, 0, 1]))
+    assert flags.terminated.dtype == bool and flags.subset(np.array([1, 2])).terminated.tolist() == [
+        True,
+        False,
+    ]
 
 
 def test_transitions_from_batch_takes_the_valid_steps():
@@ -74,7 +84,7 @@ def test_transitions_from_batch_takes_the_valid_steps():
         actions=np.arange(T * N, dtype=float).reshape(T, N, 1),
         rewards=np.arange(T * N, dtype=float).reshape(T, N),
         next_obs=obs + 100.0,
-        terminated=np.zeros((T, N), bool),
+        terminated=np.array([[False, True], [True, False], [False, False]]),
         truncated=np.zeros((T, N), bool),
         valid=valid,
         log_probs=np.full((T, N), np.nan),
@@ -88,6 +98,7 @@ def test_transitions_from_batch_takes_the_valid_steps():
     np.testing.assert_array_equal(tr.next_states, obs[valid] + 100.0)
     np.testing.assert_array_equal(tr.actions[:, 0], [0.0, 1.0, 2.0])
     np.testing.assert_array_equal(tr.rewards, [0.0, 1.0, 2.0])
+    np.testing.assert_array_equal(tr.terminated, [False, True, True])
 
 
 # -- least squares ------------------------------------------------------------------------------------
@@ -325,3 +336,148 @@ def test_ensemble_non_finite_loss_leaves_the_model_unchanged():
     fresh = small_ensemble(learning_rate=1e30)
     for p, q in zip(model.state_dict().values(), fresh.state_dict().values(), strict=True):
         assert torch.equal(p, q)
+
+
+# -- reward and termination heads ---------------------------------------------------------------------
+
+
+def pendulum_reward_transitions(seed: int, num: int = 2000) -> Transitions:
+    """Random pendulum transitions with Pendulum-v1's reward, the fixed quadratic
+    ``-(theta^2 + 0.1 theta_dot^2 + 0.001 u^2)`` of the state (theta in [-pi, pi]) and torque."""
+    data = pendulum_transitions(seed, num=num)
+    return Transitions(
+        data.states, data.actions, data.next_states, PendulumModel().reward(data.states, data.actions)
+    )
+
+
+def drift_transitions(seed: int, num: int = 2000) -> Transitions:
+    """BoundedDriftEnv steps from states spread over the termination boundary ``|x_0| = 1``."""
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(-1.3, 1.3, (num, 2))
+    a = rng.uniform(-1.0, 1.0, (num, 2))
+    nxt = x + BoundedDriftEnv.STEP * a
+    return Transitions(x, a, nxt, BoundedDriftEnv.reward(x, a), BoundedDriftEnv.terminated(x, a, nxt))
+
+
+@pytest.fixture(scope="module")
+def fitted_reward():
+    """A small ensemble with a reward head on 2,000 random pendulum transitions."""
+    model = small_ensemble(predict_reward=True)
+    metrics = model.fit(pendulum_reward_transitions(0), epochs=30, seed=0)
+    return model, metrics
+
+
+def test_the_learned_reward_matches_the_known_quadratic_on_held_out_transitions(fitted_reward):
+    model, metrics = fitted_reward
+    # The fit's own holdout, and fresh transitions from another seed: 1 - R^2 of the reward below
+    # 0.01, and the error within 0.15 of the reward's range (about 10) on nearly every row.
+    assert metrics.holdout_reward_normalised_mse < 0.01, metrics
+    assert metrics.holdout_normalised_mse < 0.05, metrics  # the dynamics are learned as well
+    test = pendulum_reward_transitions(7, num=500)
+    mean, var = model.reward_prediction(test.states, test.actions)
+    assert mean.shape == var.shape == (500,) and np.all(var > 0)
+    error = mean - test.rewards
+    assert np.mean(error**2) / np.var(test.rewards) < 0.01
+    assert np.quantile(np.abs(error), 0.95) < 0.15, np.quantile(np.abs(error), 0.95)
+
+
+def test_the_termination_head_learns_a_known_rule():
+    model = EnsembleModel(
+        2,
+        2,
+        ensemble_size=2,
+        hidden_sizes=(32, 32),
+        batch_size=128,
+        learning_rate=3e-3,
+        predict_termination=True,
+    )
+    metrics = model.fit(drift_transitions(0, num=1500), epochs=40, seed=0)
+    test = drift_transitions(1, num=1000)
+    assert 0.15 < test.terminated.mean() < 0.5  # both classes well represented
+    predicted = model.termination_probability(test.states, test.actions) > 0.5
+    accuracy = float((predicted == test.terminated).mean())
+    recall = float(predicted[test.terminated].mean())
+    # Errors only within a thin band around the boundary |x_0 + 0.2 a_0| = 1: accuracy above 0.95,
+    # and above 0.85 on the terminal transitions alone.
+    assert accuracy > 0.95 and recall > 0.85, (accuracy, recall)
+    assert (
+        metrics.holdout_termination_accuracy > 0.95 and metrics.holdout_termination_balanced_accuracy > 0.85
+    )
+    assert np.isnan(metrics.holdout_reward_normalised_mse)  # no reward head
+
+
+def test_heads_shapes_numpy_and_torch(fitted_reward):
+    model, _ = fitted_reward
+    x, u = pendulum_transitions(3, num=6).states, pendulum_transitions(3, num=6).actions
+    members = np.array([0, 1, 2, 0, 1, 2])
+    nxt, reward, prob = model.transition_members(x, u, members, sample=False)
+    assert nxt.shape == (6, 2) and reward.shape == (6,) and prob is None
+    # The next state is step_members'; the reward that of the same member.
+    np.testing.assert_array_equal(nxt, model.step_members(x, u, members, sample=False))
+    for e in range(3):
+        alone = model.transition_members(x, u, np.full(6, e), sample=False)[1]
+        np.testing.assert_allclose(reward[members == e], alone[members == e], rtol=1e-5, atol=1e-5)
+    mean, var = model.reward_prediction(x[0], u[0])
+    assert np.ndim(mean) == 0 and np.ndim(var) == 0
+    # torch in, torch out, differentiable in the action.
+    ut = torch.as_tensor(u, dtype=torch.float64).requires_grad_(True)
+    _, rt, _ = model.transition_members(torch.as_tensor(x), ut, torch.as_tensor(members), sample=False)
+    assert rt.dtype == torch.float64 and rt.shape == (6,)
+    rt.sum().backward()
+    assert ut.grad is not None and torch.isfinite(ut.grad).all()
+    np.testing.assert_allclose(rt.detach().numpy(), reward, rtol=1e-5, atol=1e-5)
+    # Sampling draws reward and next state jointly from the model's generator.
+    a = model.transition_members(x, u, members, sample=True)
+    assert not np.array_equal(a[1], reward) and a[0].shape == (6, 2)
+
+
+def test_heads_errors_are_named(fitted):
+    plain, _ = fitted
+    x, u = np.zeros((3, 2)), np.zeros((3, 1))
+    with pytest.raises(
+        RuntimeError, match="reward_prediction: expected a model built with predict_reward=True"
+    ):
+        plain.reward_prediction(x, u)
+    with pytest.raises(RuntimeError, match="termination_probability.*predict_termination=True"):
+        plain.termination_probability(x, u)
+    assert plain.transition_members(x, u, np.zeros(3, int))[1:] == (None, None)
+    with pytest.raises(ValueError, match="predict_reward: expected a bool"):
+        EnsembleModel(2, 1, predict_reward="yes")
+    with_reward = small_ensemble(predict_reward=True)
+    with pytest.raises(ValueError, match=r"transitions: expected rewards \[N\].*predict_reward=True"):
+        with_reward.fit(pendulum_transitions(0, num=50))
+    with_done = small_ensemble(predict_termination=True)
+    with pytest.raises(ValueError, match=r"transitions: expected terminated \[N\]"):
+        with_done.fit(pendulum_reward_transitions(0, num=50))
+    assert not with_reward.fitted and not with_done.fitted
+    with pytest.raises(
+        ValueError, match="state_dict: expected the state of an EnsembleModel with predict_reward=False"
+    ):
+        small_ensemble().load_state_dict(with_reward.state_dict())
+    with pytest.raises(ValueError, match="predict_termination=True, got one with predict_termination=False"):
+        with_done.load_state_dict(small_ensemble().state_dict())
+
+
+def test_heads_save_load_and_leave_the_state_part_alone(tmp_path):
+    data = drift_transitions(2, num=300)
+    model = EnsembleModel(
+        2, 2, ensemble_size=2, hidden_sizes=(8,), predict_reward=True, predict_termination=True
+    )
+    plain = EnsembleModel(2, 2, ensemble_size=2, hidden_sizes=(8,))
+    # The extra heads are drawn after the state head: the same initial state part.
+    for name in ("hidden.0.weight", "head.weight", "max_logvar"):
+        assert torch.equal(model.state_dict()[name], plain.state_dict()[name])
+    metrics = model.fit(data, epochs=3, seed=1)
+    assert np.isfinite(metrics.holdout_reward_normalised_mse) and np.isfinite(
+        metrics.holdout_termination_accuracy
+    )
+    loaded = EnsembleModel.load(model.save(tmp_path / "heads.ckpt"))
+    assert loaded.predict_reward and loaded.predict_termination
+    x, u = data.states[:10], data.actions[:10]
+    for a, b in zip(
+        loaded.transition_members(x, u, np.arange(10) % 2, sample=False),
+        model.transition_members(x, u, np.arange(10) % 2, sample=False),
+        strict=True,
+    ):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(loaded.termination_probability(x, u), model.termination_probability(x, u))

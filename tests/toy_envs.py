@@ -38,3 +38,48 @@ class CountingEnv(gym.Env):
 
 if "test/Counting-v0" not in gym.registry:
     gym.register("test/Counting-v0", entry_point=CountingEnv)
+
+
+class BoundedDriftEnv(gym.Env):
+    """A point pushed by its action, ended when it leaves the unit strip: a known termination rule.
+
+    Observation ``x [2]``; action ``a`` in Box ``[-1, 1]^2``; ``x' = x + 0.2 a``; reward
+    ``-(|x|^2 + 0.1 |a|^2)`` (a fixed quadratic of the state before the step); terminated when
+    ``|x'_0| > 1`` (:meth:`terminated`); truncated after ``horizon`` steps. Starts uniform in
+    ``[-0.5, 0.5]^2``.
+    """
+
+    metadata = {"render_modes": []}
+    STEP = 0.2
+
+    def __init__(self, horizon=100):
+        self.horizon = int(horizon)
+        self.observation_space = spaces.Box(-np.inf, np.inf, (2,), np.float64)
+        self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float64)
+
+    @staticmethod
+    def reward(obs, action, next_obs=None):
+        obs, action = np.asarray(obs, dtype=np.float64), np.asarray(action, dtype=np.float64)
+        return -((obs**2).sum(-1) + 0.1 * (action**2).sum(-1))
+
+    @staticmethod
+    def terminated(obs, action, next_obs):
+        return np.abs(np.asarray(next_obs)[..., 0]) > 1.0
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        self.x = self.np_random.uniform(-0.5, 0.5, 2)
+        return self.x.copy(), {}
+
+    def step(self, action):
+        a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        nxt = self.x + self.STEP * a
+        reward = float(self.reward(self.x, a))
+        terminated = bool(self.terminated(self.x, a, nxt))
+        self.x, self.t = nxt, self.t + 1
+        return nxt.copy(), reward, terminated, self.t >= self.horizon and not terminated, {}
+
+
+if "test/BoundedDrift-v0" not in gym.registry:
+    gym.register("test/BoundedDrift-v0", entry_point=BoundedDriftEnv)

@@ -5,7 +5,8 @@ search", ICML, Sec. 2.3) and SVG(inf) (Heess, Wayne, Silver, Lillicrap, Tassa & 
 "Learning continuous control policies by stochastic value gradients", NeurIPS, SVG(inf)): the
 ``H``-step return from a start state ``s_0``,
 
-    J(theta) = E[ sum_{t<H} gamma^t r(s_t, a_t) ],   a_t = pi_theta(s_t, eps_t),   s_{t+1} = f(s_t, a_t),
+    J(theta) = E[ sum_{t<H} gamma^t r(s_t, a_t, s_{t+1}) ],
+    a_t = pi_theta(s_t, eps_t),   s_{t+1} = f(s_t, a_t),
 
 is a differentiable function of the policy parameters when the model ``f``, the reward ``r`` and
 the policy are (a stochastic policy through its reparameterisation ``a = mu(s) + sigma eps``, as
@@ -21,6 +22,11 @@ in its state and the policy and reward see observations) or a probabilistic
 batch (as :mod:`mbpg.learners.pets`), each imagined rollout following one member drawn at random
 for its whole horizon (mean heads; trajectory sampling TS-infinity of PETS Sec. 4.3) so that the
 policy is trained against the ensemble's disagreement rather than its average.
+
+The reward is known and differentiable (``reward_fn(obs, action, next_obs)`` on torch tensors), or,
+with ``reward_fn=None`` and a learned ensemble, learned with the dynamics (the ensemble predicts
+``[x' - x, r]`` as one Gaussian, MBPO, Janner et al. 2019): the return then differentiates
+through the mean reward predicted by the member that moves the rollout.
 
 Optionally (``terminal_value=True``) the return is bootstrapped at the horizon with a learned
 ``gamma^H V(o_H)``, ``V`` regressed on those bootstrapped returns (as Dreamer's actor-critic,
@@ -46,6 +52,8 @@ from gymnasium import spaces
 from mbpg.checkpoint import numpy_generator_state, restore_numpy_generator
 from mbpg.interfaces import DeterministicPolicy, StochasticPolicy
 from mbpg.learners._model_based import (
+    check_learned_heads,
+    check_reward_fn,
     concat_transitions,
     enough_for_holdout,
     ensemble_from_config,
@@ -182,7 +190,7 @@ class BackpropThroughModelConfig:
 def imagined_return(
     policy: Any,
     model: Any,
-    reward_fn: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
+    reward_fn: Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor] | None,
     start_obs: torch.Tensor,
     *,
     horizon: int,
@@ -191,13 +199,15 @@ def imagined_return(
     members: torch.Tensor | None = None,
     terminal_value: Callable[[torch.Tensor], torch.Tensor] | None = None,
 ) -> torch.Tensor:
-    """The discounted imagined return ``sum_{t<H} gamma^t r(o_t, a_t)`` of each start: ``[B]``,
-    plus ``gamma^H terminal_value(o_H)`` (``[B, 1]`` or ``[B]``) where one is given.
+    """The discounted imagined return ``sum_{t<H} gamma^t r(o_t, a_t, o_{t+1})`` of each start:
+    ``[B]``, plus ``gamma^H terminal_value(o_H)`` (``[B, 1]`` or ``[B]``) where one is given.
 
     Differentiable in the policy's parameters (and in ``start_obs``). ``model`` is a known model
     with ``torch_step(state, action)`` (its ``state_from_obs``/``observe`` map observations to its
     state and back where it has them) or a fitted :class:`EnsembleModel` on observations, row ``i``
-    then following member ``members[i]`` (required). A :class:`StochasticPolicy` acts by its
+    then following member ``members[i]`` (required). ``reward_fn(obs, action, next_obs) -> [B]``
+    on torch tensors, or None for the ensemble's predicted mean reward of member ``members[i]``
+    (an ensemble with ``predict_reward=True``). A :class:`StochasticPolicy` acts by its
     reparameterised ``sample(obs, generator=)``; a :class:`DeterministicPolicy` by ``forward``.
     """
     if not isinstance(horizon, (int, np.integer)) or isinstance(horizon, bool) or horizon < 1:
@@ -205,32 +215,44 @@ def imagined_return(
     ensemble = isinstance(model, EnsembleModel)
     if ensemble and members is None:
         raise ValueError("members: expected member indices [B] for an EnsembleModel, got None")
+    if reward_fn is None and not (ensemble and model.predict_reward):
+        raise ValueError(
+            "reward_fn: expected a function (obs, action, next_obs) -> [B], or None with an EnsembleModel "
+            f"built with predict_reward=True, got None with {type(model).__name__}"
+            + (" (predict_reward=False)" if ensemble else "")
+        )
     to_state = getattr(model, "state_from_obs", None) if not ensemble else None
     to_obs = getattr(model, "observe", None) if not ensemble else None
     state = to_state(start_obs) if to_state is not None else start_obs
+    obs = to_obs(state) if to_obs is not None else state
     total = start_obs.new_zeros(start_obs.shape[0])
     weight = 1.0
     for _ in range(int(horizon)):
-        obs = to_obs(state) if to_obs is not None else state
         if isinstance(policy, StochasticPolicy):
             action = policy.sample(obs, generator=generator)
         else:
             action = policy(obs)
         action = action.to(obs.dtype)
-        reward = reward_fn(obs, action)
-        if reward.shape != total.shape:
-            raise ValueError(
-                f"reward_fn: expected rewards of shape {tuple(total.shape)}, got {tuple(reward.shape)}"
+        if reward_fn is None:
+            state, reward, _ = model.transition_members(state, action, members, sample=False)
+            next_obs = state
+        else:
+            state = (
+                model.step_members(state, action, members, sample=False)
+                if ensemble
+                else model.torch_step(state, action)
             )
+            next_obs = to_obs(state) if to_obs is not None else state
+            reward = reward_fn(obs, action, next_obs)
+            if reward.shape != total.shape:
+                raise ValueError(
+                    f"reward_fn: expected rewards of shape {tuple(total.shape)}, got {tuple(reward.shape)}"
+                )
         total = total + weight * reward
         weight *= discount
-        state = (
-            model.step_members(state, action, members, sample=False)
-            if ensemble
-            else model.torch_step(state, action)
-        )
+        obs = next_obs
     if terminal_value is not None:
-        final = terminal_value(to_obs(state) if to_obs is not None else state).reshape(-1)
+        final = terminal_value(obs).reshape(-1)
         total = total + weight * final.to(total.dtype)
     return total
 
@@ -269,12 +291,14 @@ class BackpropThroughModel(BatchLearner):
         policy: a :class:`DeterministicPolicy` (``DeterministicMLPPolicy``, ``LinearFeedbackPolicy``)
             or a reparameterisable :class:`StochasticPolicy` with Box actions (``GaussianMLPPolicy``,
             ``TanhGaussianPolicy``, ``LinearGaussianPolicy``), on a 1-d Box observation space.
-        reward_fn: the known differentiable reward ``reward_fn(obs [B, n], action [B, m]) -> [B]``
-            on torch tensors (for Pendulum-v1 :func:`mbpg.learners.pets.pendulum_observation_reward`).
+        reward_fn: the known differentiable reward ``reward_fn(obs [B, n], action [B, m], next_obs
+            [B, n]) -> [B]`` on torch tensors (for Pendulum-v1
+            :func:`mbpg.learners.pets.pendulum_observation_reward`; a known model's ``reward``); or
+            None to learn it with a learned model (the ensemble's reward head).
         model: a known model with ``torch_step`` (and ``state_from_obs``/``observe`` if its state is
             not the observation); or an :class:`EnsembleModel` on the observations, refitted on the
-            real transitions after every batch; or None for such an ensemble built from the
-            config's model fields.
+            real transitions after every batch (with ``predict_reward=True`` for ``reward_fn=None``);
+            or None for such an ensemble built from the config's model fields.
         config: :class:`BackpropThroughModelConfig`.
     """
 
@@ -285,7 +309,7 @@ class BackpropThroughModel(BatchLearner):
         self,
         policy: Any,
         *,
-        reward_fn: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
+        reward_fn: Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor] | None,
         model: Any = None,
         config: BackpropThroughModelConfig | None = None,
     ) -> None:
@@ -305,10 +329,7 @@ class BackpropThroughModel(BatchLearner):
             raise TypeError(
                 f"{self.name}: expected a policy on a 1-d Box observation space, got {obs_space!r}"
             )
-        if not callable(reward_fn):
-            raise TypeError(
-                f"reward_fn: expected a function (obs [B, n], action [B, m]) -> [B], got {reward_fn!r}"
-            )
+        check_reward_fn(reward_fn)
         act_space = policy.action_space
         self.low = act_space.low.astype(np.float64).reshape(-1)
         self.high = act_space.high.astype(np.float64).reshape(-1)
@@ -324,14 +345,21 @@ class BackpropThroughModel(BatchLearner):
             )
         n, m = obs_space.shape[0], int(np.prod(act_space.shape))
         self.learned = model is None or isinstance(model, EnsembleModel)
+        if reward_fn is None and not self.learned:
+            raise TypeError(
+                f"reward_fn: expected a differentiable function (obs, action, next_obs) -> [B] with the "
+                f"known model {type(model).__name__} (None learns the reward, with a learned model only), "
+                "got None"
+            )
         if model is None:
-            model = ensemble_from_config(config, n, m)
+            model = ensemble_from_config(config, n, m, predict_reward=reward_fn is None)
         elif isinstance(model, EnsembleModel):
             if (model.state_dim, model.action_dim) != (n, m):
                 raise ValueError(
                     f"model: expected an EnsembleModel on ({n}, {m}) observations/actions, got "
                     f"({model.state_dim}, {model.action_dim})"
                 )
+            check_learned_heads(model, reward=reward_fn is None)
         elif not callable(getattr(model, "torch_step", None)):
             raise TypeError(
                 f"model: expected a differentiable model with torch_step(state, action), an EnsembleModel or "

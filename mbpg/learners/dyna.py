@@ -15,8 +15,12 @@ Algorithm 2: for each real step
 4. take the inner learner's gradient steps on minibatches drawn ``real_ratio`` from the real
    buffer and ``1 - real_ratio`` from the model buffer.
 
-The reward and termination are known functions of ``(obs, action)`` (as for PETS); the model
-predicts the next observation. A model rollout row that diverges — a non-finite next observation
+The reward ``reward_fn(obs, action, next_obs)`` and the termination ``termination_fn(obs,
+action, next_obs)`` are either known functions (as for PETS) or learned with the dynamics as MBPO
+does (``reward_fn=None``: the ensemble predicts ``[x' - x, r]`` as one Gaussian, and a branch's
+reward is drawn with its next state from the same member; ``learn_termination=True``: a
+Bernoulli head predicts ``P(terminated | obs, action)`` and a branch ends where it exceeds 0.5).
+A model rollout row that diverges — a non-finite next observation
 or reward, or a next observation beyond ``state_bound`` or beyond ``range_multiple`` widths of the
 real data's range — is cut at its last valid step: the diverging transition and everything after
 it are dropped, the valid prefix is kept, and ``model_diverged`` counts the cut rows.
@@ -39,6 +43,8 @@ import torch
 
 from mbpg.checkpoint import numpy_generator_state, restore_numpy_generator
 from mbpg.learners._model_based import (
+    check_learned_heads,
+    check_reward_fn,
     concat_transitions,
     ensemble_from_config,
     known_reward,
@@ -169,20 +175,27 @@ def branched_rollouts(
     policy_fn: Callable[[np.ndarray], np.ndarray],
     *,
     length: int,
-    reward_fn: Callable[[np.ndarray, np.ndarray], Any],
+    reward_fn: Callable[[np.ndarray, np.ndarray, np.ndarray], Any] | None,
     termination_fn: Callable[[np.ndarray, np.ndarray, np.ndarray], Any] | None,
     lower: np.ndarray,
     upper: np.ndarray,
     rng: np.random.Generator,
+    learned_termination: bool = False,
 ) -> ModelRollouts:
     """Roll ``policy_fn`` out from ``starts [B, n]`` for ``length`` steps in ``model``.
 
     Each row of each step goes through a member drawn uniformly from ``model.ensemble_size`` with
-    ``rng`` (``model.step_members(obs, actions, members)``). A row whose next observation is not
-    finite or leaves ``[lower, upper]`` (``[n]`` each), or whose reward is not finite, is cut: that
-    transition and the rest of the row are dropped, its earlier transitions kept. A terminated row
-    stops after its terminal transition.
+    ``rng`` (``model.step_members(obs, actions, members)``). The reward is ``reward_fn(obs, action,
+    next_obs)``, or with ``reward_fn=None`` the member's own prediction
+    (``model.transition_members``, which also gives the termination probability used when
+    ``learned_termination`` and no ``termination_fn`` is given: terminated where it exceeds 0.5).
+    A row whose next observation is not finite or leaves ``[lower, upper]`` (``[n]`` each), or
+    whose reward is not finite, is cut: that transition and the rest of the row are dropped, its
+    earlier transitions kept. A terminated row stops after its terminal transition.
     """
+    if learned_termination and termination_fn is not None:
+        raise ValueError("learned_termination: expected False when a termination_fn is given, got True")
+    extras = reward_fn is None or learned_termination
     obs = np.asarray(starts, dtype=np.float64)
     parts: list[tuple[np.ndarray, ...]] = []
     diverged = 0
@@ -191,15 +204,25 @@ def branched_rollouts(
             break
         actions = np.asarray(policy_fn(obs), dtype=np.float64).reshape(len(obs), -1)
         members = rng.integers(0, model.ensemble_size, size=len(obs))
-        nxt = np.asarray(model.step_members(obs, actions, members), dtype=np.float64).reshape(obs.shape)
-        with np.errstate(invalid="ignore"):
-            rewards = known_reward(reward_fn, obs, actions)
+        if extras:
+            nxt, predicted_reward, p_done = model.transition_members(obs, actions, members)
+        else:
+            nxt = model.step_members(obs, actions, members)
+        nxt = np.asarray(nxt, dtype=np.float64).reshape(obs.shape)
+        with np.errstate(invalid="ignore", over="ignore"):  # a diverged row is cut just below
+            if reward_fn is None:
+                rewards = np.asarray(predicted_reward, dtype=np.float64).reshape(len(obs))
+            else:
+                rewards = known_reward(reward_fn, obs, actions, nxt)
             ok = np.isfinite(nxt).all(1) & np.isfinite(rewards)
             ok &= (nxt >= lower).all(1) & (nxt <= upper).all(1)
         diverged += int((~ok).sum())
         # Termination is only asked of valid rows (a diverged next observation is never shown).
         done = np.zeros(len(obs), dtype=bool)
-        done[ok] = known_termination(termination_fn, obs[ok], actions[ok], nxt[ok])
+        if learned_termination:
+            done[ok] = np.asarray(p_done, dtype=np.float64).reshape(len(obs))[ok] > 0.5
+        else:
+            done[ok] = known_termination(termination_fn, obs[ok], actions[ok], nxt[ok])
         parts.append((obs[ok], actions[ok], rewards[ok], nxt[ok], done[ok]))
         alive = ok & ~done
         obs = nxt[alive]
@@ -256,13 +279,19 @@ class DynaPG(BatchLearner):
             ``learning_starts`` the uniformly random real steps, its ``num_envs`` and ``train_freq``
             must equal the config's ``num_envs`` and ``steps_per_update``. DynaPG takes it over:
             its replay buffer becomes a :class:`MixedReplay`.
-        reward_fn: the known reward ``(obs [B, n], action [B, m]) -> [B]`` (numpy), e.g.
-            :func:`mbpg.learners.pets.pendulum_observation_reward`.
+        reward_fn: the known reward ``(obs [B, n], action [B, m], next_obs [B, n]) -> [B]`` (numpy),
+            e.g. :func:`mbpg.learners.pets.pendulum_observation_reward`; or None to learn it with
+            the dynamics (the ensemble's reward head).
         termination_fn: the known termination ``(obs, action, next_obs) -> [B]`` bool; None for
-            never (Pendulum-v1).
-        model: the ensemble (default: an :class:`EnsembleModel` built from the config); anything
-            with its ``fit``, ``step_members``, ``ensemble_size``, ``fitted``, ``state_dict`` and
-            ``load_state_dict``.
+            never (Pendulum-v1), or for the learned one with ``learn_termination``.
+        learn_termination: learn ``P(terminated | obs, action)`` with the dynamics (the
+            ensemble's Bernoulli head, trained on the real ``terminated`` flags) and end model
+            branches where it exceeds 0.5; needs ``termination_fn=None``.
+        model: the ensemble (default: an :class:`EnsembleModel` built from the config, with the
+            reward and termination heads the two options above ask for); anything with its
+            ``fit``, ``step_members``, ``ensemble_size``, ``fitted``, ``state_dict`` and
+            ``load_state_dict`` (and ``transition_members`` with the heads, to learn the reward
+            or the termination).
         config: :class:`DynaPGConfig`.
 
     On-policy learners (PPO, A2C, TRPO, the likelihood-ratio family) are refused: their updates
@@ -278,8 +307,9 @@ class DynaPG(BatchLearner):
         self,
         inner: DDPG,
         *,
-        reward_fn: Callable[[np.ndarray, np.ndarray], Any],
+        reward_fn: Callable[[np.ndarray, np.ndarray, np.ndarray], Any] | None,
         termination_fn: Callable[[np.ndarray, np.ndarray, np.ndarray], Any] | None = None,
+        learn_termination: bool = False,
         model: Any = None,
         config: DynaPGConfig | None = None,
     ) -> None:
@@ -304,15 +334,21 @@ class DynaPG(BatchLearner):
         obs_space = inner.policy.observation_space
         if len(obs_space.shape) != 1:
             raise TypeError(f"inner: expected a 1-d Box observation space, got {obs_space!r}")
-        if not callable(reward_fn):
-            raise TypeError(
-                f"reward_fn: expected a function (obs [B, n], action [B, m]) -> [B], got {reward_fn!r}"
-            )
+        check_reward_fn(reward_fn)
         if termination_fn is not None and not callable(termination_fn):
             raise TypeError(f"termination_fn: expected None or a function, got {termination_fn!r}")
+        if not isinstance(learn_termination, bool):
+            raise TypeError(f"learn_termination: expected a bool, got {learn_termination!r}")
+        if learn_termination and termination_fn is not None:
+            raise ValueError(
+                "learn_termination: expected False when termination_fn is given (a known termination), "
+                "got True"
+            )
         n, m = obs_space.shape[0], len(inner.low)
         if model is None:
-            model = ensemble_from_config(config, n, m)
+            model = ensemble_from_config(
+                config, n, m, predict_reward=reward_fn is None, predict_termination=learn_termination
+            )
         else:
             for attribute in (
                 "fit",
@@ -324,9 +360,11 @@ class DynaPG(BatchLearner):
             ):
                 if not hasattr(model, attribute):
                     raise TypeError(f"model: expected an ensemble with `{attribute}` (as EnsembleModel)")
+            check_learned_heads(model, reward=reward_fn is None, termination=learn_termination)
         self.inner = inner
         self.model = model
         self.reward_fn, self.termination_fn = reward_fn, termination_fn
+        self.learn_termination = learn_termination
         self.model_buffer = ReplayBuffer(config.model_buffer_size, obs_space.shape, m)
         inner.buffer = MixedReplay(inner.buffer, self.model_buffer, config.real_ratio)
         self.rng = np.random.default_rng(config.seed + 3)
@@ -398,6 +436,7 @@ class DynaPG(BatchLearner):
                 lower=self.lower,
                 upper=self.upper,
                 rng=self.rng,
+                learned_termination=self.learn_termination,
             )
             self.model_buffer.add(roll.obs, roll.actions, roll.rewards, roll.next_obs, roll.terminated)
             diverged = roll.diverged

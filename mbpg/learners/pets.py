@@ -10,10 +10,14 @@ probabilistic dynamics models", NeurIPS. Algorithm 1: after a few random steps, 
    ensemble, particle ``p`` by member ``p % E`` for the whole horizon (TS-infinity, Sec. 4.3),
    and the first action is applied (receding horizon).
 
-The reward is known and given (``reward_fn(obs, action) -> [B]``, as in the paper); the model
-works on observations, so the reward is a function of the observation. The learner's ``policy`` is
-the planner on the current ensemble (uniformly random actions until the ensemble is first fitted),
-and ``learn(env, total_steps=...)`` counts real environment steps only, so the curve lands on the
+The reward is either known and given (``reward_fn(obs, action, next_obs) -> [B]``, as in the
+paper; the model works on observations, so the reward is a function of observations), or learned
+(``reward_fn=None``): the ensemble then predicts ``[x' - x, r]`` as one Gaussian (MBPO, Janner et
+al. 2019) and a particle's reward at each step is the one predicted by the member that propagates
+it, drawn jointly with its next state when the members are sampled. The planner ignores
+termination (the paper's tasks have none). The learner's ``policy`` is the planner on the current
+ensemble (uniformly random actions until the ensemble is first fitted), and
+``learn(env, total_steps=...)`` counts real environment steps only, so the curve lands on the
 same axis as the model-free learners'.
 
 ``mbpg`` does not import ``planners`` (DESIGN.md: the dependency is one-way), so the optimiser is
@@ -34,9 +38,11 @@ from gymnasium import spaces
 
 from mbpg.checkpoint import numpy_generator_state, restore_numpy_generator
 from mbpg.learners._model_based import (
+    check_reward_fn,
     concat_transitions,
     enough_for_holdout,
     ensemble_from_config,
+    known_reward,
     refit_ensemble,
     transitions_from_state,
     transitions_state,
@@ -48,12 +54,14 @@ from mbpg.rollout import Batch
 PENDULUM_MAX_TORQUE = 2.0
 
 
-def pendulum_observation_reward(obs: Any, action: Any) -> Any:
+def pendulum_observation_reward(obs: Any, action: Any, next_obs: Any = None) -> Any:
     """Pendulum-v1's reward from the observation ``(cos th, sin th, th_dot)``: ``[B]``.
 
     ``-(atan2(sin, cos)^2 + 0.1 th_dot^2 + 0.001 u^2)`` with ``u`` clipped to +-2, which equals
     gymnasium's ``-(angle_normalize(th)^2 + ...)`` (atan2 returns the angle in [-pi, pi]).
-    ``obs [B, 3]``, ``action [B, 1]``; numpy in, numpy out; torch in, torch out.
+    ``obs [B, 3]``, ``action [B, 1]``; ``next_obs [B, 3]`` is taken for the model-based learners'
+    ``reward_fn(obs, action, next_obs)`` signature and not used (the reward is of the state before
+    the step). numpy in, numpy out; torch in, torch out.
     """
     if isinstance(obs, torch.Tensor):
         u = torch.as_tensor(action, dtype=obs.dtype).reshape(obs.shape[0], -1)[:, 0]
@@ -161,6 +169,33 @@ class PETSConfig:
             raise ValueError(f"PETSConfig.seed: expected an integer, got {self.seed!r}")
 
 
+class _LearnedRewardPlanningModel:
+    """What the planner rolls out when the reward is learned: ``step_members`` asks the ensemble's
+    ``transition_members`` and keeps the members' predicted rewards, which :meth:`reward`, called
+    next by the planner with that very next state, returns; so each particle's reward comes from
+    the member (and the Gaussian draw) that moved it."""
+
+    def __init__(self, model: Any) -> None:
+        self.model = model
+        self.state_dim, self.action_dim = model.state_dim, model.action_dim
+        self.ensemble_size = model.ensemble_size
+        self._last: tuple[np.ndarray, np.ndarray] | None = None
+
+    def step_members(self, state: Any, action: Any, members: Any) -> np.ndarray:
+        nxt, reward, _ = self.model.transition_members(state, action, members)
+        self._last = (nxt, reward)
+        return nxt
+
+    def reward(self, state: np.ndarray, action: np.ndarray, next_state: np.ndarray) -> np.ndarray:
+        last = self._last
+        if last is None or not (next_state is last[0] or np.array_equal(next_state, last[0])):
+            raise RuntimeError(
+                "PETS: the planner asked for the learned reward of a next state the ensemble did not "
+                "just predict (expected step_members, then reward on its result)"
+            )
+        return last[1]
+
+
 class PETSPolicy:
     """The PETS learner's policy: uniformly random actions until the ensemble is fitted, then the
     planner on it (its first planned action). With ``explore=True`` (the behaviour policy during
@@ -203,9 +238,9 @@ class PETS(BatchLearner):
     Args:
         observation_space: a 1-d ``Box`` (the model's state is the observation).
         action_space: a 1-d ``Box`` with finite bounds.
-        reward_fn: the known reward ``reward_fn(obs [B, n], action [B, m]) -> [B]`` (numpy), of the
-            observation before the step and the action; for Pendulum-v1
-            :func:`pendulum_observation_reward`.
+        reward_fn: the known reward ``reward_fn(obs [B, n], action [B, m], next_obs [B, n]) -> [B]``
+            (numpy; for Pendulum-v1 :func:`pendulum_observation_reward`), or None to learn it with
+            the dynamics (the ensemble's reward head, ``EnsembleModel(predict_reward=True)``).
         planner: the MPC class, called as ``planner(model, horizon=, num_samples=, num_elites=,
             iterations=, smoothing=, particles=, reward=, observation_space=, action_space=, seed=)``:
             ``planners.CEM``.
@@ -220,7 +255,7 @@ class PETS(BatchLearner):
         observation_space: spaces.Box,
         action_space: spaces.Box,
         *,
-        reward_fn: Callable[[np.ndarray, np.ndarray], np.ndarray],
+        reward_fn: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray] | None,
         planner: Callable[..., Any],
         config: PETSConfig | None = None,
     ) -> None:
@@ -238,10 +273,7 @@ class PETS(BatchLearner):
                 f"action_space: expected a 1-d Box with finite bounds (CEM samples inside them), got "
                 f"{action_space!r}"
             )
-        if not callable(reward_fn):
-            raise TypeError(
-                f"reward_fn: expected a function (obs [B, n], action [B, m]) -> [B], got {reward_fn!r}"
-            )
+        check_reward_fn(reward_fn)
         if not callable(planner):
             raise TypeError(f"planner: expected a planner class such as planners.CEM, got {planner!r}")
         self.observation_space, self.action_space = observation_space, action_space
@@ -249,16 +281,17 @@ class PETS(BatchLearner):
         self.high = action_space.high.astype(np.float64)
         self.reward_fn = reward_fn
         n, m = observation_space.shape[0], action_space.shape[0]
-        self.model = ensemble_from_config(config, n, m)
+        self.model = ensemble_from_config(config, n, m, predict_reward=reward_fn is None)
+        planning_model = self.model if reward_fn is not None else _LearnedRewardPlanningModel(self.model)
         self.planner = planner(
-            self.model,
+            planning_model,
             horizon=config.horizon,
             num_samples=config.num_samples,
             num_elites=config.num_elites,
             iterations=config.iterations,
             smoothing=config.smoothing,
             particles=config.particles,
-            reward=self._planning_reward,
+            reward=self._planning_reward if reward_fn is not None else planning_model.reward,
             observation_space=observation_space,
             action_space=action_space,
             seed=config.seed + 1,
@@ -274,14 +307,13 @@ class PETS(BatchLearner):
         """Every real transition seen so far (None before the first update)."""
         return self._data
 
+    @property
+    def learned_reward(self) -> bool:
+        """Whether the reward is the ensemble's prediction (``reward_fn=None``)."""
+        return self.reward_fn is None
+
     def _planning_reward(self, state: np.ndarray, action: np.ndarray, next_state: np.ndarray) -> np.ndarray:
-        r = np.asarray(self.reward_fn(state, action), dtype=np.float64)
-        if r.shape != (state.shape[0],):
-            raise ValueError(
-                f"reward_fn: expected rewards of shape ({state.shape[0]},) for {state.shape[0]} "
-                f"observations, got {r.shape}"
-            )
-        return r
+        return known_reward(self.reward_fn, state, action, next_state)
 
     def collect(self, sampler: Any) -> Batch:
         cfg = self.config

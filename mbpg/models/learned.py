@@ -47,19 +47,21 @@ def _as_2d(value: Any, *, name: str) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Transitions:
-    """A set of one-step transitions ``(s, a, s')`` (and optionally ``r``), float64.
+    """A set of one-step transitions ``(s, a, s')`` (and optionally ``r`` and the termination flag), float64.
 
     Attributes:
         states: ``[N, n]``.
         actions: ``[N, m]`` (a 1-d ``[N]`` is taken as ``[N, 1]``).
         next_states: ``[N, n]``.
         rewards: ``[N]`` or None.
+        terminated: ``[N]`` bool (whether ``s'`` is terminal, gymnasium's ``terminated``) or None.
     """
 
     states: np.ndarray
     actions: np.ndarray
     next_states: np.ndarray
     rewards: np.ndarray | None = None
+    terminated: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         states = _as_2d(self.states, name="states")
@@ -77,6 +79,14 @@ class Transitions:
             rewards = np.asarray(rewards, dtype=np.float64)
             if rewards.shape != (n,):
                 raise ValueError(f"rewards: expected shape ({n},), got {rewards.shape}")
+        terminated = self.terminated
+        if terminated is not None:
+            raw = np.asarray(terminated)
+            if raw.shape != (n,):
+                raise ValueError(f"terminated: expected shape ({n},), got {raw.shape}")
+            if raw.dtype != bool and not np.isin(raw, (0, 1)).all():
+                raise ValueError(f"terminated: expected booleans (or 0/1), got values {np.unique(raw)[:5]}")
+            terminated = raw.astype(bool)
         for name, arr in (
             ("states", states),
             ("actions", actions),
@@ -92,6 +102,7 @@ class Transitions:
         object.__setattr__(self, "actions", actions)
         object.__setattr__(self, "next_states", next_states)
         object.__setattr__(self, "rewards", rewards)
+        object.__setattr__(self, "terminated", terminated)
 
     def __len__(self) -> int:
         return self.states.shape[0]
@@ -111,6 +122,7 @@ class Transitions:
             self.actions[index],
             self.next_states[index],
             None if self.rewards is None else self.rewards[index],
+            None if self.terminated is None else self.terminated[index],
         )
 
     @classmethod
@@ -118,7 +130,8 @@ class Transitions:
         """The valid steps of a :class:`mbpg.rollout.Batch`, observations as states (flattened).
 
         ``next_obs`` is the true next observation also at episode ends, so every valid step is a
-        real transition. Discrete actions (indices) become a column ``[N, 1]``.
+        real transition; ``rewards`` and ``terminated`` come along (a truncated step is not
+        terminated). Discrete actions (indices) become a column ``[N, 1]``.
         """
         valid = np.asarray(batch.valid, dtype=bool)
         m = int(valid.sum())
@@ -127,6 +140,7 @@ class Transitions:
             np.asarray(batch.actions)[valid].reshape(m, -1),
             np.asarray(batch.next_obs)[valid].reshape(m, -1),
             np.asarray(batch.rewards)[valid],
+            np.asarray(batch.terminated, dtype=bool)[valid],
         )
 
 
@@ -144,6 +158,15 @@ class FitMetrics:
         calibration: fraction of holdout residuals ``|x'_j - mean_j|`` within 2 predicted standard
             deviations (0.954 for a calibrated Gaussian); NaN without a holdout.
         stopped_early: whether holdout-based early stopping ended training before ``epochs``.
+        holdout_reward_normalised_mse: ``1 - R^2`` of the predicted mean reward on the holdout
+            (:class:`EnsembleModel` with ``predict_reward=True``; NaN otherwise).
+        holdout_termination_accuracy: share of holdout transitions whose termination flag the
+            mean predicted probability classifies right at 0.5 (``predict_termination=True``;
+            NaN otherwise).
+        holdout_termination_balanced_accuracy: the mean of the accuracies on terminal and on
+            non-terminal holdout transitions (the accuracy where the holdout has one class only;
+            NaN without the termination head): termination is rare, so the plain accuracy of
+            "never terminates" is high.
     """
 
     train_loss: float
@@ -152,6 +175,9 @@ class FitMetrics:
     epochs: int
     calibration: float
     stopped_early: bool
+    holdout_reward_normalised_mse: float = float("nan")
+    holdout_termination_accuracy: float = float("nan")
+    holdout_termination_balanced_accuracy: float = float("nan")
 
 
 def _split(
@@ -356,12 +382,23 @@ class EnsembleLinear(nn.Module):
 
 
 class EnsembleModel(nn.Module):
-    """Probabilistic MLP ensemble predicting ``x' - x`` (PETS, Chua et al. 2018; MBPO).
+    """Probabilistic MLP ensemble predicting ``x' - x`` (PETS, Chua et al. 2018; MBPO), and
+    optionally the reward and the termination (MBPO, Janner et al. 2019).
 
     Each member ``e`` maps normalised ``(x, u)`` to a Gaussian over the normalised difference, with
     log-variance softly clamped between learned bounds (PETS App. A.1):
     ``lv = max_lv - softplus(max_lv - raw)``, ``lv = min_lv + softplus(lv - min_lv)``; the bounds
     are trained with the small penalty ``0.01 (sum max_lv - sum min_lv)``.
+
+    With ``predict_reward=True`` the Gaussian is over ``[x' - x, r]`` (``n + 1`` dimensions, diagonal,
+    as MBPO's model predicts the reward as one more output): the reward's mean and raw log-variance
+    are a second linear map ``reward_head`` of the same hidden features, with its own normaliser
+    and log-variance bounds, and the NLL (PETS Eq. 1) is averaged over all ``n + 1`` dimensions.
+    ``head`` stays the state part alone. With ``predict_termination=True`` a separate small
+    classifier ensemble ``termination_net`` (the same hidden sizes, SiLU, one logit) gives
+    ``logit P(terminated | x, u)``, trained in the same fit after the Gaussian part, on the same
+    bootstrap rows, by binary cross-entropy with its own holdout early stopping (a separate network,
+    so the rare terminal transitions neither wait on nor disturb the dynamics' features).
 
     Args:
         state_dim, action_dim: ``n``, ``m``.
@@ -371,11 +408,16 @@ class EnsembleModel(nn.Module):
         batch_size: minibatch per member per gradient step.
         patience: epochs without a relative holdout improvement above ``min_improvement`` before
             early stopping; the parameters of the best holdout epoch are restored.
-        min_improvement: relative decrease of the holdout MSE that counts as improvement.
+        min_improvement: relative decrease of the holdout score (the normalised MSE of the
+            Gaussian outputs; the BCE for the termination classifier) that counts as improvement.
         sample_members: what :meth:`step_members` returns: a draw from member ``e``'s Gaussian
             (``True``, PETS' TS-infinity with aleatoric noise) or its mean (``False``).
+        predict_reward: also predict the reward ``r(x, u)`` (needs ``Transitions.rewards`` to fit).
+        predict_termination: also predict ``P(terminated | x, u)`` (needs ``Transitions.terminated``).
         dtype: float32 (default, fast) or float64; numpy in/out is float64 either way.
-        seed: seeds the ``torch.Generator`` of the initialisation and of ``step_members`` sampling.
+        seed: seeds the ``torch.Generator`` of the initialisation and of ``step_members`` sampling
+            (the extra heads are drawn after the state head, so the state part starts the same
+            with or without them).
     """
 
     def __init__(
@@ -391,6 +433,8 @@ class EnsembleModel(nn.Module):
         patience: int = 5,
         min_improvement: float = 0.01,
         sample_members: bool = False,
+        predict_reward: bool = False,
+        predict_termination: bool = False,
         dtype: torch.dtype = torch.float32,
         seed: int = 0,
     ) -> None:
@@ -418,6 +462,9 @@ class EnsembleModel(nn.Module):
             raise ValueError(f"weight_decay: expected a non-negative finite number, got {weight_decay!r}")
         if dtype not in (torch.float32, torch.float64):
             raise ValueError(f"dtype: expected torch.float32 or torch.float64, got {dtype}")
+        for name, value in (("predict_reward", predict_reward), ("predict_termination", predict_termination)):
+            if not isinstance(value, (bool, np.bool_)):
+                raise ValueError(f"{name}: expected a bool, got {value!r}")
         self.state_dim, self.action_dim = int(state_dim), int(action_dim)
         self.ensemble_size = int(ensemble_size)
         self.hidden_sizes = tuple(int(h) for h in hidden_sizes)
@@ -425,6 +472,7 @@ class EnsembleModel(nn.Module):
         self.batch_size, self.patience = int(batch_size), int(patience)
         self.min_improvement = float(min_improvement)
         self.sample_members = bool(sample_members)
+        self.predict_reward, self.predict_termination = bool(predict_reward), bool(predict_termination)
         self.dtype, self.seed = dtype, int(seed)
 
         gen = torch.Generator().manual_seed(self.seed)
@@ -438,31 +486,76 @@ class EnsembleModel(nn.Module):
         # Initial bounds of PETS' code (in normalised units here): max 0.5, min -10.
         self.max_logvar = nn.Parameter(torch.full((1, 1, n), 0.5, dtype=dtype))
         self.min_logvar = nn.Parameter(torch.full((1, 1, n), -10.0, dtype=dtype))
+        if self.predict_reward:
+            self.reward_head = EnsembleLinear(E, sizes[-1], 2, generator=gen, dtype=dtype)
+            self.reward_max_logvar = nn.Parameter(torch.full((1, 1, 1), 0.5, dtype=dtype))
+            self.reward_min_logvar = nn.Parameter(torch.full((1, 1, 1), -10.0, dtype=dtype))
+        if self.predict_termination:
+            self.termination_net = nn.ModuleList(
+                EnsembleLinear(E, a, b, generator=gen, dtype=dtype)
+                for a, b in zip(sizes, (*sizes[1:], 1), strict=True)
+            )
         self.register_buffer("in_mean", torch.zeros(sizes[0], dtype=dtype))
         self.register_buffer("in_std", torch.ones(sizes[0], dtype=dtype))
         self.register_buffer("out_mean", torch.zeros(n, dtype=dtype))
         self.register_buffer("out_std", torch.ones(n, dtype=dtype))
+        if self.predict_reward:
+            self.register_buffer("reward_mean", torch.zeros(1, dtype=dtype))
+            self.register_buffer("reward_std", torch.ones(1, dtype=dtype))
         self.register_buffer("fitted", torch.zeros((), dtype=torch.bool))
         self._sample_generator = torch.Generator().manual_seed(self.seed + 1)
 
     def __repr__(self) -> str:
+        extras = "".join(
+            f", {name}=True" for name in ("predict_reward", "predict_termination") if getattr(self, name)
+        )
         return (
             f"EnsembleModel(state_dim={self.state_dim}, action_dim={self.action_dim}, "
-            f"ensemble_size={self.ensemble_size}, hidden_sizes={self.hidden_sizes})"
+            f"ensemble_size={self.ensemble_size}, hidden_sizes={self.hidden_sizes}{extras})"
         )
 
     # -- the network ----------------------------------------------------------------------------------
 
-    def _forward_normalised(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Normalised inputs ``[E, B, n + m]`` -> normalised ``(mean, log_var)`` ``[E, B, n]``."""
+    @staticmethod
+    def _bounded_logvar(
+        raw: torch.Tensor, max_logvar: torch.Tensor, min_logvar: torch.Tensor
+    ) -> torch.Tensor:
+        logvar = max_logvar - F.softplus(max_logvar - raw)
+        return min_logvar + F.softplus(logvar - min_logvar)
+
+    def _features(self, z: torch.Tensor) -> torch.Tensor:
+        """Normalised inputs ``[E, B, n + m]`` -> the last hidden layer ``[E, B, h]``."""
         h = z
         for layer in self.hidden:
             h = F.silu(layer(h))
+        return h
+
+    def _state_gaussian(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         out = self.head(h)
         mean, raw = out[..., : self.state_dim], out[..., self.state_dim :]
-        logvar = self.max_logvar - F.softplus(self.max_logvar - raw)
-        logvar = self.min_logvar + F.softplus(logvar - self.min_logvar)
+        return mean, self._bounded_logvar(raw, self.max_logvar, self.min_logvar)
+
+    def _forward_normalised(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Normalised inputs ``[E, B, n + m]`` -> the state's normalised ``(mean, log_var)`` ``[E, B, n]``."""
+        return self._state_gaussian(self._features(z))
+
+    def _forward_outputs(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Normalised inputs ``[E, B, n + m]`` -> the normalised Gaussian ``(mean, log_var)``
+        ``[E, B, k]`` of ``[x' - x, r]`` (``k = n + 1`` with the reward head, else ``n``)."""
+        h = self._features(z)
+        mean, logvar = self._state_gaussian(h)
+        if self.predict_reward:
+            out = self.reward_head(h)
+            r_logvar = self._bounded_logvar(out[..., 1:], self.reward_max_logvar, self.reward_min_logvar)
+            mean, logvar = torch.cat([mean, out[..., :1]], -1), torch.cat([logvar, r_logvar], -1)
         return mean, logvar
+
+    def _termination_logit(self, z: torch.Tensor) -> torch.Tensor:
+        """Normalised inputs ``[E, B, n + m]`` -> the termination classifier's logits ``[E, B]``."""
+        h = z
+        for index, layer in enumerate(self.termination_net):
+            h = layer(h) if index == len(self.termination_net) - 1 else F.silu(layer(h))
+        return h[..., 0]
 
     def _normalise_inputs(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         return (torch.cat([x, u], -1) - self.in_mean) / self.in_std
@@ -476,6 +569,12 @@ class EnsembleModel(nn.Module):
     def _require_fitted(self) -> None:
         if not bool(self.fitted):
             raise RuntimeError("EnsembleModel: not fitted; call fit(transitions) first")
+
+    def _require_head(self, option: str, method: str) -> None:
+        if not getattr(self, option):
+            raise RuntimeError(
+                f"EnsembleModel.{method}: expected a model built with {option}=True, got {option}=False"
+            )
 
     def _inputs(self, state: Any, action: Any) -> tuple[torch.Tensor, torch.Tensor, bool, Any]:
         """``(x, u)`` as model-dtype tensors, whether batched, and the dtype to return (None: numpy)."""
@@ -545,6 +644,31 @@ class EnsembleModel(nn.Module):
         B = torch.stack(rows_B, 1).detach().cpu().numpy().astype(np.float64)
         return unbatch(A, batched), unbatch(B, batched)
 
+    def reward_prediction(self, state: Any, action: Any) -> tuple[Any, Any]:
+        """``(mean [B], var [B])`` of the predicted reward, the mixture of the members' Gaussians as
+        in :meth:`predict` (``predict_reward=True`` only). numpy in, float64 numpy out; torch in,
+        torch out (differentiable)."""
+        self._require_head("predict_reward", "reward_prediction")
+        x, u, batched, out_dtype = self._inputs(state, action)
+        with torch.set_grad_enabled(out_dtype is not None and torch.is_grad_enabled()):
+            z = self._normalise_inputs(x, u).expand(self.ensemble_size, -1, -1)
+            mean_n, logvar_n = self._forward_outputs(z)
+            means = mean_n[..., -1] * self.reward_std + self.reward_mean  # [E, B]
+            variances = torch.exp(logvar_n[..., -1]) * self.reward_std**2
+            mean = means.mean(0)
+            var = variances.mean(0) + means.var(0, unbiased=False)
+        return self._output(mean, batched, out_dtype), self._output(var, batched, out_dtype)
+
+    def termination_probability(self, state: Any, action: Any) -> Any:
+        """``P(terminated | x, u)`` ``[B]``, the mean of the members' Bernoulli probabilities
+        (``predict_termination=True`` only). numpy in, float64 numpy out; torch in, torch out."""
+        self._require_head("predict_termination", "termination_probability")
+        x, u, batched, out_dtype = self._inputs(state, action)
+        with torch.set_grad_enabled(out_dtype is not None and torch.is_grad_enabled()):
+            z = self._normalise_inputs(x, u).expand(self.ensemble_size, -1, -1)
+            prob = torch.sigmoid(self._termination_logit(z)).mean(0)
+        return self._output(prob, batched, out_dtype)
+
     def step_members(self, state: Any, action: Any, members: Any, *, sample: bool | None = None) -> Any:
         """Row ``i`` propagated by member ``members[i]``: ``[B, n]`` (the ensemble protocol of
         :mod:`planners.sampling_mpc`, trajectory sampling TS-infinity).
@@ -553,6 +677,23 @@ class EnsembleModel(nn.Module):
         :attr:`sample_members`), with the model's seeded generator. Rows are grouped by member into
         a padded ``[E, max count, n + m]`` tensor, so the cost is one pass over the rows, not ``E``.
         """
+        return self._rows_by_member(state, action, members, sample, extras=False)[0]
+
+    def transition_members(
+        self, state: Any, action: Any, members: Any, *, sample: bool | None = None
+    ) -> tuple[Any, Any, Any]:
+        """Row ``i`` through member ``members[i]``, every head: ``(next_state [B, n], reward [B] or
+        None, termination probability [B] or None)`` (None where the model lacks the head).
+
+        As :meth:`step_members`, the next state and the reward of a row come from the same member;
+        with ``sample`` they are one draw of that member's joint Gaussian over ``[x' - x, r]``
+        (MBPO's model rollouts), otherwise its mean. The probability is the member's own
+        ``sigmoid(logit)``. numpy in, float64 numpy out; torch in, torch out (differentiable)."""
+        return self._rows_by_member(state, action, members, sample, extras=True)
+
+    def _rows_by_member(
+        self, state: Any, action: Any, members: Any, sample: bool | None, *, extras: bool
+    ) -> tuple[Any, Any, Any]:
         x, u, batched, out_dtype = self._inputs(state, action)
         if not batched:
             raise ValueError(f"state: expected a batch [B, {self.state_dim}] for step_members, got one state")
@@ -572,24 +713,45 @@ class EnsembleModel(nn.Module):
         order = torch.argsort(idx, stable=True)
         sorted_members = idx[order]
         position = torch.arange(len(idx)) - starts[sorted_members]
+        n = self.state_dim
+        reward = probability = None
         with torch.set_grad_enabled(out_dtype is not None and torch.is_grad_enabled()):
             z = self._normalise_inputs(x, u)[order]
             padded = z.new_zeros(self.ensemble_size, int(counts.max()) if len(idx) else 0, z.shape[-1])
             padded = padded.index_put((sorted_members, position), z)
-            mean_n, logvar_n = self._forward_normalised(padded)
+            if extras:
+                mean_n, logvar_n = self._forward_outputs(padded)
+            else:
+                mean_n, logvar_n = self._forward_normalised(padded)
+            logit = self._termination_logit(padded) if extras and self.predict_termination else None
             mean_n, logvar_n = mean_n[sorted_members, position], logvar_n[sorted_members, position]
             if sample:
                 noise = torch.randn(mean_n.shape, generator=self._sample_generator, dtype=mean_n.dtype)
                 mean_n = mean_n + torch.exp(0.5 * logvar_n) * noise
             delta = torch.empty_like(mean_n).index_put((order,), mean_n)
-            out = x + delta * self.out_std + self.out_mean
-        return self._output(out, True, out_dtype)
+            out = x + delta[:, :n] * self.out_std + self.out_mean
+            if extras and self.predict_reward:
+                reward = delta[:, n] * self.reward_std + self.reward_mean
+            if logit is not None:
+                p_sorted = torch.sigmoid(logit[sorted_members, position])
+                probability = torch.empty_like(p_sorted).index_put((order,), p_sorted)
+        out = self._output(out, True, out_dtype)
+        if reward is not None:
+            reward = self._output(reward, True, out_dtype)
+        if probability is not None:
+            probability = self._output(probability, True, out_dtype)
+        return out, reward, probability
 
     # -- training -------------------------------------------------------------------------------------
 
     def _nll(self, mean: torch.Tensor, logvar: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
         """Gaussian NLL per dimension (without log 2 pi / 2), mean over rows and dims: ``[E]``."""
         return (0.5 * ((mean - target) ** 2 * torch.exp(-logvar) + logvar)).mean((-1, -2))
+
+    @staticmethod
+    def _bce(logit: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        """Binary cross-entropy of the termination logits ``[E, B]``, mean over rows: ``[E]``."""
+        return F.binary_cross_entropy_with_logits(logit, target, reduction="none").mean(-1)
 
     def fit(
         self, transitions: Transitions, *, epochs: int = 100, holdout_fraction: float = 0.2, seed: int = 0
@@ -599,7 +761,10 @@ class EnsembleModel(nn.Module):
         The normalisers are refitted to the training part on every call; the weights continue from
         where they are (a warm start, as MBPO refits on a growing buffer). Each member trains on its
         own bootstrap resample of the training part (drawn once per fit), in shuffled minibatches;
-        ``seed`` seeds the split, the bootstrap and the shuffling.
+        ``seed`` seeds the split, the bootstrap and the shuffling. The loss per member is the
+        Gaussian NLL of ``[x' - x (, r)]``; the termination classifier is trained after it on the
+        same split and bootstrap by binary cross-entropy (:meth:`_fit_termination`). The reward and
+        termination heads need ``transitions.rewards`` and ``transitions.terminated``.
         """
         if not isinstance(transitions, Transitions):
             raise TypeError(f"transitions: expected Transitions, got {type(transitions).__name__}")
@@ -608,6 +773,11 @@ class EnsembleModel(nn.Module):
                 f"transitions: expected state/action dims ({self.state_dim}, {self.action_dim}), got "
                 f"({transitions.state_dim}, {transitions.action_dim})"
             )
+        for option, field in (("predict_reward", "rewards"), ("predict_termination", "terminated")):
+            if getattr(self, option) and getattr(transitions, field) is None:
+                raise ValueError(
+                    f"transitions: expected {field} [N] (the model has {option}=True), got {field}=None"
+                )
         if isinstance(epochs, bool) or not isinstance(epochs, (int, np.integer)) or epochs < 1:
             raise ValueError(f"epochs: expected a positive integer, got {epochs!r}")
         train_idx, hold_idx = _split(len(transitions), holdout_fraction, seed, allow_zero=False)
@@ -622,30 +792,46 @@ class EnsembleModel(nn.Module):
             self.in_std.copy_(torch.where(in_std < _MIN_STD, torch.ones_like(in_std), in_std))
             self.out_mean.copy_(deltas[tr].mean(0))
             self.out_std.copy_(torch.where(out_std < _MIN_STD, torch.ones_like(out_std), out_std))
+            if self.predict_reward:
+                rewards = as_t(transitions.rewards)[:, None]
+                reward_std = rewards[tr].std(0)
+                self.reward_mean.copy_(rewards[tr].mean(0))
+                self.reward_std.copy_(
+                    torch.where(reward_std < _MIN_STD, torch.ones_like(reward_std), reward_std)
+                )
             self.fitted.fill_(True)
         z = (inputs - self.in_mean) / self.in_std
         t = (deltas - self.out_mean) / self.out_std
+        if self.predict_reward:
+            t = torch.cat([t, (rewards - self.reward_mean) / self.reward_std], -1)
         z_tr, t_tr, z_ho, t_ho = z[tr], t[tr], z[ho], t[ho]
+        if self.predict_termination:
+            done = as_t(transitions.terminated)
+            d_tr, d_ho = done[tr], done[ho]
         gen = torch.Generator().manual_seed(int(seed))
         num, E = len(tr), self.ensemble_size
         bootstrap = torch.randint(num, (E, num), generator=gen)
-        optimiser = torch.optim.Adam(self.parameters(), lr=self.learning_rate, weight_decay=self.weight_decay)
+        gaussian = [p for name, p in self.named_parameters() if not name.startswith("termination_net.")]
+        optimiser = torch.optim.Adam(gaussian, lr=self.learning_rate, weight_decay=self.weight_decay)
 
-        def holdout_mse() -> float:
+        def holdout_score() -> float:
             with torch.no_grad():
-                mean, _ = self._forward_normalised(z_ho.expand(E, -1, -1))
+                mean, _ = self._forward_outputs(z_ho.expand(E, -1, -1))
                 return float(((mean - t_ho) ** 2).mean())
 
-        best, best_state, since_best = holdout_mse(), copy.deepcopy(self.state_dict()), 0
+        best, best_state, since_best = holdout_score(), copy.deepcopy(self.state_dict()), 0
         stopped_early, epoch, train_loss = False, 0, float("nan")
         for epoch in range(1, int(epochs) + 1):
             perm = bootstrap.gather(1, torch.argsort(torch.rand(E, num, generator=gen), dim=1))
             losses = []
             for start in range(0, num, self.batch_size):
                 rows = perm[:, start : start + self.batch_size]  # [E, b]: each member its own rows
-                mean, logvar = self._forward_normalised(z_tr[rows])
+                mean, logvar = self._forward_outputs(z_tr[rows])
                 nll = self._nll(mean, logvar, t_tr[rows])
-                loss = nll.sum() + 0.01 * (self.max_logvar.sum() - self.min_logvar.sum())
+                penalty = self.max_logvar.sum() - self.min_logvar.sum()
+                if self.predict_reward:
+                    penalty = penalty + (self.reward_max_logvar.sum() - self.reward_min_logvar.sum())
+                loss = nll.sum() + 0.01 * penalty
                 if not torch.isfinite(loss):
                     # Checked before the step, so the model is left exactly as it was before fit.
                     self.load_state_dict(before)
@@ -659,7 +845,7 @@ class EnsembleModel(nn.Module):
                 optimiser.step()
                 losses.append(float(nll.detach().mean()))
             train_loss = float(np.mean(losses))
-            score = holdout_mse()
+            score = holdout_score()
             if score < best * (1.0 - self.min_improvement):
                 best, best_state, since_best = score, copy.deepcopy(self.state_dict()), 0
             else:
@@ -668,11 +854,30 @@ class EnsembleModel(nn.Module):
                     stopped_early = epoch < epochs
                     break
         self.load_state_dict(best_state)
+        if self.predict_termination:
+            self._fit_termination(
+                z_tr, d_tr, z_ho, d_ho, bootstrap, epochs=int(epochs), seed=int(seed), before=before
+            )
         with torch.no_grad():
-            mean_n, logvar_n = self._forward_normalised(z_ho.expand(E, -1, -1))
+            mean_n, logvar_n = self._forward_outputs(z_ho.expand(E, -1, -1))
             holdout_loss = float(self._nll(mean_n, logvar_n, t_ho).mean())
         hold = transitions.subset(hold_idx)
         mean, var = self.predict(hold.states, hold.actions)
+        extras: dict[str, float] = {}
+        if self.predict_reward:
+            reward_mean, _ = self.reward_prediction(hold.states, hold.actions)
+            extras["holdout_reward_normalised_mse"] = _normalised_mse(
+                reward_mean[:, None], hold.rewards[:, None]
+            )
+        if self.predict_termination:
+            right = (self.termination_probability(hold.states, hold.actions) > 0.5) == hold.terminated
+            per_class = [
+                float(right[hold.terminated == c].mean())
+                for c in (False, True)
+                if (hold.terminated == c).any()
+            ]
+            extras["holdout_termination_accuracy"] = float(right.mean())
+            extras["holdout_termination_balanced_accuracy"] = float(np.mean(per_class))
         return FitMetrics(
             train_loss=train_loss,
             holdout_loss=holdout_loss,
@@ -680,9 +885,78 @@ class EnsembleModel(nn.Module):
             epochs=epoch,
             calibration=_calibration(mean, var, hold.next_states),
             stopped_early=stopped_early,
+            **extras,
         )
 
+    def _fit_termination(
+        self,
+        z_tr: torch.Tensor,
+        d_tr: torch.Tensor,
+        z_ho: torch.Tensor,
+        d_ho: torch.Tensor,
+        bootstrap: torch.Tensor,
+        *,
+        epochs: int,
+        seed: int,
+        before: dict[str, Any],
+    ) -> None:
+        """Train the termination classifier by binary cross-entropy on the normalised training
+        inputs ``z_tr [N, n + m]`` and flags ``d_tr [N]`` (0/1), member ``e`` on its bootstrap rows
+        ``bootstrap[e]``, with early stopping on the holdout BCE as in :meth:`fit`."""
+        E, num = self.ensemble_size, len(z_tr)
+        gen = torch.Generator().manual_seed(seed + 1)
+        optimiser = torch.optim.Adam(
+            self.termination_net.parameters(), lr=self.learning_rate, weight_decay=self.weight_decay
+        )
+
+        def holdout_bce() -> float:
+            with torch.no_grad():
+                return float(
+                    self._bce(self._termination_logit(z_ho.expand(E, -1, -1)), d_ho.expand(E, -1)).mean()
+                )
+
+        best, since_best = holdout_bce(), 0
+        best_state = copy.deepcopy(self.termination_net.state_dict())
+        for epoch in range(1, epochs + 1):
+            perm = bootstrap.gather(1, torch.argsort(torch.rand(E, num, generator=gen), dim=1))
+            for start in range(0, num, self.batch_size):
+                rows = perm[:, start : start + self.batch_size]
+                loss = self._bce(self._termination_logit(z_tr[rows]), d_tr[rows]).sum()
+                if not torch.isfinite(loss):
+                    self.load_state_dict(before)
+                    raise FloatingPointError(
+                        f"EnsembleModel.fit: non-finite termination loss {float(loss.detach())} at epoch "
+                        f"{epoch}, minibatch starting at {start}; the model is unchanged (try a lower "
+                        "learning_rate)"
+                    )
+                optimiser.zero_grad()
+                loss.backward()
+                optimiser.step()
+            score = holdout_bce()
+            if score < best * (1.0 - self.min_improvement):
+                best, since_best = score, 0
+                best_state = copy.deepcopy(self.termination_net.state_dict())
+            else:
+                since_best += 1
+                if since_best >= self.patience:
+                    break
+        self.termination_net.load_state_dict(best_state)
+
     # -- persistence ----------------------------------------------------------------------------------
+
+    def load_state_dict(self, state_dict: Any, strict: bool = True, assign: bool = False) -> Any:
+        """``nn.Module.load_state_dict``, refusing by name a state of a model with other heads."""
+        for option, key in (
+            ("predict_reward", "reward_head.weight"),
+            ("predict_termination", "termination_net.0.weight"),
+        ):
+            has = key in state_dict
+            if strict and has != getattr(self, option):
+                raise ValueError(
+                    f"state_dict: expected the state of an EnsembleModel with "
+                    f"{option}={getattr(self, option)}, got one with {option}={has}"
+                )
+        return super().load_state_dict(state_dict, strict=strict, assign=assign)
 
     def _config(self) -> dict[str, Any]:
         return {
@@ -696,6 +970,8 @@ class EnsembleModel(nn.Module):
             "patience": self.patience,
             "min_improvement": self.min_improvement,
             "sample_members": self.sample_members,
+            "predict_reward": self.predict_reward,
+            "predict_termination": self.predict_termination,
             "dtype": "float64" if self.dtype == torch.float64 else "float32",
             "seed": self.seed,
         }
