@@ -12,7 +12,7 @@ from planners.games import ConnectFour, ConnectFourEnv, GameState
 from planners.lqr import ILQR, LQR, FiniteHorizonLQR, ILQRSolution, LQRResult, QuadraticCost
 from planners.mcts import MCTS, ContinuousModelSearch, DiscreteModelSearch, SearchResult, visit_policy
 from planners.mpc import MPC, PlanningError, pendulum_swing_up_mpc, torch_mlp_to_casadi
-from planners.sampling_mpc import CEM, MPPI
+from planners.sampling_mpc import CEM, MPPI, simulator_mpc
 from planners.tabular import (
     TabularModel,
     ValueIteration,
@@ -49,6 +49,7 @@ __all__ = [
     "PlanningError",
     "QuadraticCost",
     "pendulum_swing_up_mpc",
+    "simulator_mpc",
     "torch_mlp_to_casadi",
     "TabularModel",
     "ValueIteration",

@@ -19,10 +19,25 @@ Ensembles (trajectory sampling, TS-infinity of PETS): a model with an integer ``
 ``particles`` copies of each sample, particle ``p`` propagated by member ``p % ensemble_size`` for
 the whole horizon; a sample's return is the mean over its particles.
 
+Batched rollouts: a model with ``rollout(states [B, n], actions [B, H, m]) -> [B, H, n]`` (the
+states after each step, e.g. :meth:`mbpg.models.MujocoModel.rollout`, one ``mujoco.rollout`` call)
+is rolled out over the whole horizon in one call instead of ``H`` calls of ``step``
+(``use_model_rollout=None`` decides by that capability; ensembles and ``torch_model=True`` always
+step). The returns are computed from the states the same way, so a model whose ``rollout`` agrees
+with its ``step`` gives the same plan on either path.
+
 Divergence: a rollout whose state becomes non-finite or exceeds ``divergence_threshold`` in
 absolute value is cut at that step and gets return ``-inf`` (the worst), so it is never an elite
 and has weight 0; nothing non-finite reaches the mean. If every sample diverges the plan fails
 (``success=False``) and the fallback is the shifted previous mean (``fallback="shifted_mean"``).
+
+Termination: with ``termination(state, action, next_state) -> bool [B]`` (a task whose episodes
+end, e.g. a pendulum that falls), the episode of a rollout ends at the first step where it is
+true: that step's reward counts, ``termination_penalty`` is subtracted once, and nothing after it
+(rewards, divergence, the terminal reward) counts. Such a rollout is not diverged.
+
+:func:`simulator_mpc` builds either planner on the simulator of a gymnasium MuJoCo env
+(:class:`~mbpg.models.MujocoModel`) with the task's reward and termination.
 """
 
 from __future__ import annotations
@@ -40,6 +55,8 @@ from mbpg.results import PlanResult
 from planners._rows import first_actions_by_row, observation_state
 
 SHIFTED_MEAN = "shifted_mean"
+#: The ``method`` names of :func:`simulator_mpc`.
+SIMULATOR_MPC_METHODS = ("mppi", "cem")
 
 
 def _positive_int(value: Any, *, name: str) -> int:
@@ -81,6 +98,11 @@ class _SamplingMPC(abc.ABC):
         divergence_threshold: float,
         torch_model: bool,
         seed: int | np.random.Generator | None,
+        termination: Any = None,
+        termination_penalty: float = 0.0,
+        state_from_obs: Any = None,
+        read_state: Any = None,
+        use_model_rollout: bool | None = None,
     ) -> None:
         self.model = model
         self.horizon = _positive_int(horizon, name="horizon")
@@ -101,11 +123,40 @@ class _SamplingMPC(abc.ABC):
         if terminal_reward is not None and not callable(terminal_reward):
             raise TypeError(f"terminal_reward: expected a function state -> [B], got {terminal_reward!r}")
         self.terminal_reward = terminal_reward
+        if termination is not None and not callable(termination):
+            raise TypeError(
+                f"termination: expected a function (state, action, next_state) -> bool [B], got "
+                f"{termination!r}"
+            )
+        self.termination = termination
+        if (
+            isinstance(termination_penalty, bool)
+            or not isinstance(termination_penalty, (int, float, np.floating, np.integer))
+            or not math.isfinite(termination_penalty)
+        ):
+            raise ValueError(f"termination_penalty: expected a finite number, got {termination_penalty!r}")
+        self.termination_penalty = float(termination_penalty)
         self.ensemble_size = getattr(model, "ensemble_size", None)
         if self.ensemble_size is not None:
             self.ensemble_size = _positive_int(self.ensemble_size, name="model.ensemble_size")
             if not callable(getattr(model, "step_members", None)):
                 raise TypeError("model: has ensemble_size but no step_members(state, action, members)")
+        has_rollout = callable(getattr(model, "rollout", None))
+        if use_model_rollout is None:
+            use_model_rollout = has_rollout and self.ensemble_size is None and not self.torch_model
+        elif use_model_rollout:
+            if not has_rollout:
+                raise TypeError(
+                    f"use_model_rollout: the model {type(model).__name__} has no "
+                    f"rollout(states, actions); pass use_model_rollout=None or False"
+                )
+            if self.ensemble_size is not None or self.torch_model:
+                raise ValueError(
+                    "use_model_rollout: expected None or False for an ensemble or a torch model "
+                    "(those are stepped), got True"
+                )
+        #: Whether rollouts call ``model.rollout`` once (True) or ``model.step`` per step.
+        self.use_model_rollout = bool(use_model_rollout)
 
         low, high = np.full(self.m, -np.inf), np.full(self.m, np.inf)
         if action_space is not None:
@@ -142,7 +193,13 @@ class _SamplingMPC(abc.ABC):
             if observation_space is not None
             else spaces.Box(-np.inf, np.inf, (self.n,), np.float64)
         )
-        self._state_from_obs = getattr(model, "state_from_obs", None)
+        for name, fn in (("state_from_obs", state_from_obs), ("read_state", read_state)):
+            if fn is not None and not callable(fn):
+                raise TypeError(f"{name}: expected a function, got {fn!r}")
+        self._state_from_obs = (
+            state_from_obs if state_from_obs is not None else getattr(model, "state_from_obs", None)
+        )
+        self.read_state = read_state
         self.rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
         self._means: dict[int, np.ndarray] = {}
         self.last_diverged = 0
@@ -155,8 +212,16 @@ class _SamplingMPC(abc.ABC):
         self._means.clear()
 
     def state_of(self, obs: Any) -> np.ndarray:
-        """The model state ``[n]`` of one observation (``model.state_from_obs`` where present)."""
-        return observation_state(obs, self.observation_space, self._state_from_obs, self.n)
+        """The model state ``[n]`` of one observation: ``read_state()`` where given (the observation
+        is then only shape-checked), else ``state_from_obs`` (the argument, or the model's), else
+        the observation itself."""
+        if self.read_state is None:
+            return observation_state(obs, self.observation_space, self._state_from_obs, self.n)
+        observation_state(obs, self.observation_space, None, int(np.prod(self.observation_space.shape)))
+        state = np.array(self.read_state(), dtype=np.float64)
+        if state.shape != (self.n,):
+            raise ValueError(f"read_state: expected a state of shape ({self.n},), got shape {state.shape}")
+        return state
 
     def plan(self, obs: Any) -> PlanResult:
         """Plan from one observation: ``actions [H, m]`` (the mean), ``states [H + 1, n]``."""
@@ -166,8 +231,14 @@ class _SamplingMPC(abc.ABC):
         """The first planned action; row ``i`` of a batch keeps its own warm start (slot ``i``).
 
         The sampling noise comes from the planner's seeded generator whatever ``deterministic``
-        says (it is accepted for the Policy contract).
+        says (it is accepted for the Policy contract). With ``read_state`` (one env's state) only
+        one observation at a time.
         """
+        if self.read_state is not None and np.shape(obs) != self.observation_space.shape:
+            raise ValueError(
+                f"obs: expected one observation of shape {self.observation_space.shape} (read_state "
+                f"reads one env's state), got shape {np.shape(obs)}"
+            )
         return first_actions_by_row(
             self._plan, self.state_of, obs, self.observation_space, self.action_space.dtype
         )
@@ -195,9 +266,28 @@ class _SamplingMPC(abc.ABC):
             return r.double().cpu().numpy()
         return np.asarray(self.reward(state, action, nxt), dtype=np.float64)
 
+    def _terminated(self, state: np.ndarray, action: np.ndarray, nxt: np.ndarray) -> np.ndarray:
+        done = np.asarray(self.termination(state, action, nxt))
+        if done.shape != (state.shape[0],):
+            raise ValueError(
+                f"termination: expected a bool array of shape ({state.shape[0]},), got shape {done.shape}"
+            )
+        return done.astype(bool)
+
+    def _model_rollout(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        out = np.asarray(self.model.rollout(states, actions), dtype=np.float64)
+        expected = (actions.shape[0], actions.shape[1], self.n)
+        if out.shape != expected:
+            raise ValueError(
+                f"model.rollout: expected states of shape {expected} (batch, horizon, state_dim), got "
+                f"shape {out.shape}"
+            )
+        return out
+
     def rollout(self, x0: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Returns ``[N]`` (mean over particles; ``-inf`` where diverged), diverged ``[N]`` bool, and
-        the first particle's states ``[N, H + 1, n]`` of the ``N`` sequences ``actions [N, H, m]``.
+        the first particle's states ``[N, H + 1, n]`` of the ``N`` sequences ``actions [N, H, m]``
+        (held at the last state that counts once a rollout is cut or its episode ends).
         """
         N, H = actions.shape[0], self.horizon
         P = self.particles
@@ -207,26 +297,39 @@ class _SamplingMPC(abc.ABC):
             members = np.tile(np.arange(P) % self.ensemble_size, N)
         state = np.tile(x0, (N * P, 1))
         acts = np.repeat(actions, P, axis=0)  # [N P, H, m], particles of a sample adjacent
+        predicted = None
+        if self.use_model_rollout:
+            with np.errstate(over="ignore", invalid="ignore"):  # divergence is detected below
+                predicted = self._model_rollout(state.copy(), acts)  # [N P, H, n], one call
         total = np.zeros(N * P)
         alive = np.ones(N * P, dtype=bool)
+        done = np.zeros(N * P, dtype=bool)  # the episode ended (termination): nothing more counts
         states = np.empty((N, H + 1, self.n))
         states[:, 0] = x0
         for k in range(H):
             with np.errstate(over="ignore", invalid="ignore"):  # divergence is detected just below
-                nxt = self._step(state, acts[:, k], members)
-                r = self._reward(state, acts[:, k], nxt)
-            ok = (
-                np.isfinite(nxt).all(-1) & (np.abs(nxt) <= self.divergence_threshold).all(-1) & np.isfinite(r)
-            )
-            alive &= ok
-            total = np.where(alive, total + np.where(alive, r, 0.0), -np.inf)
+                nxt = predicted[:, k] if predicted is not None else self._step(state, acts[:, k], members)
+                good = np.isfinite(nxt).all(-1) & (np.abs(nxt) <= self.divergence_threshold).all(-1)
+                # Rows already cut get their held state: reward functions never see non-finite input.
+                safe = np.where(good[:, None], nxt, state)
+                r = self._reward(state, acts[:, k], safe)
+                ended = self._terminated(state, acts[:, k], safe) if self.termination is not None else None
+            live = alive & ~done
+            alive &= (good & np.isfinite(r)) | done
+            total = np.where(alive, total + np.where(alive & live, r, 0.0), -np.inf)
+            counted = alive & live
+            if ended is not None:
+                ended &= counted
+                total = total - np.where(ended, self.termination_penalty, 0.0)
+                done |= ended
             # A cut rollout stays at its last finite state, so no NaN is propagated further.
-            state = np.where(alive[:, None], nxt, state)
+            state = np.where(counted[:, None], nxt, state)
             states[:, k + 1] = state[::P]
         if self.terminal_reward is not None:
             term = np.asarray(self.terminal_reward(state), dtype=np.float64)
-            alive &= np.isfinite(term)
-            total = np.where(alive, total + np.where(alive, term, 0.0), -np.inf)
+            add = alive & ~done
+            alive &= np.isfinite(term) | done
+            total = np.where(alive, total + np.where(add & alive, term, 0.0), -np.inf)
         per_sample = total.reshape(N, P)
         diverged = ~alive.reshape(N, P).all(-1)
         returns = np.where(diverged, -np.inf, per_sample.mean(-1) if P > 1 else per_sample[:, 0])
@@ -318,6 +421,16 @@ class CEM(_SamplingMPC):
         divergence_threshold: ``|state|`` beyond which a rollout is cut as diverged.
         torch_model: call ``model.step`` / ``reward`` with torch tensors (float64, no grad).
         seed: an int or a ``numpy.random.Generator`` for the sampling noise.
+        termination: ``(state [B, n], action [B, m], next_state [B, n]) -> bool [B]``, where the
+            task's episodes end (see the module docstring); ``None``: they never do.
+        termination_penalty: subtracted once from the return of a rollout whose episode ends.
+        state_from_obs: ``obs -> state [n]``, in place of the model's ``state_from_obs``.
+        read_state: ``() -> state [n]``: the planner plans from the state this returns (e.g. an
+            env's exact simulator state) instead of mapping the observation; ``act`` then takes
+            one observation at a time.
+        use_model_rollout: ``None`` rolls out with ``model.rollout(states [B, n], actions [B, H, m])
+            -> [B, H, n]`` in one call where the model has it (not for ensembles or torch models),
+            ``False`` always steps, ``True`` requires it.
     """
 
     name = "CEM"
@@ -343,6 +456,11 @@ class CEM(_SamplingMPC):
         divergence_threshold: float = 1e6,
         torch_model: bool = False,
         seed: int | np.random.Generator | None = None,
+        termination: Any = None,
+        termination_penalty: float = 0.0,
+        state_from_obs: Any = None,
+        read_state: Any = None,
+        use_model_rollout: bool | None = None,
     ) -> None:
         super().__init__(
             model,
@@ -360,6 +478,11 @@ class CEM(_SamplingMPC):
             divergence_threshold=divergence_threshold,
             torch_model=torch_model,
             seed=seed,
+            termination=termination,
+            termination_penalty=termination_penalty,
+            state_from_obs=state_from_obs,
+            read_state=read_state,
+            use_model_rollout=use_model_rollout,
         )
         self.num_elites = _positive_int(num_elites, name="num_elites")
         if self.num_elites > self.num_samples:
@@ -392,7 +515,7 @@ class CEM(_SamplingMPC):
 class MPPI(_SamplingMPC):
     """Model-predictive path integral control (Williams et al. 2017) on any batched model.
 
-    Args are those of :class:`CEM` except:
+    Args are those of :class:`CEM` (``termination``, ``read_state``, ``use_model_rollout`` ...) except:
         temperature: ``lambda`` of the weights ``exp((S_i - max S) / lambda)``; smaller is greedier.
         noise_std: standard deviation of the perturbations (default a quarter of the action range).
         iterations: weighted updates per plan (1 in the paper's receding-horizon form).
@@ -419,6 +542,11 @@ class MPPI(_SamplingMPC):
         divergence_threshold: float = 1e6,
         torch_model: bool = False,
         seed: int | np.random.Generator | None = None,
+        termination: Any = None,
+        termination_penalty: float = 0.0,
+        state_from_obs: Any = None,
+        read_state: Any = None,
+        use_model_rollout: bool | None = None,
     ) -> None:
         super().__init__(
             model,
@@ -436,6 +564,11 @@ class MPPI(_SamplingMPC):
             divergence_threshold=divergence_threshold,
             torch_model=torch_model,
             seed=seed,
+            termination=termination,
+            termination_penalty=termination_penalty,
+            state_from_obs=state_from_obs,
+            read_state=read_state,
+            use_model_rollout=use_model_rollout,
         )
         self.temperature = _positive_float(temperature, name="temperature")
 
@@ -457,3 +590,136 @@ class MPPI(_SamplingMPC):
             weights /= weights.sum()
             mean = mean + np.einsum("n,nhm->hm", weights, samples - mean)  # clipped perturbations
         return mean, diverged_total, self.iterations
+
+
+def _inverted_pendulum_terminated(
+    state: np.ndarray, action: np.ndarray, next_state: np.ndarray
+) -> np.ndarray:
+    """inverted_pendulum_v5.py: ``terminated = not isfinite(obs).all() or |obs[1]| > 0.2``."""
+    return ~np.isfinite(next_state).all(-1) | (np.abs(next_state[:, 1]) > 0.2)
+
+
+def _simulator_task(env: Any, model: Any) -> tuple[Any, Any, Any]:
+    """``(state_reward, state_termination or None, state_from_obs or None)`` of a MuJoCo task."""
+    try:
+        from mbpg.models.mujoco_tasks import task_functions
+    except ImportError:  # without the task module: the rewards MujocoModel.from_env knows
+        if model.reward_env is None:
+            model.reward  # noqa: B018 -- raises the AttributeError naming the env and the supported ones
+        termination = _inverted_pendulum_terminated if model.reward_env == "InvertedPendulum-v5" else None
+        return model.reward, termination, getattr(model, "state_from_obs", None)
+    try:
+        task = task_functions(env)
+    except ValueError as error:
+        raise ValueError(
+            f"env: simulator_mpc needs the task's reward and termination on MuJoCo states; {error}"
+        ) from error
+    if task.state_dim != model.state_dim:
+        raise ValueError(
+            f"env: the task functions of {task.env_id} are on states of size {task.state_dim}, the "
+            f"simulator's state has size {model.state_dim}"
+        )
+    return task.state_reward, task.state_termination if task.can_terminate else None, task.state_from_obs
+
+
+def simulator_mpc(
+    env: Any,
+    method: str = "mppi",
+    *,
+    horizon: int = 30,
+    num_samples: int = 200,
+    iterations: int | None = None,
+    seed: int | np.random.Generator | None = None,
+    state_env: Any = None,
+    state_from_obs: Any = None,
+    termination_penalty: float = 0.0,
+    nthread: int = 1,
+    **options: Any,
+) -> CEM | MPPI:
+    """MPPI or CEM on the true simulator of a gymnasium MuJoCo env: a :class:`~mbpg.Planner` (a
+    Policy, ``act(obs) -> action``), e.g. an expert for behaviour cloning.
+
+    The model is :meth:`mbpg.models.MujocoModel.from_env` with ``on_warning="nan"`` (a sample on
+    which MuJoCo warns is cut as diverged) and ``nthread`` threads; every plan rolls all samples'
+    whole horizon out in one ``mujoco.rollout`` call. The reward and termination are the task's
+    on MuJoCo states (``state_reward``, ``state_termination`` of
+    :func:`mbpg.models.mujoco_tasks.task_functions`; a terminating rollout is cut there, see the
+    module docstring).
+
+    Observations need not determine the state (HalfCheetah's leaves out the x position, on which
+    its dynamics and reward do not depend): by default the planner maps ``obs`` to a state with
+    the task's ``state_from_obs`` (or the ``state_from_obs`` given here). With ``state_env`` (an
+    env, usually ``env`` itself, stepped by the caller) it plans from that env's exact simulator
+    state ``concat(qpos, qvel, act)`` at every ``act`` instead, the observation only
+    shape-checked, and takes one observation at a time.
+
+    Args:
+        env: a made gymnasium MuJoCo env (wrappers allowed) of a task ``task_functions`` supports.
+        method: ``"mppi"`` (:class:`MPPI`, Williams et al. 2017) or ``"cem"`` (:class:`CEM`, the
+            optimiser of PETS, Chua et al. 2018).
+        horizon, num_samples, iterations: ``H``, ``N`` and the updates per plan (``None``: the
+            method's default, 1 for MPPI and 5 for CEM).
+        seed: an int or a ``numpy.random.Generator`` for the sampling noise.
+        state_env: plan from this env's simulator state (see above).
+        state_from_obs: ``obs -> state``, in place of the task's.
+        termination_penalty: subtracted from a sample's return when its episode ends.
+        nthread: threads of the simulator's rollouts.
+        options: further arguments of :class:`MPPI` (``temperature``, ``noise_std``) or :class:`CEM`
+            (``num_elites``, default ``max(1, num_samples // 10)``; ``smoothing``, ...).
+
+    Raises:
+        ValueError: for a ``method`` other than :data:`SIMULATOR_MPC_METHODS`, or an env whose task
+            is not supported (naming it and the supported ones).
+        TypeError: for an env that is not a MuJoCo env, or a ``state_env`` whose simulator differs.
+    """
+    import mujoco
+
+    from mbpg.models.mujoco_model import MujocoModel
+
+    if method not in SIMULATOR_MPC_METHODS:
+        raise ValueError(f"method: expected one of {list(SIMULATOR_MPC_METHODS)}, got {method!r}")
+    model = MujocoModel.from_env(env, on_warning="nan", nthread=nthread)
+    reward, termination, task_state_from_obs = _simulator_task(env, model)
+    read_state = None
+    if state_env is not None:
+        base = getattr(state_env, "unwrapped", state_env)
+        data = getattr(base, "data", None)
+        if not isinstance(data, mujoco.MjData) or (data.qpos.size, data.qvel.size, data.act.size) != (
+            model.nq,
+            model.nv,
+            model.na,
+        ):
+            raise TypeError(
+                f"state_env: expected a MuJoCo env with nq={model.nq}, nv={model.nv}, na={model.na} "
+                f"(the simulator of env), got {type(base).__name__}"
+            )
+
+        def read_state() -> np.ndarray:
+            d = base.data  # looked up at every call: the env owns it
+            return np.concatenate([d.qpos, d.qvel, d.act])
+
+    if state_from_obs is None:
+        state_from_obs = task_state_from_obs
+    if state_from_obs is None and read_state is None:
+        raise ValueError(
+            "state_from_obs: the observation of this env does not determine the state and the task "
+            "has no state_from_obs; pass state_from_obs= or state_env="
+        )
+    common: dict[str, Any] = dict(
+        horizon=horizon,
+        num_samples=num_samples,
+        observation_space=env.observation_space,
+        action_space=env.action_space,
+        reward=reward,
+        termination=termination,
+        termination_penalty=termination_penalty,
+        state_from_obs=state_from_obs,
+        read_state=read_state,
+        seed=seed,
+    )
+    if iterations is not None:
+        common["iterations"] = iterations
+    if method == "cem":
+        options.setdefault("num_elites", max(1, int(num_samples) // 10))
+        return CEM(model, **common, **options)
+    return MPPI(model, **common, **options)

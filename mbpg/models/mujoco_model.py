@@ -24,6 +24,21 @@ step checks the warning counters: ``on_warning="raise"`` (default) raises
 :class:`UnstableSimulationError`, ``on_warning="nan"`` returns NaN for the affected rows (so
 rollouts can cut there) and says which in :attr:`MujocoModel.last_warnings`.
 
+Batched rollouts. :meth:`MujocoModel.rollout` rolls ``B`` open-loop action sequences ``[B, H, nu]``
+from ``B`` states through the simulator in one call of MuJoCo's ``mujoco.rollout`` (C, optionally
+on ``nthread`` threads with one ``MjData`` each), each control held for ``frame_skip`` sub-steps
+and every ``frame_skip``-th state returned: ``[B, H, state_dim]``. A rollout is one simulation, so
+the solver's warm start carries over from step to step as in the env (``H`` calls of ``step``
+restart it each time); away from active constraints both agree with the env bit for bit.
+:meth:`step` is the rollout with ``H = 1``. ``mujoco.rollout`` reports no warnings: it stops a
+rollout at the first warning and repeats the last state. The model reads them off the simulation
+clock instead: each rollout starts at ``time = 16 timestep`` (the dynamics do not depend on time),
+a warning that resets the state sets the clock back to at most one timestep, one that does not
+stops it, and one extra sub-step after the last reveals a warning in that one. The rows so flagged
+are replayed in Python, up to their first warning, to name it (``on_warning`` then applies as in
+:meth:`step`). Models with actuator or sensor delays (``mjSTATE_HISTORY``, whose samples are stamped
+with the time) roll out in Python, with the same results.
+
 Linearisation uses ``mujoco.mjd_transitionFD`` (centred finite differences of ``mj_step``), chained
 over the ``frame_skip`` sub-steps. ``mjd_transitionFD`` refuses the RK4 integrator, which
 InvertedPendulum-v5 and InvertedDoublePendulum-v5 ship with. For such a model :meth:`linearize`
@@ -69,6 +84,13 @@ _WARNING_NAMES = [
     mujoco.mjtWarning(i).name.removeprefix("mjWARN_") for i in range(int(mujoco.mjtWarning.mjNWARNING))
 ]
 ON_WARNING = ("raise", "nan")
+_FULLPHYSICS = int(mujoco.mjtState.mjSTATE_FULLPHYSICS)
+_HISTORY = int(mujoco.mjtState.mjSTATE_HISTORY)
+#: Rollouts start the clock at this many timesteps, so that a warning's reset (the clock back to at
+#: most one timestep) is told apart from a step (see the module docstring).
+_CLOCK_START_STEPS = 16
+#: Rollouts of fewer (rows x steps) than this run in Python, where the call costs less than mujoco.rollout's.
+_C_ROLLOUT_MIN_STEPS = 4
 
 
 def _inverted_pendulum_v5_reward(model: MujocoModel, env: Any) -> Any:
@@ -125,6 +147,7 @@ class MujocoModel:
             model that uses that integrator, knowingly for a different discretisation.
         on_warning: ``"raise"`` or ``"nan"`` (see the module docstring).
         fd_epsilon: perturbation of ``mjd_transitionFD`` (centred differences).
+        nthread: threads (and ``MjData``) of :meth:`rollout`; ``1`` runs on the calling thread.
 
     ``observe`` and ``state_from_obs``: for a bare ``MjModel`` the observation is the state. Made
     with :meth:`from_env`, ``observe`` is the env's own ``_get_obs`` evaluated on a private copy of
@@ -144,6 +167,7 @@ class MujocoModel:
         linearize_integrator: str | None = None,
         on_warning: str = "raise",
         fd_epsilon: float = 1e-6,
+        nthread: int = 1,
     ) -> None:
         if not isinstance(model, mujoco.MjModel):
             raise TypeError(f"model: expected a mujoco.MjModel, got {type(model).__name__}")
@@ -154,6 +178,9 @@ class MujocoModel:
         fd_epsilon = float(fd_epsilon)
         if not np.isfinite(fd_epsilon) or fd_epsilon <= 0:
             raise ValueError(f"fd_epsilon: expected a positive number, got {fd_epsilon}")
+        if isinstance(nthread, bool) or not isinstance(nthread, (int, np.integer)) or nthread < 1:
+            raise ValueError(f"nthread: expected a positive integer, got {nthread!r}")
+        self.nthread = int(nthread)
         self.model = copy.copy(model)
         self.data = mujoco.MjData(self.model)
         self.frame_skip = int(frame_skip)
@@ -177,8 +204,24 @@ class MujocoModel:
             self._lin_model.opt.integrator = _INTEGRATORS[linearize_integrator]
             self._lin_data = mujoco.MjData(self._lin_model)
             self.linearization_integrator = linearize_integrator
-        #: Per row of the last :meth:`step`: ``""`` or the MuJoCo warnings raised there.
+        #: Per row of the last :meth:`step` or :meth:`rollout`: ``""`` or the MuJoCo warnings raised
+        #: there (``"non-finite input"`` for rows refused before MuJoCo).
         self.last_warnings: tuple[str, ...] = ()
+        #: Per row of the last :meth:`step` or :meth:`rollout` ``[B]``: the first step that is not a
+        #: prediction (NaN from there on with ``on_warning="nan"``), or the horizon where none.
+        self.last_warning_steps = np.zeros(0, dtype=np.int64)
+        # The rollout's initial full physics state: time, qpos, qvel, act (in mjtState bit order),
+        # then whatever else mjSTATE_FULLPHYSICS holds, as mj_resetData leaves it.
+        self._t0 = _CLOCK_START_STEPS * float(self.model.opt.timestep)
+        mujoco.mj_resetData(self.model, self.data)
+        self.data.time = self._t0
+        self._template = np.empty(mujoco.mj_stateSize(self.model, _FULLPHYSICS))
+        mujoco.mj_getState(self.model, self.data, self._template, _FULLPHYSICS)
+        #: Whether :meth:`rollout` runs in C (``mujoco.rollout``); ``False`` for models with
+        #: delay history (see the module docstring), which roll out in Python.
+        self.fast_rollout = mujoco.mj_stateSize(self.model, _HISTORY) == 0
+        self._pool: Any = None
+        self._pool_data: list[mujoco.MjData] = []
         self._obs_env: Any = None
         #: The environment whose reward the model has (see the module docstring), or ``None``.
         self.reward_env: str | None = None
@@ -245,10 +288,13 @@ class MujocoModel:
 
     # -- state <-> MjData -------------------------------------------------------------------------
 
-    def _set_state(self, model: mujoco.MjModel, data: mujoco.MjData, state: np.ndarray) -> None:
+    def _set_state(
+        self, model: mujoco.MjModel, data: mujoco.MjData, state: np.ndarray, time: float = 0.0
+    ) -> None:
         # mj_resetData clears time, warm start, controls and the warning counters, so each step is
         # a function of (state, action) alone and the warnings seen are this step's.
         mujoco.mj_resetData(model, data)
+        data.time = time
         data.qpos[:] = state[: self.nq]
         data.qvel[:] = state[self.nq : self.nq + self.nv]
         if self.na:
@@ -271,41 +317,163 @@ class MujocoModel:
     def step(self, state: Any, action: Any) -> np.ndarray:
         """Next state ``[B, state_dim]`` (or ``[state_dim]``) from ``state`` and ``action [B, nu]``.
 
-        Raises :class:`UnstableSimulationError` when MuJoCo warns during the step, and
-        ``ValueError`` for a non-finite state or action (``on_warning="nan"``: NaN rows instead,
-        reported in :attr:`last_warnings`).
+        The one-step :meth:`rollout`. Raises :class:`UnstableSimulationError` when MuJoCo warns
+        during the step, and ``ValueError`` for a non-finite state or action (``on_warning="nan"``:
+        NaN rows instead, reported in :attr:`last_warnings`).
         """
         x, u, batched = self._check_inputs(state, action)
-        out = np.empty_like(x)
-        report = []
-        for i in range(x.shape[0]):
-            if not (np.all(np.isfinite(x[i])) and np.all(np.isfinite(u[i]))):
-                if self.on_warning == "raise":
-                    raise ValueError(
-                        f"state, action: expected finite values, got state {x[i]!r} and action "
-                        f"{u[i]!r} in row {i}"
-                    )
-                out[i] = np.nan
-                report.append("non-finite input")
-                continue
-            self._set_state(self.model, self.data, x[i])
-            self.data.ctrl[:] = u[i]
-            mujoco.mj_step(self.model, self.data, nstep=self.frame_skip)
-            warned = self._warnings(self.data)
-            if warned:
-                if self.on_warning == "raise":
-                    raise UnstableSimulationError(
-                        f"MuJoCo warned ({warned}) while stepping from state {x[i]!r} with action "
-                        f"{u[i]!r} (row {i}); it resets the simulation in that case, so the step's "
-                        f"result is not a prediction"
-                    )
-                out[i] = np.nan
-                report.append(warned)
-                continue
-            out[i] = self._get_state(self.data)
-            report.append("")
-        self.last_warnings = tuple(report)
+        out = self._simulate(x, u[:, None], single=True)[:, 0]
         return unbatch(out, batched)
+
+    def rollout(self, states: Any, actions: Any) -> np.ndarray:
+        """States ``[B, H, state_dim]`` after each of the ``H`` steps of ``actions [B, H, nu]``.
+
+        ``states`` is ``[B, state_dim]``, or ``[state_dim]`` for every row; ``actions [H, nu]``
+        with ``states [state_dim]`` gives ``[H, state_dim]``. Row ``b``'s entry ``k`` is the state
+        after applying ``actions[b, k]`` for ``frame_skip`` sub-steps, starting from ``states[b]``
+        (one simulation per row: see the module docstring). Warnings and non-finite inputs as in
+        :meth:`step`: with ``on_warning="nan"`` a row is NaN from its first step that is not a
+        prediction on (:attr:`last_warning_steps`), the reason in :attr:`last_warnings`.
+        """
+        if type(states).__module__.startswith("torch") or type(actions).__module__.startswith("torch"):
+            raise TypeError("states, actions: MujocoModel takes numpy arrays, got torch tensors")
+        n, m = self.state_dim, self.action_dim
+        x, u = np.asarray(states, dtype=np.float64), np.asarray(actions, dtype=np.float64)
+        if x.ndim not in (1, 2) or x.shape[-1] != n:
+            raise ValueError(f"states: expected shape [{n}] or [batch, {n}], got shape {x.shape}")
+        if u.ndim not in (2, 3) or u.shape[-1] != m or u.shape[-2] < 1:
+            raise ValueError(
+                f"actions: expected shape [horizon, {m}] or [batch, horizon, {m}] (horizon >= 1), got "
+                f"shape {u.shape}"
+            )
+        batched = u.ndim == 3
+        if not batched:
+            if x.ndim != 1:
+                raise ValueError(
+                    f"actions: expected shape [batch, horizon, {m}] for states of shape {x.shape}, got "
+                    f"shape {u.shape}"
+                )
+            x, u = x[None], u[None]
+        elif x.ndim == 1:
+            x = np.broadcast_to(x, (u.shape[0], n))
+        elif x.shape[0] != u.shape[0]:
+            raise ValueError(
+                f"actions: expected the batch size of states ({x.shape[0]}), got shape {u.shape}"
+            )
+        out = self._simulate(x, u, single=False)
+        return out if batched else out[0]
+
+    def _simulate(self, x: np.ndarray, u: np.ndarray, *, single: bool) -> np.ndarray:
+        """``[B, H, n]`` from ``x [B, n]`` and ``u [B, H, m]``; sets ``last_warnings`` and
+        ``last_warning_steps``; raises as ``on_warning`` says (messages worded for ``step`` when
+        ``single``)."""
+        B, H = u.shape[:2]
+        bad_x = ~np.isfinite(x).all(-1)
+        bad_u = ~np.isfinite(u).all(-1)
+        # The first step of each row that is not a prediction: a non-finite input never reaches MuJoCo.
+        limit = np.where(bad_u.any(1), bad_u.argmax(1), H)
+        limit[bad_x] = 0
+        if self.on_warning == "raise" and (limit < H).any():
+            i = int(np.flatnonzero(limit < H)[0])
+            k = int(limit[i])
+            where = f"in row {i}" if single else f"at step {k} of row {i}"
+            raise ValueError(
+                f"{'state, action' if single else 'states, actions'}: expected finite values, got state "
+                f"{x[i]!r} and action {u[i, k]!r} {where}"
+            )
+        reasons = ["non-finite input" if k < H else "" for k in limit]
+        out = np.full((B, H, self.state_dim), np.nan)
+        rows = np.flatnonzero(limit > 0)
+        if rows.size:
+            controls = np.where(bad_u[rows, :, None], 0.0, u[rows])
+            # The same simulation either way; below a few rows' steps Python's is the quicker call.
+            if self.fast_rollout and rows.size * H >= _C_ROLLOUT_MIN_STEPS:
+                traj, warned = self._rollout_c(x[rows], controls)
+            else:
+                traj, warned, _ = self._rollout_python(x[rows], controls)
+            out[rows] = traj
+            for j in np.flatnonzero(warned < limit[rows]):
+                i, k = int(rows[j]), int(warned[j])
+                # Name the warning: replay the row in Python up to it (the same simulation).
+                _, again, names = self._rollout_python(x[i : i + 1], controls[j : j + 1, : k + 1])
+                name = names[0] if again[0] == k else "an unstable simulation (replay did not reproduce it)"
+                if self.on_warning == "raise":
+                    what = (
+                        f"while stepping from state {x[i]!r} with action {u[i, k]!r} (row {i})"
+                        if single
+                        else f"at step {k} of the rollout from state {x[i]!r} (action {u[i, k]!r}, row {i})"
+                    )
+                    raise UnstableSimulationError(
+                        f"MuJoCo warned ({name}) {what}; it resets the simulation in that case, so the "
+                        f"step's result is not a prediction"
+                    )
+                limit[i], reasons[i] = k, name
+        out[np.arange(H)[None, :] >= limit[:, None]] = np.nan
+        self.last_warnings = tuple(reasons)
+        self.last_warning_steps = limit
+        return out
+
+    def _rollout_pool(self) -> tuple[Any, list[mujoco.MjData]]:
+        if self._pool is None:
+            import mujoco.rollout
+
+            self._pool_data = [mujoco.MjData(self.model) for _ in range(self.nthread)]
+            # nthread=0: mujoco.rollout runs on the calling thread.
+            self._pool = mujoco.rollout.Rollout(nthread=self.nthread if self.nthread > 1 else 0)
+        return self._pool, self._pool_data
+
+    def _rollout_c(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``mujoco.rollout`` of finite ``x [R, n]``, ``u [R, H, m]``: the states ``[R, H, n]`` and,
+        per row, the first step in which MuJoCo warned (``H`` where none), read off the clock."""
+        R, H = u.shape[:2]
+        fs, n = self.frame_skip, self.state_dim
+        initial = np.tile(self._template, (R, 1))
+        initial[:, 1 : 1 + n] = x  # time, then qpos, qvel, act
+        controls = np.repeat(u, fs, axis=1)
+        # One more sub-step: MuJoCo checks the warnings before each, so it reveals one in the last.
+        controls = np.concatenate([controls, controls[:, -1:]], axis=1)
+        pool, data = self._rollout_pool()
+        full, _ = pool.rollout(self.model, data, initial, controls)
+        clock = full[:, :, 0]
+        before = np.concatenate([np.full((R, 1), self._t0), clock[:, :-1]], axis=1)
+        advanced = clock > before
+        fine = advanced.all(1)
+        first = np.where(fine, 0, advanced.argmin(1))  # the first sub-step that did not advance it
+        went_back = clock[np.arange(R), first] < before[np.arange(R), first]
+        # Back: the warning (a reset) was in that sub-step; stopped: in the one before.
+        sub = np.where(went_back, first, first - 1)
+        warned = np.where(fine, H, np.minimum(sub // fs, H))
+        return full[:, fs - 1 : H * fs : fs, 1 : 1 + n], warned
+
+    def _rollout_python(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[str]]:
+        """The simulation of :meth:`_rollout_c` in Python, sub-step by sub-step: the states
+        ``[R, H, n]`` (NaN after a warning), the first step that warned (``H`` where none) and the
+        warnings' names there."""
+        R, H = u.shape[:2]
+        out = np.full((R, H, self.state_dim), np.nan)
+        warned = np.full(R, H, dtype=np.int64)
+        names = [""] * R
+        model, data = self.model, self.data
+        for r in range(R):
+            self._set_state(model, data, x[r], time=self._t0)
+            for k in range(H):
+                data.ctrl[:] = u[r, k]
+                for _ in range(self.frame_skip):
+                    mujoco.mj_step(model, data)
+                    if data.warning.number.any():
+                        names[r] = self._warnings(data)
+                        break
+                if names[r]:
+                    warned[r] = k
+                    break
+                out[r, k] = self._get_state(data)
+        return out, warned, names
+
+    def __getstate__(self) -> dict[str, Any]:
+        # The thread pool is not picklable; it is made again on first use.
+        state = self.__dict__.copy()
+        state["_pool"], state["_pool_data"] = None, []
+        return state
 
     def linearize(self, state: Any, action: Any) -> tuple[np.ndarray, np.ndarray]:
         """Jacobians of the ``frame_skip``-step map: ``A [B, n, n]``, ``B [B, n, nu]`` (or unbatched).
