@@ -206,6 +206,11 @@ def branched_rollouts(
         members = rng.integers(0, model.ensemble_size, size=len(obs))
         if extras:
             nxt, predicted_reward, p_done = model.transition_members(obs, actions, members)
+            if (reward_fn is None and predicted_reward is None) or (learned_termination and p_done is None):
+                raise ValueError(
+                    "model: expected an ensemble predicting the reward (for reward_fn=None) and the "
+                    "termination (for learned_termination=True), got one whose transition_members gives None"
+                )
         else:
             nxt = model.step_members(obs, actions, members)
         nxt = np.asarray(nxt, dtype=np.float64).reshape(obs.shape)
