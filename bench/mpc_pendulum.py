@@ -1,23 +1,32 @@
-"""MPC on gymnasium's Pendulum-v1: swing-up return and time per step, ours against do-mpc.
+"""MPC on gymnasium's Pendulum-v1: swing-up return and time per step, our solver modes against do-mpc.
 
-Runs, side by side from the same random starts (``env.reset(seed=s)``), 200 steps each:
+Runs, side by side from the same random starts (``env.reset(seed=s)``, seeds ``0..N-1``), 200 steps
+each:
 
-* ``casadi MPC`` — :func:`planners.mpc.pendulum_swing_up_mpc`: multiple shooting, horizon 30,
-  the environment's cost plus a terminal energy term, |u| <= 2 and |theta_dot| <= 8 as bounds,
-  built once and warm-started from the shifted solution, solved through ``opti.to_function``;
-* ``do-mpc`` 5.1.2 — the same problem (discrete model with the same unclipped step, the same
-  stage and terminal costs, the same bounds, horizon 30, ipopt with the same ``max_iter``, ``tol``
-  and ``mu_init``),
-  its own warm start (the previous solution); it is fed the unwrapped angle so a 2 pi jump of the
-  observation does not spoil its warm start (ours re-wraps its warm start itself);
-* ``CEM`` and ``MPPI`` (:mod:`planners.sampling_mpc`) on the same model with the plain reward.
+* ours — :func:`planners.mpc.pendulum_swing_up_mpc` (multiple shooting, horizon 30, the
+  environment's cost plus a terminal energy term, |u| <= 2 and |theta_dot| <= 8 as bounds, built
+  once and warm-started from the shifted solution) in each solver mode of :class:`planners.mpc.MPC`:
+  ``sqp`` (the default), ``rti`` with one and two QPs per step, ``ipopt`` (``mu_init`` 1e-3), ipopt
+  with the shifted multipliers (``warm_start_init_point``), ipopt through casadi ``Opti``; without
+  ``--quick`` also ipopt with an L-BFGS Hessian, SQP with osqp for its QPs, and SQP with casadi's
+  jit through gcc (where gcc is on the path);
+* ``do-mpc`` 5.1.2 — the same NLP (discrete model with the same unclipped step, the same stage and
+  terminal costs, the same bounds, horizon 30, ipopt with the same ``max_iter``, ``tol`` and
+  ``mu_init``), its own warm start (the previous solution); it is fed the unwrapped angle so a 2 pi
+  jump of the observation does not spoil its warm start (ours re-wraps its warm start itself);
+* ``CEM`` and ``MPPI`` (:mod:`planners.sampling_mpc`) on the same model with the plain reward
+  (``--no-sampling`` leaves them out).
 
-The methods alternate within each seed, so a change in machine load hits all of them alike.
-Time per step is the CPU time of the process (``time.process_time``) around one ``act`` /
-``make_step``, which counts neither waits for a busy core nor other processes; the wall-clock
-median is printed too. ``--quick`` runs 5 seeds instead of 20.
+The methods alternate within each seed, so a change in machine load hits all of them alike. Time
+per step is measured around one ``act`` / ``make_step``, as CPU time of the process
+(``time.process_time``, which counts neither waits for a busy core nor other processes) and as
+wall-clock time (``time.perf_counter``); the ratios are do-mpc's median over ours. Agreement with
+do-mpc: each of our modes plans again along do-mpc's observed trajectory (untimed), and the table
+gives the largest gap of the first action and the largest relative gap of the optimal cost
+(do-mpc's cost evaluated on its optimal trajectory) over the steps where both succeeded.
+``--quick`` runs 5 seeds and the main modes.
 
-    .venv/bin/python bench/mpc_pendulum.py [--quick] [--seeds N] [--output runs/mpc_pendulum]
+    .venv/bin/python bench/mpc_pendulum.py [--quick] [--seeds N] [--no-sampling] [--output DIR]
 """
 
 from __future__ import annotations
