@@ -243,3 +243,140 @@ def test_reward_is_absent_with_a_clear_reason_where_unknown(euler_model, tmp_pat
     with pytest.raises(AttributeError, match=r"InvertedDoublePendulum-v5 is not implemented.*HalfCheetah-v5"):
         model.reward(np.zeros(6), np.zeros(1), np.zeros(6))
     env.close()
+
+
+# -- batched rollouts (mujoco.rollout) ---------------------------------------------------------------
+
+
+def chained_steps(model, states, actions):
+    out, x = [], states
+    for k in range(actions.shape[1]):
+        x = model.step(x, actions[:, k])
+        out.append(x)
+    return np.stack(out, axis=1)
+
+
+def test_rollout_equals_steps_and_the_env_on_inverted_pendulum(pendulum_env):
+    model = MujocoModel.from_env(pendulum_env)
+    assert model.fast_rollout
+    env = pendulum_env.unwrapped
+    rng = np.random.default_rng(10)
+    # Near upright, small forces: no joint limit becomes active, so no warm start is used.
+    states = np.concatenate([rng.uniform(-0.05, 0.05, (12, 2)), rng.uniform(-0.1, 0.1, (12, 2))], axis=1)
+    actions = rng.uniform(-0.5, 0.5, (12, 8, 1)).astype(np.float32).astype(np.float64)
+    out = model.rollout(states, actions)
+    assert out.shape == (12, 8, 4) and model.last_warnings == ("",) * 12
+    np.testing.assert_array_equal(model.last_warning_steps, np.full(12, 8))
+    np.testing.assert_array_equal(out, chained_steps(model, states, actions))
+    # The env's own transitions from the same states, bit for bit.
+    pendulum_env.reset(seed=10)
+    for i in (0, 5, 11):
+        env.set_state(states[i, :2], states[i, 2:])
+        for k in range(8):
+            obs, *_ = pendulum_env.step(actions[i, k].astype(np.float32))
+            np.testing.assert_array_equal(out[i, k], obs)
+    # One state for every row, and the unbatched form.
+    np.testing.assert_array_equal(model.rollout(states[3], actions)[3], out[3])
+    np.testing.assert_array_equal(model.rollout(states[3], actions[3]), out[3])
+    # The C rollout and its Python replay are one simulation.
+    np.testing.assert_array_equal(model._rollout_python(states, actions)[0], out)
+    threaded = MujocoModel.from_env(pendulum_env, nthread=2)
+    np.testing.assert_array_equal(threaded.rollout(states, actions), out)
+
+
+def test_rollout_follows_halfcheetah_to_the_solver_tolerance(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo logs a deprecation in HalfCheetah's XML to MUJOCO_LOG.TXT
+    env = gym.make("HalfCheetah-v5")
+    model = MujocoModel.from_env(env)
+    env.reset(seed=11)
+    data = env.unwrapped.data
+    rng = np.random.default_rng(11)
+    for _ in range(10):  # onto the ground: contacts active
+        env.step(rng.uniform(-1.0, 1.0, 6).astype(np.float32))
+    x0 = np.concatenate([data.qpos, data.qvel])
+    actions = rng.uniform(-1.0, 1.0, (25, 6)).astype(np.float32)
+    expected = []
+    for a in actions:
+        env.step(a)
+        expected.append(np.concatenate([data.qpos, data.qvel]))
+    out = model.rollout(x0, actions.astype(np.float64))
+    # One simulation, as the env's, but from a zero warm start: equal to the solver's tolerance.
+    np.testing.assert_allclose(out, np.stack(expected), rtol=0, atol=1e-9)
+    # Chained steps restart the warm start at every step: equal to the solver's tolerance.
+    np.testing.assert_allclose(
+        out, chained_steps(model, x0[None], actions[None].astype(np.float64))[0], atol=1e-8
+    )
+    batch = np.stack([x0, x0 + 0.01])
+    both = model.rollout(batch, np.stack([actions, actions[::-1]]).astype(np.float64))
+    np.testing.assert_array_equal(both[0], out)  # rows are independent
+    np.testing.assert_array_equal(
+        model._rollout_python(batch, np.stack([actions, actions[::-1]]).astype(np.float64))[0], both
+    )
+    env.close()
+
+
+def test_rollout_honours_frame_skip(pendulum_env):
+    raw = pendulum_env.unwrapped.model
+    coarse, fine = MujocoModel(raw, frame_skip=3), MujocoModel(raw, frame_skip=1)
+    rng = np.random.default_rng(12)
+    states = np.concatenate([rng.uniform(-0.05, 0.05, (4, 2)), np.zeros((4, 2))], axis=1)
+    actions = rng.uniform(-0.5, 0.5, (4, 6, 1))
+    out = coarse.rollout(states, actions)
+    # Each control held for 3 sub-steps, every third state kept.
+    np.testing.assert_array_equal(out, fine.rollout(states, np.repeat(actions, 3, axis=1))[:, 2::3])
+    # The same with raw mj_step.
+    data = mujoco.MjData(raw)
+    data.qpos[:], data.qvel[:] = states[2, :2], states[2, 2:]
+    for k in range(6):
+        data.ctrl[:] = actions[2, k]
+        for _ in range(3):
+            mujoco.mj_step(raw, data)
+        np.testing.assert_array_equal(out[2, k], np.concatenate([data.qpos, data.qvel]))
+
+
+def test_rollout_warnings_are_never_silent(pendulum_env, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo appends its warnings to MUJOCO_LOG.TXT in the working directory
+    raw = copy.copy(pendulum_env.unwrapped.model)
+    raw.actuator_ctrllimited[:] = 0  # a huge control is then ignored with a warning (BADCTRL)
+    H = 6
+    states = np.zeros((6, 4))
+    states[1, 2] = 1e12  # BADQVEL in the first step: MuJoCo resets the state
+    actions = np.zeros((6, H, 1))
+    actions[2, 3] = 1e30  # BADCTRL at step 3
+    actions[3, H - 1] = 1e30  # ... in the last step: seen through the extra sub-step
+    actions[4, 2] = np.nan  # never reaches MuJoCo
+    for frame_skip in (1, 2):
+        model = MujocoModel(raw, frame_skip=frame_skip, on_warning="nan")
+        out = model.rollout(states, actions)
+        assert model.last_warnings == ("", "BADQVEL", "BADCTRL", "BADCTRL", "non-finite input", "")
+        np.testing.assert_array_equal(model.last_warning_steps, [H, 0, 3, H - 1, 2, H])
+        for row, first in enumerate(model.last_warning_steps):
+            assert np.isnan(out[row, first:]).all() and np.isfinite(out[row, :first]).all()
+        # A warning in one row does not leak into the others (each rollout clears the counters).
+        np.testing.assert_array_equal(out[5], model.rollout(states[5], actions[5]))
+        np.testing.assert_array_equal(out[0], out[5])
+        strict = MujocoModel(raw, frame_skip=frame_skip)
+        with pytest.raises(UnstableSimulationError, match=r"BADCTRL.*at step 3 of the rollout.*row 1"):
+            strict.rollout(states[[0, 2]], actions[[0, 2]])
+        with pytest.raises(UnstableSimulationError, match=r"BADQVEL.*at step 0.*row 1"):
+            strict.rollout(states[:2], actions[:2])
+        with pytest.raises(ValueError, match=r"expected finite values.*at step 2 of row 0"):
+            strict.rollout(states[4], actions[4])
+
+
+def test_rollout_input_errors(pendulum_env):
+    model = MujocoModel.from_env(pendulum_env)
+    with pytest.raises(TypeError, match="numpy arrays"):
+        model.rollout(torch.zeros(4), torch.zeros(3, 1))
+    with pytest.raises(ValueError, match=r"states: expected shape \[4\]"):
+        model.rollout(np.zeros(3), np.zeros((2, 1)))
+    with pytest.raises(ValueError, match=r"actions: expected shape \[horizon, 1\]"):
+        model.rollout(np.zeros(4), np.zeros((2, 2)))
+    with pytest.raises(ValueError, match="horizon >= 1"):
+        model.rollout(np.zeros(4), np.zeros((0, 1)))
+    with pytest.raises(ValueError, match="batch size of states"):
+        model.rollout(np.zeros((2, 4)), np.zeros((3, 5, 1)))
+    with pytest.raises(ValueError, match="expected shape \\[batch, horizon, 1\\]"):
+        model.rollout(np.zeros((2, 4)), np.zeros((5, 1)))
+    with pytest.raises(ValueError, match="nthread"):
+        MujocoModel.from_env(pendulum_env, nthread=0)

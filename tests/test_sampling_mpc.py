@@ -247,3 +247,253 @@ def test_pendulum_swing_up(kind):
             total += reward
         returns.append(total)
     assert np.mean(returns) > -200, returns
+
+
+# -- batched model rollouts, termination, the simulator MPC -----------------------------------------
+
+
+class RolloutModel:
+    """A model with ``rollout`` (by stepping ``inner``) and a count of the calls of each path."""
+
+    def __init__(self, inner):
+        self.inner, self.state_dim, self.action_dim = inner, inner.state_dim, inner.action_dim
+        self.reward = inner.reward
+        self.steps = self.rollouts = 0
+
+    def step(self, state, action):
+        self.steps += 1
+        return self.inner.step(state, action)
+
+    def rollout(self, states, actions):
+        self.rollouts += 1
+        out, x = [], states
+        for k in range(actions.shape[1]):
+            x = self.inner.step(x, actions[:, k])
+            out.append(x)
+        return np.stack(out, axis=1)
+
+
+@pytest.mark.parametrize("kind", ["cem", "mppi"])
+@pytest.mark.parametrize("inner", ["linear", "exploding"])
+def test_a_models_rollout_gives_the_plan_of_its_steps(kind, inner):
+    cls = CEM if kind == "cem" else MPPI
+    extra = {"num_elites": 10} if kind == "cem" else {"temperature": 0.1}
+    if inner == "linear":
+        base, x0, kw = (
+            MODEL,
+            np.array([1.0, -0.5]),
+            dict(action_low=-5.0, action_high=5.0, terminal_reward=terminal),
+        )
+    else:  # rollouts that diverge: cut the same way on both paths
+        base, x0, kw = Exploding(), np.array([1.0]), dict(action_low=-3.0, action_high=3.0)
+    plans = {}
+    for use in (True, False):
+        model = RolloutModel(base)
+        planner = cls(
+            model, horizon=6, num_samples=60, iterations=3, seed=4, use_model_rollout=use, **extra, **kw
+        )
+        assert planner.use_model_rollout is use
+        results = [planner.plan(x0) for _ in range(3)]
+        plans[use] = results
+        # One call per rollout (the 3 iterations and the final mean of each plan) or one per step.
+        assert (model.rollouts, model.steps) == ((12, 0) if use else (0, 12 * 6))
+    for a, b in zip(plans[True], plans[False], strict=True):
+        np.testing.assert_array_equal(a.actions, b.actions)
+        np.testing.assert_array_equal(a.states, b.states)
+        assert a.cost == b.cost and a.status == b.status
+    if inner == "exploding":
+        assert "diverged" in plans[True][0].status
+    # The capability decides by default; ensembles and torch models always step.
+    assert cls(RolloutModel(base), horizon=2, num_samples=20, **extra, **kw).use_model_rollout
+    assert not cls(base, horizon=2, num_samples=20, **extra, **kw).use_model_rollout
+
+
+def test_use_model_rollout_errors():
+    with pytest.raises(TypeError, match="use_model_rollout: the model LinearModel has no rollout"):
+        CEM(
+            MODEL,
+            horizon=2,
+            num_samples=4,
+            num_elites=2,
+            action_low=-1,
+            action_high=1,
+            use_model_rollout=True,
+        )
+    planner = CEM(TwoMemberEnsemble(), horizon=2, num_samples=4, num_elites=2, action_low=-1, action_high=1)
+    assert not planner.use_model_rollout
+
+    class BadShape(RolloutModel):
+        def rollout(self, states, actions):
+            return np.zeros((1, 1))
+
+    planner = CEM(BadShape(MODEL), horizon=3, num_samples=4, num_elites=2, action_low=-1, action_high=1)
+    with pytest.raises(ValueError, match=r"model.rollout: expected states of shape \(4, 3, 2\)"):
+        planner.plan(np.zeros(2))
+
+
+class Walk:
+    """``x' = x + u``; reward 1 per step; terminated once ``x' >= 2``; explodes once ``x' >= 4``."""
+
+    state_dim, action_dim = 1, 1
+
+    def step(self, state, action):
+        nxt = state + action
+        return np.where(nxt >= 4.0, np.inf, nxt)
+
+    def reward(self, state, action, next_state):
+        return np.ones(state.shape[0])
+
+
+def test_termination_ends_the_episode_without_diverging():
+    def ended(state, action, next_state):
+        return next_state[:, 0] >= 2.0
+
+    planner = CEM(
+        Walk(),
+        horizon=5,
+        num_samples=4,
+        num_elites=2,
+        action_low=-1,
+        action_high=3,
+        termination=ended,
+        termination_penalty=10.0,
+        terminal_reward=lambda s: 100.0 * np.ones(s.shape[0]),
+    )
+    actions = np.zeros((3, 5, 1))
+    actions[1, 1] = 2.0  # ends at step 1: rewards of steps 0 and 1, minus the penalty
+    actions[2, 1], actions[2, 2] = 2.0, 3.0  # ends at step 1; would explode at step 2: does not count
+    returns, diverged, states = planner.rollout(np.zeros(1), actions)
+    np.testing.assert_array_equal(returns, [5.0 + 100.0, 2.0 - 10.0, 2.0 - 10.0])
+    assert not diverged.any()
+    np.testing.assert_array_equal(states[2, :, 0], [0.0, 0.0, 2.0, 2.0, 2.0, 2.0])  # held where it ended
+    with pytest.raises(ValueError, match="termination_penalty"):
+        CEM(
+            Walk(),
+            horizon=2,
+            num_samples=4,
+            num_elites=2,
+            action_low=-1,
+            action_high=1,
+            termination_penalty=np.inf,
+        )
+    with pytest.raises(TypeError, match="termination"):
+        CEM(Walk(), horizon=2, num_samples=4, num_elites=2, action_low=-1, action_high=1, termination=3)
+
+
+@pytest.fixture
+def in_tmp(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo logs HalfCheetah's XML deprecation to MUJOCO_LOG.TXT
+
+
+@pytest.mark.parametrize("kind", ["cem", "mppi"])
+def test_simulator_planner_gives_the_plan_of_the_stepped_simulator(kind, in_tmp):
+    from mbpg.models import MujocoModel
+    from mbpg.models.mujoco_tasks import task_functions
+
+    env = gym.make("InvertedPendulum-v5")
+    task = task_functions(env)
+    cls = CEM if kind == "cem" else MPPI
+    extra = {"num_elites": 4} if kind == "cem" else {}
+    plans = []
+    for use in (True, False):
+        planner = cls(
+            MujocoModel.from_env(env, on_warning="nan"),
+            horizon=5,
+            num_samples=32,
+            iterations=2,
+            reward=task.state_reward,
+            termination=task.state_termination,
+            action_space=env.action_space,
+            seed=1,
+            use_model_rollout=use,
+            **extra,
+        )
+        obs, _ = env.reset(seed=1)
+        plans.append([planner.plan(obs)] + [planner.plan(obs + 0.01 * k) for k in range(2)])
+    for a, b in zip(*plans, strict=True):
+        np.testing.assert_array_equal(a.actions, b.actions)
+        assert a.cost == b.cost
+
+
+def test_simulator_mpc_builds_and_refuses(in_tmp):
+    from planners import simulator_mpc
+
+    env = gym.make("InvertedPendulum-v5")
+    planner = simulator_mpc(env, "cem", horizon=4, num_samples=16, iterations=2, seed=0)
+    assert isinstance(planner, CEM) and isinstance(planner, Planner)
+    assert planner.use_model_rollout and planner.termination is not None and planner.num_elites == 1
+    obs, _ = env.reset(seed=0)
+    action = planner.act(obs)
+    assert action.shape == (1,) and action.dtype == env.action_space.dtype
+    assert planner.act(np.stack([obs, obs])).shape == (2, 1)
+    with pytest.raises(ValueError, match="method: expected one of"):
+        simulator_mpc(env, "ilqr")
+    with pytest.raises(ValueError, match="Pusher-v5") as refused:
+        simulator_mpc(gym.make("Pusher-v5"))
+    assert "HalfCheetah-v5" in str(refused.value)  # and what is supported
+    with pytest.raises((TypeError, ValueError), match="Pendulum"):
+        simulator_mpc(gym.make("Pendulum-v1"))
+    with pytest.raises(TypeError, match="state_env: expected a MuJoCo env with nq=2"):
+        simulator_mpc(env, state_env=gym.make("HalfCheetah-v5"))
+    reading = simulator_mpc(env, horizon=4, num_samples=16, seed=0, state_env=env)
+    with pytest.raises(ValueError, match="one observation"):
+        reading.act(np.stack([obs, obs]))
+
+
+def test_halfcheetah_planner_maps_obs_or_reads_the_env_state(in_tmp):
+    from planners import simulator_mpc
+
+    env = gym.make("HalfCheetah-v5")
+    obs, _ = env.reset(seed=2)
+    for _ in range(5):
+        obs, *_ = env.step(env.action_space.sample())
+    assert env.unwrapped.data.qpos[0] != 0.0  # the x position the observation leaves out
+    from_obs = simulator_mpc(env, horizon=6, num_samples=24, seed=3)
+    from_env = simulator_mpc(env, horizon=6, num_samples=24, seed=3, state_env=env)
+    state = from_env.state_of(obs)
+    np.testing.assert_array_equal(state, np.concatenate([env.unwrapped.data.qpos, env.unwrapped.data.qvel]))
+    np.testing.assert_array_equal(from_obs.state_of(obs)[1:], state[1:])
+    assert from_obs.state_of(obs)[0] == 0.0
+    # The dynamics and the reward do not depend on x: the same plan, up to rounding.
+    np.testing.assert_allclose(from_obs.plan(obs).actions, from_env.plan(obs).actions, atol=1e-6)
+
+
+def run_episode(planner, env, steps, seed):
+    obs, _ = env.reset(seed=seed)
+    planner.reset()
+    total = 0.0
+    for t in range(steps):
+        obs, reward, terminated, truncated, _ = env.step(planner.act(obs))
+        total += reward
+        if terminated or truncated:
+            return total, t + 1
+    return total, steps
+
+
+def test_simulator_mppi_balances_the_inverted_pendulum(in_tmp):
+    from planners import simulator_mpc
+
+    env = gym.make("InvertedPendulum-v5")
+    planner = simulator_mpc(env, "mppi", horizon=15, num_samples=48, iterations=2, seed=0)
+    # Zero force lets the pole fall in 20 to 35 steps.
+    assert run_episode(planner, env, 60, seed=0) == (60.0, 60)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["cem", "mppi"])
+def test_simulator_mpc_keeps_the_pendulum_up_for_hundreds_of_steps(kind, in_tmp):
+    from planners import simulator_mpc
+
+    env = gym.make("InvertedPendulum-v5")
+    planner = simulator_mpc(env, kind, horizon=20, num_samples=64, iterations=3, seed=0)
+    assert run_episode(planner, env, 300, seed=0) == (300.0, 300)
+
+
+@pytest.mark.slow
+def test_simulator_mpc_runs_halfcheetah_forward(in_tmp):
+    from planners import simulator_mpc
+
+    env = gym.make("HalfCheetah-v5")
+    planner = simulator_mpc(env, "cem", horizon=20, num_samples=64, iterations=3, seed=0)
+    total, _ = run_episode(planner, env, 100, seed=0)
+    assert total > 200.0  # a random policy: about -30 in 100 steps

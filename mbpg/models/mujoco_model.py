@@ -12,10 +12,11 @@ env's ``frame_skip`` it reproduces the env's transition from the same state.
 
 What the state does *not* contain (see MuJoCo's "Simulation state" documentation, ``mjtState``):
 ``time``, the constraint solver's warm start ``qacc_warmstart``, ``mocap`` poses and plugin state.
-Each step starts from ``mj_resetData`` (time 0, zero warm start), so ``step`` is a function of
-``(state, action)`` alone. Models without active constraints (InvertedPendulum away from its joint
-limits) do not use the warm start and agree with the env bit for bit; with contacts (HalfCheetah)
-the iterative constraint solver starts elsewhere and agrees only to its tolerance.
+Each step starts from ``mj_resetData`` (zero warm start, the clock at a fixed time: see Batched
+rollouts), so ``step`` is a function of ``(state, action)`` alone. Models without active
+constraints (InvertedPendulum away from its joint limits) do not use the warm start and agree with
+the env bit for bit; with contacts (HalfCheetah) the iterative constraint solver starts elsewhere
+and agrees only to its tolerance.
 
 Faults are never silent. MuJoCo does not raise on an unstable simulation: it counts a warning in
 ``data.warning`` (bad ``qpos``/``qvel``/``qacc``, NaN control, full contact buffer, ...) and
@@ -32,12 +33,14 @@ the solver's warm start carries over from step to step as in the env (``H`` call
 restart it each time); away from active constraints both agree with the env bit for bit.
 :meth:`step` is the rollout with ``H = 1``. ``mujoco.rollout`` reports no warnings: it stops a
 rollout at the first warning and repeats the last state. The model reads them off the simulation
-clock instead: each rollout starts at ``time = 16 timestep`` (the dynamics do not depend on time),
+clock instead: each rollout starts at ``time = 16 timestep`` (MuJoCo's dynamics do not read the
+time, user callbacks and plugins aside),
 a warning that resets the state sets the clock back to at most one timestep, one that does not
 stops it, and one extra sub-step after the last reveals a warning in that one. The rows so flagged
 are replayed in Python, up to their first warning, to name it (``on_warning`` then applies as in
 :meth:`step`). Models with actuator or sensor delays (``mjSTATE_HISTORY``, whose samples are stamped
-with the time) roll out in Python, with the same results.
+with the time) roll out in Python, row by row, as do calls of fewer than 4 (rows x steps), where
+that costs less than a ``mujoco.rollout`` call; the Python rollout is the same simulation.
 
 Linearisation uses ``mujoco.mjd_transitionFD`` (centred finite differences of ``mj_step``), chained
 over the ``frame_skip`` sub-steps. ``mjd_transitionFD`` refuses the RK4 integrator, which
@@ -404,8 +407,8 @@ class MujocoModel:
                         else f"at step {k} of the rollout from state {x[i]!r} (action {u[i, k]!r}, row {i})"
                     )
                     raise UnstableSimulationError(
-                        f"MuJoCo warned ({name}) {what}; it resets the simulation in that case, so the "
-                        f"step's result is not a prediction"
+                        f"MuJoCo warned ({name}) {what}; it resets the simulation or ignores the faulty "
+                        f"input in that case, so the result is not a prediction"
                     )
                 limit[i], reasons[i] = k, name
         out[np.arange(H)[None, :] >= limit[:, None]] = np.nan
