@@ -497,3 +497,38 @@ def test_simulator_mpc_runs_halfcheetah_forward(in_tmp):
     planner = simulator_mpc(env, "cem", horizon=20, num_samples=64, iterations=3, seed=0)
     total, _ = run_episode(planner, env, 100, seed=0)
     assert total > 200.0  # a random policy: about -30 in 100 steps
+
+
+@pytest.mark.parametrize(
+    "env_id", ["InvertedDoublePendulum-v5", "Reacher-v5", "Swimmer-v5", "Hopper-v5", "Walker2d-v5", "Ant-v5"]
+)
+def test_simulator_mpc_plans_on_every_supported_task(env_id, in_tmp):
+    from mbpg.models.mujoco_tasks import task_functions
+    from planners import simulator_mpc
+
+    env = gym.make(env_id)
+    planner = simulator_mpc(env, horizon=3, num_samples=8, seed=0)
+    assert (planner.termination is not None) == task_functions(env).can_terminate
+    obs, _ = env.reset(seed=0)
+    action = planner.act(obs)
+    assert action.shape == env.action_space.shape and env.action_space.contains(action)
+    assert planner.plan(obs).success
+    env.close()
+
+
+def test_simulator_mpc_without_the_task_module_uses_the_models_rewards(in_tmp, monkeypatch):
+    import sys
+
+    from planners import simulator_mpc
+
+    monkeypatch.setitem(sys.modules, "mbpg.models.mujoco_tasks", None)  # import raises ImportError
+    pendulum = simulator_mpc(gym.make("InvertedPendulum-v5"), horizon=3, num_samples=8, seed=0)
+    assert pendulum.reward.__name__ == "_reward" and pendulum.termination is not None
+    cheetah = gym.make("HalfCheetah-v5")
+    with pytest.raises(ValueError, match="pass state_from_obs= or state_env="):
+        simulator_mpc(cheetah)
+    # HalfCheetah observes qpos[1:] and qvel: the hidden x set to 0.
+    planner = simulator_mpc(cheetah, horizon=3, num_samples=8, state_from_obs=lambda obs: np.r_[0.0, obs])
+    assert planner.termination is None and planner.act(cheetah.reset(seed=0)[0]).shape == (6,)
+    with pytest.raises(AttributeError, match="Swimmer-v5 is not implemented"):
+        simulator_mpc(gym.make("Swimmer-v5"))
