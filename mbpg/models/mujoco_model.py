@@ -418,11 +418,11 @@ class MujocoModel:
 
     def _rollout_pool(self) -> tuple[Any, list[mujoco.MjData]]:
         if self._pool is None:
-            import mujoco.rollout
+            from mujoco import rollout as mujoco_rollout
 
             self._pool_data = [mujoco.MjData(self.model) for _ in range(self.nthread)]
             # nthread=0: mujoco.rollout runs on the calling thread.
-            self._pool = mujoco.rollout.Rollout(nthread=self.nthread if self.nthread > 1 else 0)
+            self._pool = mujoco_rollout.Rollout(nthread=self.nthread if self.nthread > 1 else 0)
         return self._pool, self._pool_data
 
     def _rollout_c(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -444,7 +444,7 @@ class MujocoModel:
         first = np.where(fine, 0, advanced.argmin(1))  # the first sub-step that did not advance it
         went_back = clock[np.arange(R), first] < before[np.arange(R), first]
         # Back: the warning (a reset) was in that sub-step; stopped: in the one before.
-        sub = np.where(went_back, first, first - 1)
+        sub = np.where(went_back, first, np.maximum(first - 1, 0))
         warned = np.where(fine, H, np.minimum(sub // fs, H))
         return full[:, fs - 1 : H * fs : fs, 1 : 1 + n], warned
 
