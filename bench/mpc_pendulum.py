@@ -21,9 +21,13 @@ The methods alternate within each seed, so a change in machine load hits all of 
 per step is measured around one ``act`` / ``make_step``, as CPU time of the process
 (``time.process_time``, which counts neither waits for a busy core nor other processes) and as
 wall-clock time (``time.perf_counter``); the ratios are do-mpc's median over ours. Agreement with
-do-mpc: each of our modes plans again along do-mpc's observed trajectory (untimed), and the table
-gives the largest gap of the first action and the largest relative gap of the optimal cost
-(do-mpc's cost evaluated on its optimal trajectory) over the steps where both succeeded.
+do-mpc: each of our modes plans again along do-mpc's observed trajectory (untimed); of the steps
+where both succeeded, the table gives the share where the two found the same local solution (first
+actions within ``SAME_ACTION``) and, over those, the largest first-action gap and the largest
+relative gap of the optimal cost (do-mpc's cost evaluated on its optimal trajectory, relative to at
+least ``COST_FLOOR``). The swing-up NLP has several local solutions (which way to swing), and from
+the same warm start different methods may settle in different ones. Failures count the closed
+loops only.
 ``--quick`` runs 5 seeds and the main modes.
 
     .venv/bin/python bench/mpc_pendulum.py [--quick] [--seeds N] [--no-sampling] [--output DIR]
@@ -55,6 +59,8 @@ ENERGY_WEIGHT = 0.9
 MAX_ITER = 100
 TOL = 1e-8
 MU_INIT = 1e-3  # pendulum_swing_up_mpc's default; given to do-mpc too, so only the implementations differ
+SAME_ACTION = 1e-3  # first actions this close are the same local solution
+COST_FLOOR = 1e-3  # costs near the upright rest are ~0: relative gaps are taken against at least this
 
 
 class DoMPCController:
@@ -194,10 +200,13 @@ def our_modes(model, env, quick):
 
 
 def agreement(mpc, states, reference):
-    """Largest ``|u_0 - u_0_ref|`` and relative cost gap of ``mpc`` planning along do-mpc's observations.
+    """How often and how closely ``mpc`` finds do-mpc's solution, planning along do-mpc's observations.
 
     ``mpc`` plans at each of do-mpc's observations in turn (so its warm start follows the same
-    trajectory); steps where either solver failed are left out.
+    trajectory). A step has the same solution when the first actions differ by at most
+    ``SAME_ACTION``; returns the fraction of such steps among those where both solvers succeeded,
+    and over them the largest first-action gap and the largest cost gap
+    ``|J - J_do| / max(|J_do|, COST_FLOOR)``.
     """
     du, dj = [], []
     for episode, refs in zip(states, reference, strict=True):
@@ -206,8 +215,12 @@ def agreement(mpc, states, reference):
             result = mpc.plan(obs)
             if result.success and ok_ref:
                 du.append(abs(float(result.actions[0, 0]) - u_ref))
-                dj.append(abs(result.cost - cost_ref) / max(abs(cost_ref), 1e-9))
-    return (max(du), max(dj), len(du)) if du else (float("nan"), float("nan"), 0)
+                dj.append(abs(result.cost - cost_ref) / max(abs(cost_ref), COST_FLOOR))
+    du, dj = np.array(du), np.array(dj)
+    same = du <= SAME_ACTION
+    if not same.any():
+        return float(same.mean()) if len(du) else float("nan"), float("nan"), float("nan")
+    return float(same.mean()), float(du[same].max()), float(dj[same].max())
 
 
 def main() -> None:
@@ -264,6 +277,7 @@ def main() -> None:
             results[name]["cpu"] += cpu
             results[name]["wall"] += wall
     elapsed = time.perf_counter() - start
+    fallbacks = {name: p.fallback_count for name, p in planners.items()}  # the closed loops' only
     agree = {}
     if do is not None:
         for name, mpc in ours.items():
@@ -284,8 +298,9 @@ def main() -> None:
         ("do-mpc/x wall", 13, ".1f"),
         ("mean return", 11, ".2f"),
         ("worst", 7, ".1f"),
+        ("same sol %", 10, ".1f"),
         ("max |du0|", 9, ".1e"),
-        ("max cost rel", 12, ".1e"),
+        ("max dJ/|J|", 10, ".1e"),
         ("failures", 20, "s"),
     ]
     print("| " + " | ".join(f"{c:>{w}}" if f != "s" else f"{c:<{w}}" for c, w, f in columns) + " |")
@@ -297,11 +312,10 @@ def main() -> None:
     for name, r in results.items():
         cpu, wall = np.array(r["cpu"]), np.array(r["wall"])
         if name in planners:
-            p = planners[name]
-            failures = f"{p.fallback_count} fallbacks"
+            failures = f"{fallbacks[name]} fallbacks"
         else:
             failures = f"{do.failures} failed solves"
-        du, dj, compared = agree.get(name, (float("nan"), float("nan"), 0))
+        same, du, dj = agree.get(name, (float("nan"), float("nan"), float("nan")))
         row = {
             "cpu_ms_median": 1e3 * float(np.median(cpu)),
             "cpu_ms_mean": 1e3 * float(np.mean(cpu)),
@@ -312,9 +326,9 @@ def main() -> None:
             "ratio_wall_median": ref_wall / float(np.median(wall)),
             "mean_return": float(np.mean(r["returns"])),
             "worst_return": float(np.min(r["returns"])),
+            "same_solution_fraction": same,
             "max_first_action_gap": du,
             "max_cost_rel_gap": dj,
-            "steps_compared": compared,
             "returns": [float(x) for x in r["returns"]],
             "failures": failures,
         }
@@ -328,6 +342,7 @@ def main() -> None:
             row["ratio_wall_median"],
             row["mean_return"],
             row["worst_return"],
+            100 * same,
             du,
             dj,
             failures,

@@ -24,7 +24,9 @@ solvers, ``MPC(solver=...)``:
   ``sqpmethod``: the exact Hessian of the Lagrangian, whose diagonal blocks (one per stage
   ``(x_k, u_k)``, multiple shooting makes it block diagonal) have their eigenvalues clipped to be
   positive, and each QP solved by casadi's active-set ``qrqp``. Iterates to ``tol`` like ipopt, so
-  it finds the same local solution; from a warm start close to it one or two QPs suffice.
+  it finds the same local solution; from a warm start close to it one or two QPs suffice. Where
+  the line search stalls (casadi's ``Search_Direction_Becomes_Too_Small``), full SQP steps go on
+  from the stalled iterate and their convergence test decides.
 * ``"rti"`` — the real-time iteration (Diehl, Bock & Schlöder 2005, "A real-time iteration scheme
   for nonlinear optimization in optimal feedback control", SIAM J. Control Optim. 43(5)):
   ``rti_iterations`` full-step SQP iterations per step (one QP each) from the shifted solution,
@@ -74,6 +76,7 @@ NON_FINITE_STATE = "Invalid_Initial_State: non-finite state (solver not called)"
 SOLVERS = ("ipopt", "sqp", "rti")
 DEFAULT_SOLVER = "sqp"
 _HESSIAN_MARGIN = 1e-7  # smallest eigenvalue of a convexified Hessian block
+STALLED = "Search_Direction_Becomes_Too_Small"  # casadi sqpmethod's status for a stalled line search
 #: Statuses of a successful RTI step: it met the tolerance, or (the usual case) it did not yet.
 RTI_CONVERGED, RTI_STEP = "RTI_Converged", "RTI_Step_Succeeded"
 #: Largest violation of the linearised constraints and bounds at which an RTI step is accepted.
@@ -470,6 +473,9 @@ class MPC:
             options.update(common)
             options.update({"max_iter": int(max_iter), "tol_pr": float(tol), "tol_du": float(tol)})
             self._nlpsol = casadi.nlpsol("mpc_sqp", "sqpmethod", nlp, options)
+            # Full steps from where the line search stalled: the step's QP multipliers are taken whole.
+            options["max_iter_ls"] = 0
+            self._full_step = casadi.nlpsol("mpc_sqp_full_step", "sqpmethod", nlp, options)
         if self.solver == "rti":
             options.update({"max_iter": 1, "max_iter_ls": 0})
             self._rti_solver = casadi.nlpsol("mpc_rti", "sqpmethod", nlp, options)
@@ -609,6 +615,22 @@ class MPC:
             )
             stats = self._nlpsol.stats()
             status, ok = str(stats.get("return_status", "unknown")), bool(stats.get("success", False))
+            if status == STALLED and self.solver != "ipopt":
+                # The line search scales the multipliers' step too and can stop with the primal
+                # converged but not the multipliers; full SQP steps from there finish the solve, and
+                # their own convergence test decides.
+                sol = self._full_step(
+                    x0=sol["x"],
+                    p=p,
+                    lbx=self._lbw_dm,
+                    ubx=self._ubw_dm,
+                    lbg=0.0,
+                    ubg=0.0,
+                    lam_x0=sol["lam_x"],
+                    lam_g0=sol["lam_g"],
+                )
+                stats = self._full_step.stats()
+                status, ok = str(stats.get("return_status", "unknown")), bool(stats.get("success", False))
             w, lam_w, lam_g, J = sol["x"], sol["lam_x"], sol["lam_g"], float(sol["f"])
         if not ok:
             return self._fail(x0, warm, status, start)
