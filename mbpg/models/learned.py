@@ -8,7 +8,10 @@
   MBPO (Janner et al. 2019): ``E`` MLPs with Gaussian heads trained on bootstrapped data by the
   Gaussian negative log-likelihood (PETS Eq. 1), predicting the state difference ``x' - x`` from
   normalised inputs, with the log-variance softly bounded between learned limits (PETS App. A.1)
-  and holdout-based early stopping.
+  and holdout-based early stopping. Optionally (``predict_reward``, ``predict_termination``) it
+  learns the reward and the termination beside the dynamics, as MBPO does (Janner, Fu, Zhang &
+  Levine 2019, "When to trust your model: model-based policy optimization", NeurIPS): the reward
+  as one more dimension of the Gaussian output, the termination by a Bernoulli classifier.
 
 Both fit on :class:`Transitions` and return :class:`FitMetrics`. ``holdout_normalised_mse`` is on
 state *differences*: ``mean_j E[(d_hat_j - d_j)^2] / Var(d_j)`` over the holdout, i.e. ``1 - R^2``
@@ -150,7 +153,8 @@ class FitMetrics:
 
     Attributes:
         train_loss: training loss at the end (mean squared residual for least squares; Gaussian
-            NLL per dimension, averaged over members, for the ensemble), in normalised units.
+            NLL per dimension of ``[x' - x]`` or, with the reward head, ``[x' - x, r]``, averaged
+            over members, for the ensemble), in normalised units.
         holdout_loss: the same loss on the holdout set (NaN without a holdout).
         holdout_normalised_mse: ``1 - R^2`` of the predicted state change on the holdout, averaged
             over state dimensions (NaN without a holdout); 0 is perfect, 1 predicts the mean change.
