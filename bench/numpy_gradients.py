@@ -3,7 +3,9 @@
 ``NumpyActorCritic`` (mbpg/learners/_numpy_ac.py) computes the minibatch gradients of mbpg's MLP
 policies and critic in numpy; ``learner.numpy_update = False`` gives the autograd path on the same
 learner. Both paths run from the same initialisation and seed, alternating, torch pinned to one
-thread; the table gives environment steps per second of each and the ratio.
+thread; the table gives environment steps per second of each and the ratio. A learner with loss
+terms (``mbpg.learners.loss_terms``, e.g. the imitate-then-refine ``KLAnchor``) always uses
+autograd, so it has no row here.
 
     .venv/bin/python bench/numpy_gradients.py            # 3 repeats
     .venv/bin/python bench/numpy_gradients.py --quick    # 1 repeat, shorter runs
@@ -12,7 +14,6 @@ thread; the table gives environment steps per second of each and the ratio.
 from __future__ import annotations
 
 import argparse
-import copy
 import statistics
 import time
 
@@ -33,9 +34,6 @@ def build(case: str):  # noqa: ANN201
         policy = GaussianMLPPolicy(env.observation_space, env.action_space)
     if case.startswith("A2C"):
         return env_id, A2C(policy, A2CConfig(num_envs=4, seed=0))
-    if "anchor" in case:  # the imitate-then-refine hand-over: a KL penalty towards a frozen copy
-        cfg = PPOConfig(seed=0, anchor_kl_coef=1.0, anchor_kl_decay=0.9)
-        return env_id, PPO(policy, cfg, anchor_policy=copy.deepcopy(policy))
     return env_id, PPO(policy, PPOConfig(seed=0))
 
 
@@ -43,7 +41,6 @@ CASES = (
     "A2C, 4 envs, cartpole",
     "PPO, cartpole",
     "PPO, inverted pendulum",
-    "PPO + anchor, inverted pendulum",
 )
 
 

@@ -93,34 +93,6 @@ def test_non_finite_loss_is_refused_with_parameters_unchanged(make, monkeypatch)
     assert torch.equal(params(learner.critic), critic_before)
 
 
-@pytest.mark.parametrize("case", ["cartpole", "cartpole-64", "pendulum"])
-def test_ppo_numpy_anchor_kl_equals_autograd_over_several_updates(case):
-    import copy
-
-    env_id, policy, _ = _a2c_case(case)
-    anchor = copy.deepcopy(policy)
-    with torch.no_grad():  # an anchor away from the policy, so the KL and its gradient are not 0
-        for p in anchor.parameters():
-            p.add_(0.3 * torch.randn_like(p))
-    cfg = PPOConfig(
-        n_steps=128, batch_size=32, n_epochs=3, num_envs=2, anchor_kl_coef=2.0, anchor_kl_decay=0.9
-    )
-    ours = PPO(policy, cfg, anchor_policy=anchor)
-    ref = copy.deepcopy(ours)
-    assert ours._numpy_anchor  # the anchor's KL runs in numpy too
-    ref.numpy_update = False
-    sampler = Sampler(env_id, num_envs=2, seed=0)
-    tol = 1e-9 if case.endswith("64") else 2e-5
-    for _ in range(3):
-        batch = ours.collect(sampler)
-        a, b = ours.update(batch), ref.update(batch)
-        assert a["anchor_kl"] > 1e-3
-        for key in ("anchor_kl", "policy_loss", "value_loss", "approx_kl"):
-            assert a[key] == pytest.approx(b[key], rel=tol, abs=tol), key
-        np.testing.assert_allclose(params(ours.policy), params(ref.policy), atol=10 * tol)
-    assert ours.anchor_kl_coef == pytest.approx(2.0 * 0.9**3)
-
-
 @pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")  # inf - inf in GAE
 @pytest.mark.parametrize("numpy_update", [True, False])
 @pytest.mark.parametrize(

@@ -1,4 +1,5 @@
-"""DDPG and TD3: bad input at construction, starting from a trained actor, transitions put in."""
+"""DDPG and TD3: bad input at construction, starting from a trained actor, transitions put in, the
+anchor term towards a cloned actor."""
 
 import gymnasium as gym
 import numpy as np
@@ -7,7 +8,7 @@ import torch
 from gymnasium import spaces
 
 import mbpg  # noqa: F401
-from mbpg.learners import DDPG, TD3, DDPGConfig, TD3Config
+from mbpg.learners import DDPG, TD3, DDPGConfig, SquaredDistanceAnchor, TD3Config
 from mbpg.policies import CategoricalMLPPolicy, DeterministicMLPPolicy
 
 
@@ -87,8 +88,9 @@ def _anchored(coef, **kwargs):
     env = gym.make("Pendulum-v1")
     torch.manual_seed(0)
     policy = DeterministicMLPPolicy(env.observation_space, env.action_space, hidden_sizes=(16,))
-    cfg = TD3Config(batch_size=16, critic_hidden_sizes=(16,), learning_starts=50, anchor_coef=coef, **kwargs)
-    return TD3(policy, cfg, anchor_policy=policy if coef > 0 else None)
+    cfg = TD3Config(batch_size=16, critic_hidden_sizes=(16,), learning_starts=50)
+    terms = [SquaredDistanceAnchor(policy, coef=coef, **kwargs)] if coef > 0 else []
+    return TD3(policy, cfg, loss_terms=terms)
 
 
 def _distance_to_start(learner, start):
@@ -97,31 +99,32 @@ def _distance_to_start(learner, start):
         return float(((learner.policy(obs) - start(obs)) ** 2).mean())
 
 
-def test_the_anchor_holds_the_actor_near_the_frozen_copy_and_decays():
+def test_the_anchor_term_holds_the_actor_near_the_frozen_copy_and_decays():
     import copy
 
-    free, anchored = _anchored(0.0), _anchored(50.0, anchor_decay=0.99)
+    free, anchored = _anchored(0.0), _anchored(50.0, decay=0.99)
     start = copy.deepcopy(free.policy)
     free.learn("Pendulum-v1", total_steps=400, progress=False)
     res = anchored.learn("Pendulum-v1", total_steps=400, progress=False)
     assert _distance_to_start(anchored, start) < 0.2 * _distance_to_start(free, start)
-    coefs = [u.values["anchor_coef"] for u in res.updates if "anchor_coef" in u.values]
+    key = "loss_term/squared_distance_anchor/coef"
+    coefs = [u.values[key] for u in res.updates if key in u.values]
     assert coefs[0] == 50.0 and coefs[1] == pytest.approx(50.0 * 0.99)
-    assert anchored.anchor_coef == pytest.approx(50.0 * 0.99 ** len(coefs))
+    (term,) = anchored.loss_terms
+    assert term.coef == pytest.approx(50.0 * 0.99 ** len(coefs))
     # The anchor is a frozen copy, not the trained policy itself.
-    assert anchored.anchor is not anchored.policy and not any(
-        p.requires_grad for p in anchored.anchor.parameters()
-    )
+    assert term.anchor is not anchored.policy and not any(p.requires_grad for p in term.anchor.parameters())
 
 
-def test_a_zero_anchor_coefficient_trains_bitwise_as_no_anchor():
+def test_a_zero_weight_anchor_trains_bitwise_as_no_anchor():
     env = gym.make("Pendulum-v1")
     runs = []
     for anchor in (False, True):
         torch.manual_seed(0)
         policy = DeterministicMLPPolicy(env.observation_space, env.action_space, hidden_sizes=(16,))
         cfg = TD3Config(batch_size=16, critic_hidden_sizes=(16,), learning_starts=50)
-        learner = TD3(policy, cfg, anchor_policy=policy if anchor else None)
+        terms = [SquaredDistanceAnchor(policy, coef=0.0)] if anchor else []
+        learner = TD3(policy, cfg, loss_terms=terms)
         learner.learn("Pendulum-v1", total_steps=200, progress=False)
         runs.append(params(learner.policy))
     assert torch.equal(runs[0], runs[1])
@@ -130,29 +133,33 @@ def test_a_zero_anchor_coefficient_trains_bitwise_as_no_anchor():
 def test_anchor_errors_and_checkpoints(tmp_path):
     env = gym.make("Pendulum-v1")
     policy = DeterministicMLPPolicy(env.observation_space, env.action_space, hidden_sizes=(16,))
-    with pytest.raises(ValueError, match="TD3: DDPGConfig.anchor_coef is 1.0 but no anchor_policy"):
-        TD3(policy, TD3Config(anchor_coef=1.0))
     with pytest.raises(
-        TypeError, match="anchor_policy must be a DeterministicPolicy, got CategoricalMLPPolicy"
+        TypeError, match="anchor_policy expected a DeterministicPolicy, got CategoricalMLPPolicy"
     ):
         cartpole = gym.make("CartPole-v1")
-        TD3(policy, anchor_policy=CategoricalMLPPolicy(cartpole.observation_space, cartpole.action_space))
+        SquaredDistanceAnchor(
+            CategoricalMLPPolicy(cartpole.observation_space, cartpole.action_space), coef=1.0
+        )
     other = DeterministicMLPPolicy(spaces.Box(-1, 1, shape=(4,)), env.action_space)
     with pytest.raises(ValueError, match="anchor_policy.observation_space"):
-        TD3(policy, anchor_policy=other)
-    with pytest.raises(ValueError, match="DDPGConfig.anchor_decay"):
-        DDPGConfig(anchor_decay=1.5)
-    learner = _anchored(5.0, anchor_decay=0.9)
+        TD3(policy, loss_terms=[SquaredDistanceAnchor(other, coef=1.0)])
+    with pytest.raises(ValueError, match="decay expected a value in"):
+        SquaredDistanceAnchor(policy, coef=1.0, decay=1.5)
+    learner = _anchored(5.0, decay=0.9)
     learner.learn("Pendulum-v1", total_steps=120, progress=False)
     learner.save(tmp_path / "td3.pt")
-    again = _anchored(5.0, anchor_decay=0.9)
+    again = _anchored(5.0, decay=0.9)
     again.load(tmp_path / "td3.pt")
-    assert again.anchor_coef == learner.anchor_coef < 5.0
-    assert torch.equal(params(again.anchor), params(learner.anchor))
+    assert again.loss_terms[0].coef == learner.loss_terms[0].coef < 5.0
+    assert torch.equal(params(again.loss_terms[0].anchor), params(learner.loss_terms[0].anchor))
     plain = _anchored(0.0)
     plain.learn("Pendulum-v1", total_steps=60, progress=False)
     before = (params(plain.policy), params(plain.critics), plain.total_steps, plain.buffer.size)
-    with pytest.raises(ValueError, match="the checkpoint holds an anchor policy but this learner has none"):
+    with pytest.raises(
+        ValueError,
+        match=r"TD3: the checkpoint's loss terms are \['squared_distance_anchor' "
+        r"\(SquaredDistanceAnchor\)\], this TD3 learner's are none",
+    ):
         plain.load(tmp_path / "td3.pt")
     # Refused part-way: the learner is as it was (policy, critics, counters, buffer).
     assert torch.equal(params(plain.policy), before[0]) and torch.equal(params(plain.critics), before[1])

@@ -27,6 +27,10 @@ PETS                       CEM planning on a learned ensemble              the p
 DynaPG                     MBPO-style: TD3/DDPG on real + model branches   deterministic
 BackpropThroughModel       analytic gradients through a model (SVG/PILCO)  deterministic/rep.
 =========================  ==============================================  =====================
+
+Loss terms (:mod:`mbpg.learners.loss_terms`: :class:`KLAnchor`, :class:`SquaredDistanceAnchor`,
+:class:`BehaviourCloningTerm`, or any :class:`LossTerm`) are added to the policy loss of PPO, A2C,
+TRPO, DDPG and TD3 through their ``loss_terms=`` keyword.
 """
 
 from mbpg.learners.a2c import A2C, A2CConfig
@@ -44,6 +48,13 @@ from mbpg.learners.finite_difference import (
 )
 from mbpg.learners.importance_sampling import ImportanceSampledPG, ImportanceSampledPGConfig
 from mbpg.learners.likelihood_ratio import GPOMDP, LikelihoodRatioConfig, Reinforce
+from mbpg.learners.loss_terms import (
+    BehaviourCloningTerm,
+    KLAnchor,
+    LossContext,
+    LossTerm,
+    SquaredDistanceAnchor,
+)
 from mbpg.learners.nac import NAC, NACConfig
 from mbpg.learners.natural import NaturalPG, NaturalPGConfig
 from mbpg.learners.nes import NES, NESConfig, SeparableNES
@@ -81,6 +92,11 @@ __all__ = [
     "A2CConfig",
     "COPDACQConfig",
     "BatchLearner",
+    "BehaviourCloningTerm",
+    "KLAnchor",
+    "LossContext",
+    "LossTerm",
+    "SquaredDistanceAnchor",
     "DDPGConfig",
     "ENACConfig",
     "FiniteDifference",

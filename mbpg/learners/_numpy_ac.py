@@ -8,10 +8,10 @@ computes log-probabilities, entropies and values on views of the weights (:class
 back-propagates the learner's per-row loss derivatives into one flat gradient buffer that the
 parameters' ``.grad`` are views of, so gradient clipping and the optimiser step are unchanged.
 
-A learner's loss is written through per-row derivatives: ``g_i = dL/dlog pi(a_i|s_i)``,
-``h = dL/dH_i`` and ``k = dL/dKL_i`` (the same for every row; the KL to PPO's anchor policy),
-plus ``dL/dV_i`` for the critic. With the log-softmax
-``l`` of the logits and ``p = exp(l)``:
+A learner's loss is written through per-row derivatives: ``g_i = dL/dlog pi(a_i|s_i)`` and
+``h = dL/dH_i`` (the same for every row), plus ``dL/dV_i`` for the critic. Terms of
+:mod:`mbpg.learners.loss_terms` are not written here: a learner with any uses autograd. With the
+log-softmax ``l`` of the logits and ``p = exp(l)``:
 
 * categorical: ``dlog pi(a)/dz = onehot(a) - p``, ``dH/dz = -p (l + H)``;
 * Gaussian, ``u = (a - mu) / sigma``: ``dlog pi/dmu = u / sigma``, ``dlog pi/dlog sigma = u^2 - 1``,
@@ -87,40 +87,6 @@ class NumpyActorCritic:
             return None
         return cls(policy, critic, params)
 
-    def bind_anchor(self, anchor: Any) -> bool:
-        """Mirror a frozen anchor policy for :meth:`anchor_kl` (PPO's penalty towards a clone); False
-        where that is not possible: another type, or an observation normaliser on either side (the
-        anchor sees raw observations, the policy normalised ones)."""
-        self._anchor = None
-        if type(anchor) is not type(self.policy) or anchor.obs_normalizer is not None:
-            return False
-        if self.policy.obs_normalizer is not None:
-            return False
-        net = NumpyMLP.of(anchor.logits_net if self.categorical else anchor.mean_net)
-        if net is None or net.layers[0][0].dtype != self.dtype:
-            return False
-        self._anchor = (net, None if self.categorical else anchor.log_std.detach().numpy())
-        return True
-
-    def anchor_kl(self, x: np.ndarray) -> np.ndarray:
-        """``KL(pi_anchor(.|s) || pi(.|s))`` per row ``[B]`` for features ``x`` of the last
-        :meth:`log_prob_entropy` (closed form, as ``torch.distributions.kl_divergence``), kept for
-        :meth:`policy_backward`'s ``k``."""
-        net, anchor_log_std = self._anchor
-        out = net.forward(x)
-        if self.categorical:
-            z = out - out.max(-1, keepdims=True)
-            za = z - np.log(np.exp(z).sum(-1, keepdims=True))
-            pa = np.exp(za)
-            self._kept_anchor = pa
-            return (pa * (za - self._kept[1])).sum(-1)  # the policy's (clamped) log-softmax
-        std = self._kept[1]
-        var_a = np.exp(2 * anchor_log_std)
-        d2 = (out - self._mean) ** 2
-        self._kept_anchor = (out, var_a, d2)
-        ratio = (var_a + d2) / (std * std)
-        return (self.log_std - anchor_log_std + 0.5 * ratio - 0.5).sum(-1)
-
     def attach(self) -> None:
         """Make the parameters' ``.grad`` the views of :attr:`flat_grad` (once per update)."""
         for p, g in zip(self._params, self._grad_tensors, strict=True):
@@ -161,19 +127,15 @@ class NumpyActorCritic:
             self._kept = (p, zc, ent, idx)
             return logp, ent
         std = np.exp(self.log_std)
-        self._mean = out
         u = (actions.astype(dt) - out) / std
         logp = (-0.5 * u * u - self.log_std).sum(-1) - dt.type(_HALF_LOG_2PI * out.shape[-1])
         ent = np.full(len(u), (0.5 + _HALF_LOG_2PI + self.log_std).sum(), dtype=dt)
         self._kept = (u, std)
         return logp, ent
 
-    def policy_backward(self, g: np.ndarray, h: float, k: float = 0.0) -> None:
-        """The policy's gradient for ``g = dL/dlog pi [B]``, ``h = dL/dH`` and ``k = dL/dKL`` (each
-        row; the KL of the last :meth:`anchor_kl`) of the last :meth:`log_prob_entropy`.
-
-        ``dKL/dz = p - p_anchor`` (categorical); ``dKL/dmu = (mu - mu_anchor) / sigma^2``,
-        ``dKL/dlog sigma = 1 - (sigma_anchor^2 + (mu - mu_anchor)^2) / sigma^2`` (Gaussian)."""
+    def policy_backward(self, g: np.ndarray, h: float) -> None:
+        """The policy's gradient for ``g = dL/dlog pi [B]`` and ``h = dL/dH`` (each row) of the last
+        :meth:`log_prob_entropy`."""
         dt = self.dtype
         if self.categorical:
             p, zc, ent, idx = self._kept
@@ -181,21 +143,12 @@ class NumpyActorCritic:
             dz[np.arange(len(idx)), idx] += g
             if h:
                 dz -= dt.type(h) * p * (zc + ent[:, None])
-            if k:
-                dz += dt.type(k) * (p - self._kept_anchor)
             self.actor.backward(dz, self.actor_grads)
             return
         u, std = self._kept
-        dmean = g[:, None] * u / std
-        dlog_std = (g[:, None] * (u * u - 1.0)).sum(0) + dt.type(h * len(u))
-        if k:
-            anchor_mean, var_a, d2 = self._kept_anchor
-            var = std * std
-            dmean += dt.type(k) * (self._mean - anchor_mean) / var
-            dlog_std += dt.type(k) * (1.0 - (var_a + d2) / var).sum(0)
-        self.actor.backward(dmean, self.actor_grads)
+        self.actor.backward(g[:, None] * u / std, self.actor_grads)
         if self.log_std_grad is not None:
-            self.log_std_grad[:] = dlog_std
+            self.log_std_grad[:] = (g[:, None] * (u * u - 1.0)).sum(0) + dt.type(h * len(u))
 
     def clip_grad_norm(self, max_norm: float) -> float:
         """Scale :attr:`flat_grad` to norm at most ``max_norm`` (``clip_grad_norm_``'s arithmetic);

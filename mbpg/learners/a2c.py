@@ -11,13 +11,16 @@ limits, cut at terminal states). Defaults are Stable-Baselines3's (RMSprop, lr 7
 RMSprop is stepped on one flat vector (:class:`FlatRMSprop`, bitwise torch's arithmetic). For
 mbpg's MLP policies and critic the loss and its gradient are computed in numpy
 (:mod:`mbpg.learners._numpy_ac`): an A2C batch is a few dozen rows, where autograd's
-per-operation overhead is most of the update's time.
+per-operation overhead is most of the update's time. Loss terms
+(:mod:`mbpg.learners.loss_terms`, ``A2C(policy, config, loss_terms=(...))``) are added to ``L``; with
+any term the gradient is autograd's.
 The study-guide seed (002) derives it as the online actor-critic with a critic baseline.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -35,6 +38,7 @@ from mbpg.learners.base import (
     require_stochastic,
 )
 from mbpg.learners.critics import ValueNetwork
+from mbpg.learners.loss_terms import STOCHASTIC_FIELDS, LossTerm
 from mbpg.rollout import Batch
 
 OPTIMIZERS = ("rmsprop", "adam")
@@ -156,16 +160,27 @@ class A2C(BatchLearner):
     """Synchronous advantage actor-critic on any :class:`StochasticPolicy`, with its own critic.
 
     ``numpy_update`` is True where the loss's gradient is computed in numpy
-    (:class:`~mbpg.learners._numpy_ac.NumpyActorCritic`: mbpg's MLP policies on Box observations);
-    set it False to use autograd, which every other policy uses.
+    (:class:`~mbpg.learners._numpy_ac.NumpyActorCritic`: mbpg's MLP policies on Box observations,
+    without loss terms); set it False to use autograd, which every other policy uses. With any loss
+    term the gradient is autograd's, whatever ``numpy_update`` says.
+
+    ``loss_terms`` (:class:`~mbpg.learners.loss_terms.LossTerm`, bound here) are added to the loss;
+    their context holds the policy's distribution on the batch's observations.
     """
 
     name = "A2C"
+    loss_context_fields = STOCHASTIC_FIELDS
 
-    def __init__(self, policy: StochasticPolicy, config: A2CConfig | None = None) -> None:
+    def __init__(
+        self,
+        policy: StochasticPolicy,
+        config: A2CConfig | None = None,
+        *,
+        loss_terms: Sequence[LossTerm] = (),
+    ) -> None:
         config = config or A2CConfig()
         require_stochastic(policy, self.name)
-        super().__init__(policy, config)
+        super().__init__(policy, config, loss_terms=loss_terms)
         dtype = next(policy.parameters()).dtype
         self.critic = ValueNetwork(
             policy.observation_space, hidden_sizes=config.value_hidden_sizes, dtype=dtype
@@ -177,7 +192,7 @@ class A2C(BatchLearner):
             self.optimizer = torch.optim.Adam(params, lr=config.learning_rate, foreach=True)
         self._params = params
         self._numpy = NumpyActorCritic.build(policy, self.critic, params)
-        self.numpy_update = self._numpy is not None
+        self.numpy_update = self._numpy is not None and not self.loss_terms
 
     def collect(self, sampler: Any) -> Batch:
         return sampler.sample(self._policy, steps=self.config.batch_steps)
@@ -186,7 +201,7 @@ class A2C(BatchLearner):
         cfg = self.config
         T, N = batch.rewards.shape
         v = batch.valid
-        nac = self._numpy if self.numpy_update else None
+        nac = self._numpy if self.numpy_update and not self.loss_terms else None
         # One critic pass over the observations and the true next observations: the detached values
         # give the GAE targets (as gae_from_critic computes them), the first half the value loss.
         shape = (T * N, *batch.obs.shape[2:])
@@ -221,7 +236,7 @@ class A2C(BatchLearner):
         self.optimizer.step()
         ret_v, val_v = ret[v], values[v]
         explained = 1.0 - float(np.var(ret_v - val_v) / (np.var(ret_v) + 1e-12))
-        return {
+        return self.finish_loss_terms() | {
             "policy_loss": pg_loss,
             "value_loss": vf_loss,
             "entropy": entropy,
@@ -280,7 +295,7 @@ class A2C(BatchLearner):
         pg_loss = -(logp * a).mean()
         vf_loss = 0.5 * (value - torch.as_tensor(ret, dtype=value.dtype)).square().mean()
         entropy = entropies.mean()
-        loss = pg_loss + cfg.vf_coef * vf_loss - cfg.ent_coef * entropy
+        loss = self.add_loss_terms(pg_loss + cfg.vf_coef * vf_loss - cfg.ent_coef * entropy, obs)
         for p in self._params:  # zero_grad(set_to_none=True), without its per-call overhead
             p.grad = None
         loss.backward()

@@ -3,7 +3,8 @@
 An algorithm file subclasses :class:`BatchLearner` once and writes only its maths in ``update``
 (and, for step-based methods, how it samples in ``collect``). Everything around it — the sampler,
 step and episode counters, the progress bar, callbacks, the training curve, atomic checkpoints
-with a checksum, and the guard that refuses a non-finite update — lives here, written once.
+with a checksum, the guard that refuses a non-finite update, and the plumbing of
+:mod:`~mbpg.learners.loss_terms` (binding, logging, decay, checkpointing) — lives here, written once.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ import abc
 import copy
 import dataclasses
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +31,7 @@ from mbpg.checkpoint import (
     save_rotating_checkpoint,
 )
 from mbpg.interfaces import StochasticPolicy
+from mbpg.learners.loss_terms import LossContext, LossTerm
 from mbpg.results import Curve, TrainResult, UpdateMetrics
 from mbpg.rollout import Batch, Sampler
 
@@ -95,11 +97,21 @@ class BatchLearner(abc.ABC):
     ``seed``, ``num_envs`` and either ``batch_episodes`` or ``batch_steps``), and implement
     :meth:`update`. Extra state to checkpoint (optimisers, upper-level distributions, buffers)
     goes through :meth:`extra_state` and :meth:`load_extra_state`.
+
+    Loss terms (:class:`~mbpg.learners.loss_terms.LossTerm`): a learner that takes them sets
+    :attr:`loss_context_fields` (what it puts into the :class:`~mbpg.learners.loss_terms.LossContext`
+    beyond ``policy``, ``obs`` and ``update``) and passes ``loss_terms`` to this constructor, which
+    stores them in :attr:`loss_terms` and binds them; its ``update`` adds them where it forms the
+    policy loss (:meth:`add_loss_terms`) and ends with :meth:`finish_loss_terms` (or calls
+    :meth:`loss_terms_after_update` after each policy step and returns :meth:`loss_term_metrics`).
+    Their states are checkpointed with the learner.
     """
 
     name = "learner"
+    loss_context_fields: tuple[str, ...] = ()
+    """What this learner's loss context holds beyond policy, obs and update (empty: no loss terms)."""
 
-    def __init__(self, policy: Any, config: Any) -> None:
+    def __init__(self, policy: Any, config: Any, *, loss_terms: Sequence[LossTerm] = ()) -> None:
         self._policy = policy
         self.config = config
         self.iteration = 0
@@ -108,6 +120,144 @@ class BatchLearner(abc.ABC):
         self.target_steps = 0  # where the current learn() call stops (for schedules)
         self._sampler: Sampler | None = None
         self._sampler_env: Any = None
+        self.loss_terms: tuple[LossTerm, ...] = self._checked_loss_terms(loss_terms)
+        """The terms added to the policy loss, in the order given."""
+        self._loss_term_log: tuple[int, dict[str, tuple[list[torch.Tensor], dict[str, float]]]] = (-1, {})
+        for term in self.loss_terms:
+            term.bind(self)
+
+    def _checked_loss_terms(self, loss_terms: Any) -> tuple[LossTerm, ...]:
+        if isinstance(loss_terms, LossTerm) or not isinstance(loss_terms, Sequence):
+            raise TypeError(
+                f"{self.name}: loss_terms expected a sequence of LossTerm (e.g. (KLAnchor(...),)), "
+                f"got {loss_terms!r}"
+            )
+        terms = tuple(loss_terms)
+        for i, term in enumerate(terms):
+            if not isinstance(term, LossTerm):
+                raise TypeError(
+                    f"{self.name}: loss_terms[{i}] expected a LossTerm (mbpg.learners.loss_terms), "
+                    f"got {type(term).__name__}"
+                )
+        names = [term.name for term in terms]
+        repeated = sorted({n for n in names if names.count(n) > 1})
+        if repeated:
+            raise ValueError(
+                f"{self.name}: loss_terms expected distinct names (they key the logs and the checkpoint), "
+                f"got {repeated} more than once; pass name=... to tell them apart"
+            )
+        if terms and not self.loss_context_fields:
+            raise TypeError(f"{self.name}: takes no loss terms, got {list(names)}")
+        return terms
+
+    # -- loss terms --------------------------------------------------------------------------------
+
+    def add_loss_terms(
+        self,
+        loss: torch.Tensor,
+        obs: torch.Tensor,
+        *,
+        actions: torch.Tensor | None = None,
+        q_values: torch.Tensor | None = None,
+        record: bool = True,
+    ) -> torch.Tensor:
+        """``loss`` plus the value of every term on the minibatch ``obs`` (``loss`` itself, the same
+        tensor, without terms).
+
+        The context's ``distribution`` is ``policy.distribution(obs)``, computed here (a pass of its
+        own, so that the learner's loss is formed as without terms) where the learner's
+        :attr:`loss_context_fields` has it; ``actions`` and ``q_values`` are the DPG learners'.
+        ``record``: log the values (off for re-evaluations, e.g. TRPO's line search).
+        """
+        if not self.loss_terms:
+            return loss
+        fields = self.loss_context_fields
+        ctx = LossContext(
+            policy=self._policy,
+            obs=obs,
+            distribution=self._policy.distribution(obs) if "distribution" in fields else None,
+            actions=actions,
+            q_values=q_values,
+            update=self.iteration,
+        )
+        iteration, log = self._loss_term_log
+        if record and iteration != self.iteration:  # figures of a refused update are dropped
+            log = {}
+            self._loss_term_log = (self.iteration, log)
+        for term in self.loss_terms:
+            value = term(ctx)
+            if not isinstance(value, torch.Tensor) or value.ndim != 0:
+                got = (
+                    f"shape {list(value.shape)}" if isinstance(value, torch.Tensor) else type(value).__name__
+                )
+                raise TypeError(
+                    f"{self.name}: loss term {term.name!r} ({type(term).__name__}) expected to return a "
+                    f"scalar (0-dim) torch.Tensor, got {got}"
+                )
+            if record:
+                values, _ = log.get(term.name, ([], {}))
+                values.append(value.detach())
+                log[term.name] = (values, term.metrics())
+            loss = loss + value
+        return loss
+
+    def loss_terms_after_update(self) -> None:
+        """Call every term's ``after_update`` (after each update of the policy they took part in)."""
+        for term in self.loss_terms:
+            term.after_update()
+
+    def loss_term_metrics(self) -> dict[str, float]:
+        """The figures of the terms recorded in this update: ``loss_term/<name>`` (the mean of the
+        term's values over the update's minibatches) and ``loss_term/<name>/<key>`` (its
+        ``metrics()`` when last evaluated); empty where no term was evaluated."""
+        iteration, log = self._loss_term_log
+        self._loss_term_log = (-1, {})
+        if iteration != self.iteration:
+            return {}
+        out: dict[str, float] = {}
+        for name, (values, figures) in log.items():
+            out[f"loss_term/{name}"] = float(torch.stack(values).double().mean())
+            out.update({f"loss_term/{name}/{k}": float(v) for k, v in figures.items()})
+        return out
+
+    def finish_loss_terms(self) -> dict[str, float]:
+        """End of an update of the policy: :meth:`loss_term_metrics` (read first, so that they show
+        the weights the update used), then :meth:`loss_terms_after_update`."""
+        figures = self.loss_term_metrics()
+        self.loss_terms_after_update()
+        return figures
+
+    def loss_terms_state(self) -> list[dict[str, Any]]:
+        """The terms' states for a checkpoint: ``[{"name", "type", "state"}]`` in order."""
+        return [{"name": t.name, "type": type(t).__name__, "state": t.state_dict()} for t in self.loss_terms]
+
+    def load_loss_terms_state(self, saved: list[dict[str, Any]] | None, where: Any) -> None:
+        """Restore :meth:`loss_terms_state`; a checkpoint whose terms (names and types, in order)
+        differ from this learner's is refused before any is loaded, naming both lists."""
+        saved = list(saved or [])
+        theirs = [(s["name"], s["type"]) for s in saved]
+        mine = [(t.name, type(t).__name__) for t in self.loss_terms]
+        if theirs != mine:
+
+            def show(terms: list[tuple[str, str]]) -> str:
+                return "[" + ", ".join(f"{n!r} ({k})" for n, k in terms) + "]" if terms else "none"
+
+            raise ValueError(
+                f"{where}: the checkpoint's loss terms are {show(theirs)}, this {self.name} learner's are "
+                f"{show(mine)}; construct it with the loss_terms of the run that saved it"
+            )
+        for term, s in zip(self.loss_terms, saved, strict=True):
+            term.load_state_dict(s["state"])
+
+    def loss_terms_snapshot(self) -> list[dict[str, Any]]:
+        """Copies of the terms' states, for :meth:`restore_loss_terms` (re-evaluating them as they
+        were, e.g. at every trial of a line search)."""
+        return [copy.deepcopy(t.state_dict()) for t in self.loss_terms]
+
+    def restore_loss_terms(self, snapshot: list[dict[str, Any]]) -> None:
+        """Put the terms back to a :meth:`loss_terms_snapshot`."""
+        for term, state in zip(self.loss_terms, snapshot, strict=True):
+            term.load_state_dict(state)
 
     @property
     def policy(self) -> Any:
@@ -314,12 +464,17 @@ class BatchLearner(abc.ABC):
         """Restore what :meth:`extra_state` returned."""
 
     def _state(self, **more: Any) -> dict[str, Any]:
+        extra = self.extra_state()
+        # The loss terms' states, unless the learner keeps them in its extra state (DDPG does, so
+        # that a learner wrapping it, DynaPG, carries them with the rest of its state).
+        terms = {} if "loss_terms" in extra else {"loss_terms": self.loss_terms_state()}
         return {
             "learner": self.name,
             "config": config_state(self.config),
             "policy": self._policy.state_dict(),
             "counters": [self.iteration, self.total_steps, self.total_episodes],
-            "extra": self.extra_state(),
+            "extra": extra,
+            **terms,
             "generators": {k: _generator_state(g, k) for k, g in find_generators(self).items()},
             **more,
         }
@@ -335,7 +490,7 @@ class BatchLearner(abc.ABC):
     def _load_state(self, state: dict[str, Any], path: str | Path) -> None:
         if state.get("learner") != self.name:
             raise ValueError(f"{path}: a checkpoint of {state.get('learner')!r}, not of {self.name!r}")
-        # A checkpoint refused part-way (a mismatched anchor, generator or shape) would leave the
+        # A checkpoint refused part-way (mismatched loss terms, generator or shape) would leave the
         # learner half loaded: it is put back as it was before the error is raised.
         before = copy.deepcopy(self._state())
         try:
@@ -344,8 +499,11 @@ class BatchLearner(abc.ABC):
             self._apply_state(before, path)
             raise
         self._sampler = None
+        self._loss_term_log = (-1, {})
 
     def _apply_state(self, state: dict[str, Any], path: str | Path) -> None:
+        if "loss_terms" not in state["extra"]:  # checkpoints without terms hold none
+            self.load_loss_terms_state(state.get("loss_terms"), path)
         self._policy.load_state_dict(state["policy"])
         self.config = restore_config(self.config, state["config"])
         self.iteration, self.total_steps, self.total_episodes = (int(c) for c in state["counters"])

@@ -10,11 +10,18 @@ actor updates; :class:`TD3` is DDPG with those options on.
 
 Targets bootstrap through time limits (only ``terminated`` cuts them). Exploration noise and the
 initial uniformly random steps are drawn from the learner's own seeded generator.
+
+Loss terms (:mod:`mbpg.learners.loss_terms`, ``TD3(policy, config, loss_terms=(...))``) are added to
+the actor's loss ``-mean Q(s, mu(s))`` at every actor step, e.g.
+:class:`~mbpg.learners.loss_terms.SquaredDistanceAnchor` (TD3+BC's pull towards a cloned policy) or
+:class:`~mbpg.learners.loss_terms.BehaviourCloningTerm`; their ``after_update`` runs after every
+actor step.
 """
 
 from __future__ import annotations
 
 import copy
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -28,10 +35,10 @@ from mbpg.learners.base import (
     BatchLearner,
     check_finite,
     check_positive,
-    check_same_spaces,
     check_unit_interval,
 )
 from mbpg.learners.critics import QNetwork
+from mbpg.learners.loss_terms import DPG_FIELDS, LossTerm
 from mbpg.rollout import Batch
 
 NOISES = ("gaussian", "ornstein-uhlenbeck")
@@ -56,12 +63,6 @@ class DDPGConfig:
     actor_warmup_updates: int = 0
     """Critic steps before the actor's first step: a started actor keeps its behaviour while the
     critic learns its values (the targets still follow the critic by Polyak averaging)."""
-    anchor_coef: float = 0.0
-    """Weight ``beta_k`` of the actor's penalty towards a frozen ``anchor_policy`` (0: none):
-    ``beta_k mean|Q| mean(((mu(s) - mu_anchor(s)) / half-width)^2)`` on the minibatch states, the
-    deterministic counterpart of PPO's KL anchor (the scale of TD3+BC, Fujimoto & Gu 2021)."""
-    anchor_decay: float = 1.0
-    """Factor applied to the anchor's weight after every actor step (1: no decay)."""
     batch_size: int = 256
     """Minibatch size of each gradient step."""
     train_freq: int = 1
@@ -110,8 +111,7 @@ class DDPGConfig:
             raise ValueError(
                 f"DDPGConfig.warmup_actions: expected one of {WARMUP_ACTIONS}, got {self.warmup_actions!r}"
             )
-        check_unit_interval(self, "anchor_decay")
-        for name in ("learning_starts", "actor_warmup_updates", "target_policy_noise", "anchor_coef"):
+        for name in ("learning_starts", "actor_warmup_updates", "target_policy_noise"):
             value = getattr(self, name)
             if isinstance(value, bool) or value < 0:
                 raise ValueError(f"DDPGConfig.{name}: expected a value >= 0, got {value!r}")
@@ -225,17 +225,24 @@ class _Explorer:
 
 
 class DDPG(BatchLearner):
-    """DDPG (and TD3 through the config) on a :class:`DeterministicPolicy` with bounded Box actions."""
+    """DDPG (and TD3 through the config) on a :class:`DeterministicPolicy` with bounded Box actions.
+
+    ``loss_terms`` (:class:`~mbpg.learners.loss_terms.LossTerm`, bound here) are added to the
+    actor's loss; their context holds the actions ``mu(s)`` and the first critic's ``Q(s, mu(s))``
+    on the minibatch. Their states are kept in :meth:`extra_state` (so a :class:`DynaPG` wrapping
+    this learner checkpoints them too).
+    """
 
     name = "DDPG"
     default_config = DDPGConfig
+    loss_context_fields = DPG_FIELDS
 
     def __init__(
         self,
         policy: DeterministicPolicy,
         config: DDPGConfig | None = None,
         *,
-        anchor_policy: DeterministicPolicy | None = None,
+        loss_terms: Sequence[LossTerm] = (),
     ) -> None:
         config = config or self.default_config()
         if not isinstance(policy, DeterministicPolicy):
@@ -249,7 +256,7 @@ class DDPG(BatchLearner):
                 f"{self.name}: needs a Box action space with finite bounds (continuous control), "
                 f"got {space!r}; for Discrete actions use PPO, A2C or TRPO with a categorical policy"
             )
-        super().__init__(policy, config)
+        super().__init__(policy, config, loss_terms=loss_terms)
         self.low = space.low.astype(np.float64).reshape(-1)
         self.high = space.high.astype(np.float64).reshape(-1)
         dtype = next(policy.parameters()).dtype
@@ -270,26 +277,6 @@ class DDPG(BatchLearner):
         self.rng = np.random.default_rng(config.seed)
         self.explorer = _Explorer(self)
         self.critic_updates = 0
-        self.anchor = self._frozen_anchor(policy, anchor_policy, config)
-        self.anchor_coef = float(config.anchor_coef)
-
-    def _frozen_anchor(self, policy: Any, anchor_policy: Any, config: DDPGConfig) -> Any:
-        if anchor_policy is None:
-            if config.anchor_coef > 0:
-                raise ValueError(
-                    f"{self.name}: DDPGConfig.anchor_coef is {config.anchor_coef} but no anchor_policy was "
-                    f"given; pass {self.name}(policy, config, anchor_policy=...) or set anchor_coef=0"
-                )
-            return None
-        if not isinstance(anchor_policy, DeterministicPolicy):
-            raise TypeError(
-                f"{self.name}: anchor_policy must be a DeterministicPolicy, "
-                f"got {type(anchor_policy).__name__}"
-            )
-        check_same_spaces(self.name, policy, anchor_policy, what="anchor_policy")
-        anchor = copy.deepcopy(anchor_policy)  # frozen as it is now
-        anchor.requires_grad_(False)
-        return anchor
 
     def collect(self, sampler: Any) -> Batch:
         return sampler.sample(self.explorer, steps=self.config.batch_steps)
@@ -335,22 +322,15 @@ class DDPG(BatchLearner):
             elif self.critic_updates % cfg.policy_delay == 0:
                 action = self._policy(obs)
                 q = self.critics[0](obs, action)
-                actor_loss = -q.mean()
-                if self.anchor is not None and self.anchor_coef > 0:
-                    with torch.no_grad():
-                        anchor_action = self.anchor(obs)
-                    distance = (((action - anchor_action) / half) ** 2).mean()
-                    actor_loss = actor_loss + self.anchor_coef * q.detach().abs().mean() * distance
-                    out["anchor_distance"] = float(distance.detach())
-                    out["anchor_coef"] = self.anchor_coef
-                    self.anchor_coef *= cfg.anchor_decay
+                actor_loss = self.add_loss_terms(-q.mean(), obs, actions=action, q_values=q)
                 check_finite(self.name, self.iteration, actor_loss=actor_loss)
                 self.actor_optimizer.zero_grad()
                 actor_loss.backward()
                 self.actor_optimizer.step()
+                self.loss_terms_after_update()
                 out["actor_loss"] = float(actor_loss.detach())
                 self._polyak()
-        return out
+        return out | self.loss_term_metrics()
 
     def add_transitions(self, obs: Any, actions: Any, rewards: Any, next_obs: Any, terminated: Any) -> None:
         """Put ``M`` transitions (e.g. demonstrations) into the replay buffer, as if experienced:
@@ -394,19 +374,17 @@ class DDPG(BatchLearner):
             "buffer": self.buffer.state(),
             "critic_updates": self.critic_updates,
             "rng": numpy_generator_state(self.rng),
-            "anchor_coef": self.anchor_coef,
-            **({} if self.anchor is None else {"anchor": self.anchor.state_dict()}),
+            "loss_terms": self.loss_terms_state(),
         }
 
     def load_extra_state(self, state: dict[str, Any]) -> None:
         # Checked before anything is loaded: a refused checkpoint leaves the learner as it was.
-        if ("anchor" in state) != (self.anchor is not None):
-            saved = "holds an" if "anchor" in state else "holds no"
-            here = "none" if self.anchor is None else "one"
+        if "anchor" in state:
             raise ValueError(
-                f"{self.name}: the checkpoint {saved} anchor policy but this learner has {here}; "
-                "construct it with the same anchor_policy as the run that saved it"
+                f"{self.name}: the checkpoint was written with anchor_policy=, which loss_terms="
+                "(SquaredDistanceAnchor(...),) has replaced; it cannot be loaded into this version"
             )
+        self.load_loss_terms_state(state.get("loss_terms"), self.name)
         self.critics.load_state_dict(state["critics"])
         self.actor_target.load_state_dict(state["actor_target"])
         self.critic_target.load_state_dict(state["critic_target"])
@@ -415,10 +393,6 @@ class DDPG(BatchLearner):
         self.buffer.load_state(state["buffer"])
         self.critic_updates = int(state["critic_updates"])
         restore_numpy_generator(self.rng, state["rng"])
-        # Checkpoints written before the anchor penalty existed hold no coefficient: the config's.
-        self.anchor_coef = float(state.get("anchor_coef", self.config.anchor_coef))
-        if self.anchor is not None:
-            self.anchor.load_state_dict(state["anchor"])
 
 
 class TD3(DDPG):

@@ -10,12 +10,11 @@ Per update, on ``n_steps`` steps from each of ``num_envs`` environments:
 
   with advantages normalised per minibatch, optional value clipping, gradient-norm clipping.
 
-Optional KL penalty towards a frozen anchor policy (imitate-then-refine: a policy cloned by behaviour
-cloning is kept from collapsing while RL starts, as in the BC-regularised PPO of Rajeswaran et al.
-2018 / the KL-to-prior of Jaques et al. 2019): ``beta_k E_s[KL(pi_anchor(.|s) || pi(.|s))]`` is added
-to the loss, ``beta_k = anchor_kl_coef * anchor_kl_decay^k`` at update ``k``. That direction is the
-cross-entropy of the policy on the anchor's action distribution (its gradient is behaviour cloning
-on the anchor), so the policy must keep covering what the anchor does.
+Loss terms (:mod:`mbpg.learners.loss_terms`: ``PPO(policy, config, loss_terms=(...))``) are added to
+``L`` on every minibatch, e.g. :class:`~mbpg.learners.loss_terms.KLAnchor` (a decaying
+``KL(pi_anchor || pi)`` that keeps a policy cloned by behaviour cloning from collapsing while RL
+starts) or :class:`~mbpg.learners.loss_terms.BehaviourCloningTerm` (DAPG's augmented loss); their
+``after_update`` runs once per update.
 
 The figures CleanRL logs are reported: ``approx_kl`` (the ``(rho - 1) - log rho`` estimator),
 ``clip_fraction``, entropy, the losses and the critic's explained variance. A non-finite loss or
@@ -27,6 +26,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -39,13 +39,12 @@ from mbpg.learners.base import (
     BatchLearner,
     NonFiniteUpdateError,
     check_positive,
-    check_same_spaces,
     check_unit_interval,
     require_stochastic,
 )
 from mbpg.learners.critics import ValueNetwork, gae_from_critic
+from mbpg.learners.loss_terms import STOCHASTIC_FIELDS, LossTerm
 from mbpg.normalization import ReturnScaler, attach_observation_normalizer
-from mbpg.policies.tanh import TanhNormal
 from mbpg.rollout import Batch
 
 
@@ -195,18 +194,11 @@ class PPOConfig:
     """Running observation normalisation, kept in the policy (:mod:`mbpg.normalization`)."""
     normalize_reward: bool = False
     """Scale rewards by the running std of the discounted return (the batch only, not the env)."""
-    anchor_kl_coef: float = 0.0
-    """Weight ``beta_0`` of the penalty ``beta_k E_s[KL(pi_anchor || pi)]`` (needs ``anchor_policy``)."""
-    anchor_kl_decay: float = 1.0
-    """``beta_{k+1} = anchor_kl_decay * beta_k`` after every update, so the pull fades (1: constant)."""
     seed: int = 0
     """Seeds environments, action noise and minibatch shuffling."""
 
     def __post_init__(self) -> None:
         check_positive(self, "learning_rate", "vf_coef", "max_grad_norm")
-        check_unit_interval(self, "anchor_kl_decay")
-        if not self.anchor_kl_coef >= 0:
-            raise ValueError(f"PPOConfig.anchor_kl_coef: expected a value >= 0, got {self.anchor_kl_coef!r}")
         check_positive(self, "n_steps", "num_envs", "batch_size", "n_epochs", integer=True)
         check_unit_interval(self, "discount", "gae_lambda")
         for name in ("clip_range", "clip_range_vf", "target_kl"):
@@ -218,20 +210,6 @@ class PPOConfig:
     @property
     def batch_steps(self) -> int:
         return self.n_steps * self.num_envs
-
-
-def _anchor_kl(anchor: Any, current: Any) -> torch.Tensor:
-    """``KL(anchor || current)`` per row ``[B]``; tanh-squashed Gaussians with the same bounds share
-    the bijection, and a KL is invariant under it, so theirs is the KL of the pre-tanh Gaussians."""
-    if isinstance(anchor, TanhNormal) and isinstance(current, TanhNormal):
-        return torch.distributions.kl_divergence(anchor.base, current.base).sum(-1)
-    return torch.distributions.kl_divergence(anchor, current)
-
-
-def _probe_observation(space: Any) -> Any:
-    probe_space = copy.deepcopy(space)  # seeding a copy leaves the caller's space RNG alone
-    probe_space.seed(0)
-    return probe_space.sample()
 
 
 def _minibatch_advantages(adv: torch.Tensor, batch_size: int, normalize: bool) -> list[torch.Tensor]:
@@ -280,36 +258,28 @@ class PPO(BatchLearner):
     """PPO-clip on any :class:`StochasticPolicy`, with its own MLP critic.
 
     ``numpy_update`` is True where the minibatch gradients are computed in numpy
-    (:class:`~mbpg.learners._numpy_ac.NumpyActorCritic`: mbpg's MLP policies on Box observations;
-    with an anchor penalty, where the anchor is of the policy's type and neither normalises its
-    observations); set it False to use autograd, which every other policy uses.
+    (:class:`~mbpg.learners._numpy_ac.NumpyActorCritic`: mbpg's MLP policies on Box observations,
+    without loss terms); set it False to use autograd, which every other policy uses. With any loss
+    term the update uses autograd (the terms' gradients come from autograd), whatever
+    ``numpy_update`` says.
 
-    ``anchor_policy`` (a :class:`StochasticPolicy` on the same spaces) is copied and frozen at
-    construction; with ``config.anchor_kl_coef > 0`` the loss is penalised by the mean
-    ``KL(pi_anchor || pi)`` (see the module docstring). The current coefficient is checkpointed.
+    ``loss_terms`` (:class:`~mbpg.learners.loss_terms.LossTerm`, bound here) are added to the loss of
+    every minibatch; their context holds the policy's distribution on the minibatch observations.
     """
 
     name = "PPO"
+    loss_context_fields = STOCHASTIC_FIELDS
 
     def __init__(
         self,
         policy: StochasticPolicy,
         config: PPOConfig | None = None,
         *,
-        anchor_policy: StochasticPolicy | None = None,
+        loss_terms: Sequence[LossTerm] = (),
     ) -> None:
         config = config or PPOConfig()
         require_stochastic(policy, self.name)
-        if config.anchor_kl_coef > 0 and anchor_policy is None:
-            raise ValueError(
-                f"{self.name}: PPOConfig.anchor_kl_coef is {config.anchor_kl_coef} but no anchor_policy "
-                "was given; pass PPO(policy, config, anchor_policy=...) or set anchor_kl_coef=0"
-            )
-        self.anchor: StochasticPolicy | None = None
-        if anchor_policy is not None:
-            self.anchor = self._frozen_anchor(policy, anchor_policy)
-        super().__init__(policy, config)
-        self.anchor_kl_coef = float(config.anchor_kl_coef)
+        super().__init__(policy, config, loss_terms=loss_terms)
         dtype = next(policy.parameters()).dtype
         normalizer = attach_observation_normalizer(policy) if config.normalize_observation else None
         self.critic = ValueNetwork(
@@ -331,38 +301,7 @@ class PPO(BatchLearner):
         self._numpy = NumpyActorCritic.build(
             policy, self.critic, list(policy.parameters()) + list(self.critic.parameters())
         )
-        self.numpy_update = self._numpy is not None
-        # The anchor's KL in numpy too, where its network can be mirrored (else autograd while the
-        # penalty is active).
-        self._numpy_anchor = (
-            self._numpy is not None and self.anchor is not None and self._numpy.bind_anchor(self.anchor)
-        )
-
-    def _frozen_anchor(self, policy: StochasticPolicy, anchor_policy: Any) -> StochasticPolicy:
-        if not isinstance(anchor_policy, StochasticPolicy):
-            raise TypeError(
-                f"{self.name}: anchor_policy must be a StochasticPolicy (a distribution to take the KL "
-                f"to), got {type(anchor_policy).__name__}"
-            )
-        check_same_spaces(self.name, policy, anchor_policy, what="anchor_policy")
-        # Copied before PPO attaches an observation normaliser to the policy: the anchor stays the
-        # function of raw observations it was trained as (its own normaliser, if any, frozen).
-        anchor = copy.deepcopy(anchor_policy)
-        anchor.requires_grad_(False)
-        anchor.eval()
-        probe = _probe_observation(policy.observation_space)
-        with torch.no_grad():
-            # torch.distributions.kl_divergence raises NotImplementedError for a pair of families
-            # without a registered closed form: refuse such an anchor now, naming both policies.
-            try:
-                _anchor_kl(anchor.distribution(probe), policy.distribution(probe))
-            except NotImplementedError as exc:
-                raise TypeError(
-                    f"{self.name}: no closed-form KL between the action distributions of "
-                    f"{type(anchor_policy).__name__} and {type(policy).__name__}; anchor_policy needs a "
-                    "policy of the same family"
-                ) from exc
-        return anchor
+        self.numpy_update = self._numpy is not None and not self.loss_terms
 
     def collect(self, sampler: Any) -> Batch:
         return sampler.sample(self._policy, steps=self.config.batch_steps)
@@ -380,8 +319,7 @@ class PPO(BatchLearner):
             self.critic, batch, discount=cfg.discount, gae_lambda=cfg.gae_lambda
         )
         v = batch.valid
-        anchor_coef = self.anchor_kl_coef if self.anchor is not None else 0.0
-        nac = self._numpy if self.numpy_update and (anchor_coef == 0 or self._numpy_anchor) else None
+        nac = self._numpy if self.numpy_update and not self.loss_terms else None
         # Everything in the networks' dtype once, not per minibatch: the minibatch data are
         # (observations or the networks' input features, actions, old log-probs, returns, old values).
         dtype = next(self._policy.parameters()).dtype
@@ -413,7 +351,6 @@ class PPO(BatchLearner):
         # Figures per minibatch [pg, vf, ent, loss, grad_norm, kl, clip], rows of one tensor per epoch
         # made at the epoch's end (no tensor operations and no conversion per minibatch for them).
         stats: list[torch.Tensor] = []
-        anchor_stats: list[torch.Tensor] = []
         clip = cfg.clip_range if cfg.clip_range is not None else float("inf")
         adam = _AdamStep(self.optimizer, params)
         first_ratio_dev = first_clip = float("nan")
@@ -424,14 +361,11 @@ class PPO(BatchLearner):
                 # same rows as indexing with perm[start:end] minibatch by minibatch.
                 adv_e = _minibatch_advantages(adv_t[perm], cfg.batch_size, cfg.normalize_advantage)
                 if nac is not None:
-                    scalars, log_ratio_all = self._numpy_epoch(
-                        nac, [x[perm.numpy()] for x in data], adv_e, adam, anchor_coef, anchor_stats
-                    )
+                    epoch_np = [x[perm.numpy()] for x in data]
+                    scalars, log_ratio_all = self._numpy_epoch(nac, epoch_np, adv_e, adam)
                 else:
                     epoch_data = [x[perm] for x in data]
-                    scalars, log_ratio_all = self._autograd_epoch(
-                        epoch_data, adv_e, params, adam, anchor_coef, anchor_stats
-                    )
+                    scalars, log_ratio_all = self._autograd_epoch(epoch_data, adv_e, params, adam)
                 with torch.no_grad():
                     d = log_ratio_all.exp() - 1
                     if np.isnan(first_ratio_dev):  # the first minibatch is on-policy: ratio 1, no clipping
@@ -458,13 +392,8 @@ class PPO(BatchLearner):
                 "refused and the policy, critic and optimiser are unchanged"
             ) from exc
         explained = 1.0 - float(np.var(ret[v] - values[v]) / (np.var(ret[v]) + 1e-12))
-        out = {}
-        if self.anchor is not None:
-            out["anchor_kl"] = float(torch.stack(anchor_stats).mean()) if anchor_stats else float("nan")
-            out["anchor_kl_coef"] = anchor_coef
-            self.anchor_kl_coef *= cfg.anchor_kl_decay
         means = torch.cat(stats).mean(0).tolist()
-        return out | {
+        return self.finish_loss_terms() | {
             "policy_loss": means[0],
             "value_loss": means[1],
             "entropy": means[2],
@@ -481,16 +410,15 @@ class PPO(BatchLearner):
         adv_e: list[torch.Tensor],
         params: list[torch.nn.Parameter],
         adam: _AdamStep,
-        anchor_coef: float,
-        anchor_stats: list[torch.Tensor],
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """One epoch of minibatch steps by autograd on the shuffled ``data``; returns the figures
-        ``[n_minibatches, 5]`` (pg, vf, entropy, loss, gradient norm) and the log-ratios ``[M]``."""
+        ``[n_minibatches, 5]`` (pg, vf, entropy, loss with the loss terms, gradient norm) and the
+        log-ratios ``[M]``."""
         cfg = self.config
         obs_e, act_e, logp_old_e, ret_e, v_old_e = data
         # One pass for log-probs and entropies where the policy offers it (the MLP heads), in fewer
-        # tensor operations than a torch.distributions object; the anchor's KL needs the distribution.
-        fast_eval = getattr(self._policy, "log_prob_and_entropy", None) if anchor_coef == 0 else None
+        # tensor operations than a torch.distributions object.
+        fast_eval = getattr(self._policy, "log_prob_and_entropy", None)
         scalars: list[torch.Tensor] = []
         log_ratios: list[torch.Tensor] = []
         for k, start in enumerate(range(0, len(obs_e), cfg.batch_size)):
@@ -522,12 +450,7 @@ class PPO(BatchLearner):
             loss = pg_loss + cfg.vf_coef * vf_loss
             if cfg.ent_coef:
                 loss = loss - cfg.ent_coef * entropy
-            if anchor_coef > 0:
-                with torch.no_grad():
-                    anchor_dist = self.anchor.distribution(obs_mb)
-                anchor_kl = _anchor_kl(anchor_dist, dist).mean()
-                loss = loss + anchor_coef * anchor_kl
-                anchor_stats.append(anchor_kl.detach())
+            loss = self.add_loss_terms(loss, obs_mb)
             for p in params:  # zero_grad(set_to_none=True), without its per-call overhead
                 p.grad = None
             loss.backward()
@@ -544,12 +467,11 @@ class PPO(BatchLearner):
         data: list[np.ndarray],
         adv_e: list[torch.Tensor],
         adam: _AdamStep,
-        anchor_coef: float,
-        anchor_stats: list[torch.Tensor],
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """:meth:`_autograd_epoch` with the gradients by :class:`NumpyActorCritic` (see its module
-        for the derivatives). Autograd splits ``torch.min``/``max``'s gradient evenly between tied
-        sides, and the sides tie inside the clip ranges, so the gradient there is the full one."""
+        """:meth:`_autograd_epoch` without loss terms, with the gradients by :class:`NumpyActorCritic`
+        (see its module for the derivatives). Autograd splits ``torch.min``/``max``'s gradient evenly
+        between tied sides, and the sides tie inside the clip ranges, so the gradient there is the
+        full one."""
         cfg = self.config
         x_e, act_e, logp_old_e, ret_e, v_old_e = data
         dt = nac.dtype
@@ -570,12 +492,7 @@ class PPO(BatchLearner):
                     clipped = np.clip(ratio, 1 - cfg.clip_range, 1 + cfg.clip_range)
                     surrogate = np.minimum(ratio * a, clipped * a)
                     active = ratio * a <= clipped * a  # the unclipped term is the minimum (or ties)
-                kl_term = 0.0
-                if anchor_coef > 0:
-                    anchor_kl = float(nac.anchor_kl(x_e[sl]).mean())
-                    kl_term = anchor_coef * anchor_kl
-                    anchor_stats.append(torch.tensor(anchor_kl, dtype=torch.float64))
-                nac.policy_backward(-(a * ratio * active) / dt.type(n), -cfg.ent_coef / n, anchor_coef / n)
+                nac.policy_backward(-(a * ratio * active) / dt.type(n), -cfg.ent_coef / n)
                 value = nac.values(x_e[sl])
                 err = value - ret_e[sl]
                 if cfg.clip_range_vf is None:
@@ -593,7 +510,7 @@ class PPO(BatchLearner):
                     0.5 * float(sq.mean()),
                     float(ent.mean()),
                 )
-                loss = pg_loss + cfg.vf_coef * vf_loss - cfg.ent_coef * entropy + kl_term
+                loss = pg_loss + cfg.vf_coef * vf_loss - cfg.ent_coef * entropy
                 grad_norm = nac.clip_grad_norm(cfg.max_grad_norm)
                 if math.isfinite(grad_norm):  # else the caller refuses the update at the epoch's end
                     adam.step()
@@ -607,31 +524,19 @@ class PPO(BatchLearner):
             "critic": self.critic.state_dict(),
             "optimizer": self.optimizer.state_dict(),
             "generator": self.generator.get_state(),
-            "anchor_kl_coef": self.anchor_kl_coef,
         }
-        if self.anchor is not None:
-            state["anchor"] = self.anchor.state_dict()
         if self.reward_scaler is not None:
             state["reward_scaler"] = self.reward_scaler.state()
         return state
 
     def load_extra_state(self, state: dict[str, Any]) -> None:
+        if "anchor" in state:
+            raise ValueError(
+                f"{self.name}: the checkpoint was written with anchor_policy=, which loss_terms="
+                "(KLAnchor(...),) has replaced; it cannot be loaded into this version"
+            )
         self.critic.load_state_dict(state["critic"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.generator.set_state(state["generator"])
-        # Checkpoints written before the anchor penalty existed hold no coefficient: the config's.
-        self.anchor_kl_coef = float(state.get("anchor_kl_coef", self.config.anchor_kl_coef))
-        if "anchor" in state:
-            if self.anchor is None:
-                raise ValueError(
-                    f"{self.name}: the checkpoint holds an anchor policy but this learner has none; "
-                    "construct it with PPO(policy, config, anchor_policy=...) before loading"
-                )
-            self.anchor.load_state_dict(state["anchor"])
-        elif self.anchor_kl_coef > 0:
-            raise ValueError(
-                f"{self.name}: the checkpoint's anchor_kl_coef is {self.anchor_kl_coef} but it holds no "
-                "anchor policy"
-            )
         if self.reward_scaler is not None:
             self.reward_scaler.load_state(state["reward_scaler"])

@@ -11,10 +11,21 @@ matrix), damped as ``F + lambda I``. The largest step on the quadratic model of 
 and the measured KL is within ``delta`` (App. C), else the update is rejected and ``theta`` stays.
 The critic is fitted by ``n_critic_updates`` epochs of Adam on the GAE returns (as Stable-Baselines3
 contrib's TRPO does). The natural-gradient machinery is :mod:`mbpg.learners.linalg`'s.
+
+Loss terms (:mod:`mbpg.learners.loss_terms`, ``TRPO(policy, config, loss_terms=(...))``) are
+minimised with the policy: the maximised objective is ``L(theta) - sum_j term_j(theta)``. Its
+gradient ``g`` gives the step direction ``F^-1 g`` (the Fisher matrix stays the KL's alone), and the
+line search accepts the first trial where that whole objective improves and the KL bound holds.
+Every trial re-evaluates the terms at the trial's parameters starting from the state they had when
+``g`` was computed (:meth:`~mbpg.learners.base.BatchLearner.loss_terms_snapshot`), so a term that
+draws a minibatch (:class:`~mbpg.learners.loss_terms.BehaviourCloningTerm`) sees the same rows at
+``theta_old`` and at every trial, and draws once per update however many trials run; only the
+evaluation at ``theta_old`` is logged.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -34,6 +45,7 @@ from mbpg.learners.base import (
 )
 from mbpg.learners.critics import ValueNetwork, gae_from_critic
 from mbpg.learners.linalg import conjugate_gradient
+from mbpg.learners.loss_terms import STOCHASTIC_FIELDS, LossTerm
 from mbpg.rollout import Batch
 
 # Distributions whose KL divergence torch has in closed form (Independent(Normal) for the Gaussians).
@@ -113,14 +125,26 @@ def mean_kl(
 
 
 class TRPO(BatchLearner):
-    """TRPO on any :class:`StochasticPolicy`, with its own MLP critic."""
+    """TRPO on any :class:`StochasticPolicy`, with its own MLP critic.
+
+    ``loss_terms`` (:class:`~mbpg.learners.loss_terms.LossTerm`, bound here) are subtracted from the
+    surrogate (see the module docstring for the line search); their context holds the policy's
+    distribution on the batch's observations.
+    """
 
     name = "TRPO"
+    loss_context_fields = STOCHASTIC_FIELDS
 
-    def __init__(self, policy: StochasticPolicy, config: TRPOConfig | None = None) -> None:
+    def __init__(
+        self,
+        policy: StochasticPolicy,
+        config: TRPOConfig | None = None,
+        *,
+        loss_terms: Sequence[LossTerm] = (),
+    ) -> None:
         config = config or TRPOConfig()
         require_stochastic(policy, self.name)
-        super().__init__(policy, config)
+        super().__init__(policy, config, loss_terms=loss_terms)
         dtype = next(policy.parameters()).dtype
         self.critic = ValueNetwork(
             policy.observation_space, hidden_sizes=config.value_hidden_sizes, dtype=dtype
@@ -147,10 +171,13 @@ class TRPO(BatchLearner):
             old = self._policy.distribution(obs)
             logp_old = old.log_prob(actions)
 
-        def surrogate() -> torch.Tensor:
-            return ((self._policy.log_prob(obs, actions) - logp_old).exp() * a).mean()
+        def surrogate(record: bool = False) -> torch.Tensor:
+            """``L(theta)`` minus the loss terms: the objective the step ascends."""
+            plain = ((self._policy.log_prob(obs, actions) - logp_old).exp() * a).mean()
+            return -self.add_loss_terms(-plain, obs, record=record)
 
-        loss = surrogate()
+        terms_at_start = self.loss_terms_snapshot()
+        loss = surrogate(record=True)
         g = torch.cat([x.reshape(-1) for x in torch.autograd.grad(loss, params)])
         check_finite(self.name, self.iteration, gradient=g)
 
@@ -172,6 +199,7 @@ class TRPO(BatchLearner):
             for _ in range(cfg.line_search_max_iter):
                 trials += 1
                 set_flat_parameters(self._policy, theta_old + step * direction)
+                self.restore_loss_terms(terms_at_start)
                 new = self._policy.distribution(obs)
                 kl_after = float(mean_kl(old, new, actions, logp_old))
                 improvement = float(surrogate()) - base
@@ -184,7 +212,7 @@ class TRPO(BatchLearner):
                 kl_after, improvement = 0.0, 0.0
 
         value_loss = self._fit_critic(obs, torch.as_tensor(ret[v]))
-        return {
+        return self.finish_loss_terms() | {
             "kl": kl_after,
             "surrogate_improvement": improvement,
             "line_search_trials": trials,
