@@ -22,8 +22,8 @@ per step is measured around one ``act`` / ``make_step``, as CPU time of the proc
 (``time.process_time``, which counts neither waits for a busy core nor other processes) and as
 wall-clock time (``time.perf_counter``); the ratios are do-mpc's median over ours. Agreement with
 do-mpc: each of our modes plans again along do-mpc's observed trajectory (untimed); of the steps
-where both succeeded, the table gives the share where the two found the same local solution (first
-actions within ``SAME_ACTION``) and, over those, the largest first-action gap and the largest
+where both succeeded, the table gives the share where the two found the same local solution (all
+planned actions within ``SAME_PLAN``) and, over those, the largest first-action gap and the largest
 relative gap of the optimal cost (do-mpc's cost evaluated on its optimal trajectory, relative to at
 least ``COST_FLOOR``). The swing-up NLP has several local solutions (which way to swing), and from
 the same warm start different methods may settle in different ones. Failures count the closed
@@ -36,10 +36,12 @@ loops only.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import shutil
 import sys
+import tempfile
 import time
 import warnings
 from pathlib import Path
@@ -59,7 +61,7 @@ ENERGY_WEIGHT = 0.9
 MAX_ITER = 100
 TOL = 1e-8
 MU_INIT = 1e-3  # pendulum_swing_up_mpc's default; given to do-mpc too, so only the implementations differ
-SAME_ACTION = 1e-3  # first actions this close are the same local solution
+SAME_PLAN = 1e-3  # plans whose actions are all this close are the same local solution
 COST_FLOOR = 1e-3  # costs near the upright rest are ~0: relative gaps are taken against at least this
 
 
@@ -126,12 +128,12 @@ class DoMPCController:
         self.mpc.u0 = np.zeros((1, 1))
         self.mpc.set_initial_guess()
 
-    def solution(self) -> tuple[float, float, bool]:
-        """The last solve's first action, optimal cost (the NLP's objective) and success."""
+    def solution(self) -> tuple[np.ndarray, float, bool]:
+        """The last solve's planned actions ``[H]``, optimal cost (the NLP's objective) and success."""
         opt = self.mpc.opt_x_num
         X = np.hstack([np.asarray(opt["_x", k, 0, 0]) for k in range(HORIZON + 1)])
         U = np.hstack([np.asarray(opt["_u", k, 0]) for k in range(HORIZON)])
-        return float(U[0, 0]), float(self._cost(X, U)), bool(self.mpc.solver_stats["success"])
+        return U[0].copy(), float(self._cost(X, U)), bool(self.mpc.solver_stats["success"])
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         state = self.model.state_from_obs(obs)
@@ -188,7 +190,7 @@ def our_modes(model, env, quick):
         )
         modes["sqp, osqp QPs"] = dict(solver="sqp", solver_options={"qpsol": "osqp"})
         if shutil.which("gcc"):
-            modes["sqp, gcc jit"] = dict(
+            modes["sqp, gcc jit"] = dict(  # casadi compiles in the working directory: a temporary one
                 solver="sqp",
                 solver_options={
                     "jit": True,
@@ -196,28 +198,33 @@ def our_modes(model, env, quick):
                     "jit_options": {"compiler": "gcc", "flags": ["-O2"], "verbose": False},
                 },
             )
-    return {name: pendulum_swing_up_mpc(model, **common, **options) for name, options in modes.items()}
+    planners = {}
+    for name, options in modes.items():
+        with tempfile.TemporaryDirectory() as scratch, contextlib.chdir(scratch):
+            planners[name] = pendulum_swing_up_mpc(model, **common, **options)
+    return planners
 
 
 def agreement(mpc, states, reference):
     """How often and how closely ``mpc`` finds do-mpc's solution, planning along do-mpc's observations.
 
     ``mpc`` plans at each of do-mpc's observations in turn (so its warm start follows the same
-    trajectory). A step has the same solution when the first actions differ by at most
-    ``SAME_ACTION``; returns the fraction of such steps among those where both solvers succeeded,
-    and over them the largest first-action gap and the largest cost gap
+    trajectory). A step has the same solution when the planned actions differ by at most
+    ``SAME_PLAN`` all along the horizon; returns the fraction of such steps among those where both
+    solvers succeeded, and over them the largest first-action gap and the largest cost gap
     ``|J - J_do| / max(|J_do|, COST_FLOOR)``.
     """
-    du, dj = [], []
+    du, dj, dplan = [], [], []
     for episode, refs in zip(states, reference, strict=True):
         mpc.reset()
-        for obs, (u_ref, cost_ref, ok_ref) in zip(episode, refs, strict=True):
+        for obs, (plan_ref, cost_ref, ok_ref) in zip(episode, refs, strict=True):
             result = mpc.plan(obs)
             if result.success and ok_ref:
-                du.append(abs(float(result.actions[0, 0]) - u_ref))
+                du.append(abs(float(result.actions[0, 0]) - plan_ref[0]))
+                dplan.append(float(np.max(np.abs(result.actions[:, 0] - plan_ref))))
                 dj.append(abs(result.cost - cost_ref) / max(abs(cost_ref), COST_FLOOR))
     du, dj = np.array(du), np.array(dj)
-    same = du <= SAME_ACTION
+    same = np.array(dplan) <= SAME_PLAN
     if not same.any():
         return float(same.mean()) if len(du) else float("nan"), float("nan"), float("nan")
     return float(same.mean()), float(du[same].max()), float(dj[same].max())
