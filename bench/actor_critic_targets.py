@@ -38,11 +38,10 @@ class Task:
 
 def _make(task: Task, env: gym.Env, seed: int):  # noqa: ANN202
     from mbpg import zoo
-    from pipelines.model_based import pendulum_ppo
 
     if task.learner.startswith("ppo-pendulum"):
         # RL-Zoo's Pendulum-v1 PPO settings; the ablation arm only removes the clip.
-        return pendulum_ppo(env, seed, clip_range=None if task.learner.endswith("noclip") else 0.2)
+        return zoo.ppo(env, seed, clip_range=None if task.learner.endswith("noclip") else 0.2)
     return zoo.get(task.learner)(env, seed)
 
 

@@ -1,88 +1,107 @@
-"""Imitate then refine on InvertedPendulum-v5 (LQR expert): which hand-over settings keep PPO from
-collapsing after behaviour cloning, and does BC then RL reach the expert's return sooner than RL from
-scratch?
+"""Imitate then refine on several tasks, experts and refiners: does BC then RL beat its expert?
 
-Entries, every seed on the same evaluation starts: RL from scratch (PPO, sigma 1, lr 3e-4), BC alone
-(2 LQR episodes with 0.1 action noise), the LQR expert, and BC then RL under several hand-over settings:
+Each case is one :func:`pipelines.imitate_refine.run_imitate_refine` (RL from scratch, BC alone, BC
+then RL and the expert, every seed on the same evaluation starts) and one row of the table: the
+expert's, BC's, scratch's and BC then RL's final returns (mean over seeds), BC then RL's gain over
+the expert, the median steps BC then RL needs to reach RL from scratch's final return (against the
+budget), and the pipeline's four claims over seeds (faster to the expert's return, no collapse after
+the hand-over, ends 10% above expert and BC, scratch's final within a third of the budget). CPU
+seconds of all jobs (children's user + system time) beside the wall time.
 
-* ``all``      — critic fitted on the demonstrations' returns, sigma 0.3, lr 1e-4;
-* ``naive``    — none of it: a fresh critic, the learner's sigma 1, lr 3e-4 (what users of other
-  libraries do: imitation #862, #781, SB3 #543 report collapse);
-* ``all-std``, ``all-lr``, ``all-critic`` — ``all`` with sigma 1, lr 3e-4, or a fresh critic;
-* ``all+kl``, ``naive+kl`` — plus PPO's KL penalty towards the clone (coef 1, decay 0.9 a update);
-  ``naive+kl`` is the pipeline's default (:class:`ImitateRefineConfig`);
-* ``naive-noise`` — ``naive`` cloned from noise-free demonstrations (a weaker clone; BC alone's row
-  is from the noisy ones).
+Cases (``--cases``):
 
-For each: the learner's environment steps to the expert's return (within 5%) and the lowest return
-after the hand-over relative to BC's, per seed. ``--quick``: 1 seed, 12,288 steps, fewer variants.
+* ``pendulum-weak-cem-ppo``: Pendulum-v1, CEM with a 10-step horizon and 30 samples on the exact
+  model (the task's default expert), 20 noisy demonstrations, PPO with RL Zoo's settings;
+* ``pendulum-mpc-ppo``: the same with the strong casadi swing-up MPC (horizon 30) as the expert;
+* ``inverted-pendulum-lqr-ppo``, ``inverted-pendulum-lqr-td3``: InvertedPendulum-v5 with the LQR
+  expert (the clone starts at the maximum: only the hand-over without collapse can show);
+* ``halfcheetah-mppi-td3``: HalfCheetah-v5 with a short-horizon MPPI on the simulator (long).
 
-``--bc-mpc`` measures issue 7's figure instead: behaviour cloning of the Pendulum-v1 swing-up MPC
-(40 demonstrations) into a 64-64 ``DeterministicMLPPolicy`` and into a ``GaussianMLPPolicy``'s mean,
-evaluated on 20 starts the demonstrations never saw, the same for MPC and clones (the computation of
-tests/test_bc_pendulum_mpc.py, which asserts the deterministic clone is within 10% on 3 seeds).
+``--bc-mpc`` measures behaviour cloning of the Pendulum-v1 swing-up MPC alone (40 demonstrations)
+into a 64-64 ``DeterministicMLPPolicy`` and a ``GaussianMLPPolicy``'s mean on 20 unseen starts.
 
-    .venv/bin/python bench/imitate_refine.py [--quick] [--out runs/bench_imitate_refine]
+    .venv/bin/python bench/imitate_refine.py [--quick] [--cases pendulum-weak-cem-ppo ...]
     .venv/bin/python bench/imitate_refine.py --bc-mpc [--seeds 0 1 2]
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
-import functools
+import resource
 import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
+import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from imitation import Demonstrations  # noqa: E402
-from mbpg.experiment import Comparison, compare  # noqa: E402
-from pipelines.imitate_refine import (  # noqa: E402
-    BC_ALONE,
-    BC_RL,
-    SCRATCH,
-    ImitateRefineConfig,
-    bc_factory,
-    demos_filename,
-    expert_factory,
-    refine_factory,
-    scratch_factory,
-    summarise,
-)
-
-BASE = ImitateRefineConfig()
+from pipelines.imitate_refine import run_imitate_refine  # noqa: E402
 
 
-def _variant(
-    critic: bool, std: float, lr: float, *, kl: float = 0.0, noise: float = 0.1
-) -> ImitateRefineConfig:
-    # Explicit settings (not relative to the pipeline's defaults, so a row's meaning never moves).
-    return dataclasses.replace(
-        BASE,
-        pretrain_critic=critic,
-        handover_std=std,
-        refine_learning_rate=lr,
-        anchor_kl_coef=kl,
-        anchor_kl_decay=0.9,
-        demo_noise=noise,
+@dataclass(frozen=True)
+class Case:
+    env_id: str
+    expert: str
+    refiner: str
+    budget: int
+    quick_budget: int
+    expert_options: dict[str, Any] | None = None
+    kwargs: dict[str, Any] = field(default_factory=dict)
+
+
+CASES = {
+    "pendulum-weak-cem-ppo": Case("Pendulum-v1", "cem", "ppo", 40_960, 20_480),
+    "pendulum-mpc-ppo": Case("Pendulum-v1", "mpc", "ppo", 40_960, 20_480, expert_options={}),
+    "inverted-pendulum-lqr-ppo": Case("InvertedPendulum-v5", "lqr", "ppo", 30_720, 12_288),
+    "inverted-pendulum-lqr-td3": Case("InvertedPendulum-v5", "lqr", "td3", 20_000, 6_000),
+    "halfcheetah-mppi-td3": Case("HalfCheetah-v5", "mppi", "td3", 100_000, 10_000),
+}
+DEFAULT_CASES = ("pendulum-weak-cem-ppo", "pendulum-mpc-ppo", "inverted-pendulum-lqr-ppo")
+
+
+def _children_cpu() -> float:
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
+def run_case(name: str, case: Case, *, seeds: list[int], quick: bool, out: Path, workers: int) -> str:
+    budget = case.quick_budget if quick else case.budget
+    wall, cpu = time.perf_counter(), _children_cpu()
+    result = run_imitate_refine(
+        out / name,
+        env_id=case.env_id,
+        expert=None if case.expert_options is None else case.expert,
+        expert_options=case.expert_options,
+        refiner=case.refiner,
+        budget=budget,
+        seeds=seeds,
+        runner="process",
+        workers=workers,
+        progress=False,
+        **case.kwargs,
+    )
+    wall, cpu = time.perf_counter() - wall, _children_cpu() - cpu
+    print(result.table(), flush=True)
+    f = result.seeds
+    steps = [s.steps_refined_to_scratch_final for s in f]
+    reached = [s for s in steps if s is not None]
+    median = (
+        f"{np.median(reached):,.0f}" if len(reached) == len(steps) else f"{len(reached)}/{len(steps)} seeds"
     )
 
+    def mean(attr: str) -> float:
+        return float(np.mean([getattr(s, attr) for s in f]))
 
-VARIANTS = {
-    "all": _variant(True, 0.3, 1e-4),
-    "naive": _variant(False, 1.0, 3e-4),
-    "all-std": _variant(True, 1.0, 1e-4),
-    "all-lr": _variant(True, 0.3, 3e-4),
-    "all-critic": _variant(False, 0.3, 1e-4),
-    "all+kl": _variant(True, 0.3, 1e-4, kl=1.0),
-    "naive+kl": _variant(False, 1.0, 3e-4, kl=1.0),
-    "naive-noise": _variant(False, 1.0, 3e-4, noise=0.0),
-}
-QUICK_VARIANTS = ("naive+kl", "all")
+    return (
+        f"{name:<26} {result.expert:<16} {result.refiner:<5} {budget:>7,} {mean('expert_return'):>8.1f} "
+        f"{mean('bc_return'):>8.1f} {mean('scratch_final'):>8.1f} {mean('refined_final'):>8.1f} "
+        f"{mean('gain_over_expert'):>+8.1%} {median:>12} {result.faster!s:>6} {result.no_collapse!s:>6} "
+        f"{result.beats_expert!s:>6} {result.third_of_steps!s:>6} {cpu:>7.0f} {wall:>6.0f}"
+    )
 
 
 def bc_of_mpc(seeds: list[int], *, demo_episodes: int = 40, eval_episodes: int = 20) -> None:
@@ -124,85 +143,29 @@ def bc_of_mpc(seeds: list[int], *, demo_episodes: int = 40, eval_episodes: int =
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true")
-    parser.add_argument("--budget", type=int, default=None)
+    parser.add_argument("--quick", action="store_true", help="1 seed, smaller budgets")
+    parser.add_argument("--cases", nargs="+", default=None, choices=sorted(CASES))
     parser.add_argument("--seeds", type=int, nargs="+", default=None)
-    parser.add_argument("--variants", nargs="+", default=None, choices=sorted(VARIANTS))
-    parser.add_argument("--eval-episodes", type=int, default=3)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", type=Path, default=Path("runs/bench_imitate_refine"))
-    parser.add_argument("--bc-mpc", action="store_true", help="issue 7: BC of the pendulum MPC")
+    parser.add_argument("--bc-mpc", action="store_true", help="behaviour cloning of the pendulum MPC alone")
     args = parser.parse_args()
     torch.set_num_threads(1)
     if args.bc_mpc:
         bc_of_mpc(args.seeds or [0, 1, 2])
         return
-    budget = args.budget or (12_288 if args.quick else 30_720)
     seeds = args.seeds or ([0] if args.quick else [0, 1, 2])
-    variants = args.variants or (QUICK_VARIANTS if args.quick else tuple(VARIANTS))
-    expert, expert_entry = "lqr", "expert (LQR)"
-    cache = str(args.out)
-    args.out.mkdir(parents=True, exist_ok=True)
-    entries = {
-        SCRATCH: functools.partial(scratch_factory, config=BASE),
-        BC_ALONE: functools.partial(bc_factory, config=BASE, expert=expert, cache_dir=cache),
-        expert_entry: functools.partial(expert_factory, expert=expert),
-    }
-    for name in variants:
-        entries[f"{BC_RL} [{name}]"] = functools.partial(
-            refine_factory, config=VARIANTS[name], expert=expert, cache_dir=cache
-        )
-    start = time.perf_counter()
-    comparison = compare(
-        entries,
-        "InvertedPendulum-v5",
-        seeds=seeds,
-        budget=budget,
-        eval_every=BASE.n_steps,
-        eval_episodes=args.eval_episodes,
-        runner="process",
-        workers=args.workers,
-        out_dir=args.out,
-    )
-    wall = time.perf_counter() - start
-    demo_steps = {}
-    for seed in seeds:
-        path = args.out / demos_filename(expert, seed, BASE.demo_episodes, BASE.demo_noise)
-        demo_steps[seed] = len(Demonstrations.load(path)) if path.is_file() else 0
+    rows = [
+        run_case(name, CASES[name], seeds=seeds, quick=args.quick, out=args.out, workers=args.workers)
+        for name in (args.cases or DEFAULT_CASES)
+    ]
+    print(f"\nseeds {seeds}; returns are means over seeds of the last evaluation")
     print(
-        f"\nInvertedPendulum-v5, LQR expert, {BASE.demo_episodes} demonstration episodes, PPO budget "
-        f"{budget:,}, seeds {seeds}, {args.eval_episodes} evaluation episodes every {BASE.n_steps} steps"
+        f"{'case':<26} {'expert':<16} {'RL':<5} {'budget':>7} {'expert':>8} {'BC':>8} {'scratch':>8} "
+        f"{'BC+RL':>8} {'vs exp.':>8} {'to scratch':>12} {'faster':>6} {'no col':>6} {'beats':>6} "
+        f"{'third':>6} {'cpu s':>7} {'wall s':>6}"
     )
-    print(
-        f"{'variant':>9} {'seed':>4} {'expert':>7} {'BC':>7} {'scratch':>8} {'refined':>8} "
-        f"{'steps scratch':>13} {'steps refined':>13} {'min/BC-1':>9}"
-    )
-    lines = []
-    for name in variants:
-        curves = {
-            SCRATCH: comparison.curves[SCRATCH],
-            BC_ALONE: comparison.curves[BC_ALONE],
-            BC_RL: comparison.curves[f"{BC_RL} [{name}]"],
-            expert_entry: comparison.curves[expert_entry],
-        }
-        sub = Comparison("InvertedPendulum-v5", budget, curves)
-        figures, faster, no_collapse = summarise(
-            sub, VARIANTS[name], expert_entry=expert_entry, demo_steps=demo_steps
-        )
-        for f in figures:
-            steps_s = "never" if f.steps_scratch is None else f"{f.steps_scratch:,}"
-            steps_r = "never" if f.steps_refined is None else f"{f.steps_refined:,}"
-            print(
-                f"{name:>9} {f.seed:>4} {f.expert_return:>7.1f} {f.bc_return:>7.1f} {f.scratch_final:>8.1f} "
-                f"{f.refined_final:>8.1f} {steps_s:>13} {steps_r:>13} {f.min_ratio:>+9.1%}"
-            )
-        worst = min(f.min_ratio for f in figures)
-        lines.append(
-            f"{name:>9}: faster on every seed {faster}, no collapse on every seed {no_collapse} "
-            f"(worst min/BC-1 {worst:+.1%})"
-        )
-    print("\n".join(lines))
-    print(f"demonstration steps per seed: {demo_steps}; wall {wall:.0f} s; curves in {args.out}")
+    print("\n".join(rows))
 
 
 if __name__ == "__main__":

@@ -313,8 +313,9 @@ def run_job(spec: JobSpec) -> Curve:
             if evaluator.points[-1]["steps"] != result.total_steps:
                 evaluator.record(obj.policy, result.total_steps, result.total_episodes)
         elif isinstance(obj, Policy):
+            # A fixed policy does not change with steps: evaluated once, drawn flat to the budget.
             evaluator.record(obj, 0, 0)
-            evaluator.record(obj, spec.budget, 0)
+            evaluator.points.append({**evaluator.points[0], "steps": spec.budget})
         else:
             raise TypeError(
                 f"factory for {spec.entry!r} returned {type(obj).__name__}; expected a Learner or a Policy"
@@ -440,6 +441,7 @@ def run_jobs(
         if runner == "ray":  # Ray pickles by value where it must (cloudpickle): lambdas go too
             return _run_ray(job_fn, specs, workers=workers, address=ray_address, bar=bar)
         _check_picklable(job_fn, specs)
+        check_main_guard()
         workers = workers or min(len(specs), os.cpu_count() or 1)
         # spawn, not fork: forking a process that has started torch's thread pools can deadlock.
         ctx = multiprocessing.get_context("spawn")
@@ -456,6 +458,51 @@ def run_jobs(
             return out
     finally:
         bar.close()
+
+
+def check_main_guard() -> None:
+    """Refuse to start spawned workers from the unguarded top level of a script.
+
+    A spawned worker re-imports the ``__main__`` script before it runs a job; a script that starts
+    the process runner outside ``if __name__ == "__main__":`` would start it again in every worker,
+    and each worker dies with multiprocessing's bootstrapping error. The call site is found on the
+    stack (the main module's frame) and checked against the script's guard blocks; interactive
+    sessions, ``python -c`` and ``python -m`` runs have no script to re-import and pass.
+    """
+    main = sys.modules.get("__main__")
+    path = getattr(main, "__file__", None)
+    if main is None or path is None or getattr(main, "__spec__", None) is not None:
+        return
+    import inspect
+
+    frame = inspect.currentframe()
+    line = None
+    while frame is not None:
+        if frame.f_globals is main.__dict__ and frame.f_code.co_name == "<module>":
+            line = frame.f_lineno
+            break
+        frame = frame.f_back
+    if line is None:
+        return
+    try:
+        import ast
+
+        tree = ast.parse(Path(path).read_text())
+    except (OSError, SyntaxError, ValueError):
+        return
+    for node in tree.body:
+        if (
+            isinstance(node, ast.If)
+            and "__main__" in ast.unparse(node.test)
+            and "__name__" in ast.unparse(node.test)
+        ):
+            if node.lineno <= line <= (node.end_lineno or node.lineno):
+                return
+    raise RuntimeError(
+        f"runner='process': {path} starts worker processes from its top level, line {line}; spawned "
+        'workers re-import the script, so put that call under `if __name__ == "__main__":` (or use '
+        "runner='serial')"
+    )
 
 
 def _check_picklable(job_fn: Callable[[Any], Any], specs: list[Any]) -> None:

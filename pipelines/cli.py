@@ -7,13 +7,27 @@ model-based comparison at a small budget, each into its own folder under ``--out
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from mbpg.cli import add_core_commands, add_run_options
 from mbpg.experiment import RUNNERS
+
+#: mbpg.zoo.LOSS_TERM_ENTRIES and MODEL_BASED_ENTRIES, spelled out: importing the zoo here would load
+#: torch for --help (tests/test_cli.py checks that they agree).
+REFINERS = ("ppo", "a2c", "trpo", "ddpg", "td3")
+MODEL_BASED_NAMES = (
+    "pets",
+    "pets-learned-reward",
+    "dyna",
+    "dyna-learned-reward",
+    "bptt",
+    "bptt-learned-reward",
+)
 
 
 def _out(args: argparse.Namespace, name: str) -> Path:
@@ -28,15 +42,33 @@ def _common(p: argparse.ArgumentParser, *, seeds: Sequence[int], runner: str = "
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
+def _kv(pairs: Sequence[str], flag: str) -> dict[str, Any]:
+    """``KEY=VALUE`` pairs as a dict, values as JSON where they parse (numbers, lists, true/false)."""
+    out: dict[str, Any] = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key:
+            raise ValueError(f"{flag}: expected KEY=VALUE, got {pair!r}")
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
+    return out
+
+
 def _mf_vs_mb(args: argparse.Namespace, out: Path) -> None:
-    from pipelines.model_based import DEFAULT_ENTRIES, format_table, run_model_free_vs_model_based
+    from pipelines.model_based import format_table, run_model_free_vs_model_based
 
     result = run_model_free_vs_model_based(
         out,
-        entries=args.entries or DEFAULT_ENTRIES,
+        env_id=args.env,
+        env_kwargs=_kv(args.env_kwarg, "--env-kwarg"),
+        entries=args.entries,
+        planner_options=_kv(args.planner_option, "--planner-option"),
         mb_budget=args.mb_budget,
         mf_budget=args.mf_budget,
         threshold=args.threshold,
+        reference=args.reference,
         seeds=args.seeds,
         eval_episodes=args.eval_episodes,
         eval_points=args.eval_points,
@@ -47,6 +79,7 @@ def _mf_vs_mb(args: argparse.Namespace, out: Path) -> None:
         resume=args.resume,
         ray_address=args.ray_address,
     )
+    print(f"threshold {result.threshold:g}")
     print(format_table(result.rows))
     print(f"wrote {result.paths['csv']}, {result.paths['summary']} and {result.paths['png']}")
 
@@ -79,21 +112,23 @@ def cmd_vanilla_natural(args: argparse.Namespace) -> int:
     return 0
 
 
-def _imitate_refine(args: argparse.Namespace, out: Path, budget: int) -> None:
+def _imitate_refine(args: argparse.Namespace, out: Path, budget: int | None) -> None:
     from pipelines.imitate_refine import ImitateRefineConfig, run_imitate_refine
 
-    # Pendulum's swing-up clones well from 40 MPC episodes; InvertedPendulum's balance from 2.
-    config = ImitateRefineConfig(
-        demo_episodes=40 if args.env == "Pendulum-v1" else 2, refiner=getattr(args, "refiner", "ppo")
-    )
+    expert_options = _kv(args.expert_option, "--expert-option")
     result = run_imitate_refine(
         out,
         env_id=args.env,
+        env_kwargs=_kv(args.env_kwarg, "--env-kwarg"),
+        expert=args.expert,
+        expert_options=expert_options or None,
+        refiner=args.refiner,
         budget=budget,
         seeds=args.seeds,
         runner=args.runner,
         workers=args.workers,
-        config=config,
+        eval_episodes=args.ir_eval_episodes,
+        config=ImitateRefineConfig(demo_episodes=args.demo_episodes),
         progress=not args.quiet,
         checkpoint_every=args.checkpoint_every,
         resume=args.resume,
@@ -111,9 +146,9 @@ def cmd_imitate_refine(args: argparse.Namespace) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     """The main job: both pipelines users come for first, at a budget of a few minutes on 2 cores."""
     out = Path(args.out)
-    print(f"== imitate then refine: {args.env}, LQR expert, BC, PPO ==")
+    print(f"== imitate then refine: {args.env}, a weak planner's demonstrations, BC, {args.refiner} ==")
     _imitate_refine(args, out / "imitate_refine", args.budget)
-    print("== model-free against model-based: Pendulum-v1 ==")
+    print(f"== model-free against model-based: {args.env} ==")
     _mf_vs_mb(args, out / "mf_vs_mb")
     return 0
 
@@ -143,13 +178,61 @@ def cmd_alphago(args: argparse.Namespace) -> int:
 
 
 def _mf_vs_mb_options(
-    p: argparse.ArgumentParser, *, mb_budget: int, mf_budget: int, eval_episodes: int, eval_points: int
+    p: argparse.ArgumentParser,
+    *,
+    mb_budget: int | None,
+    mf_budget: int | None,
+    eval_episodes: int,
+    eval_points: int,
 ) -> None:
-    p.add_argument("--mb-budget", type=int, default=mb_budget, help="real steps of each model-based run")
-    p.add_argument("--mf-budget", type=int, default=mf_budget, help="steps of each model-free run")
-    p.add_argument("--threshold", type=float, default=-300.0, help="the return whose steps are counted")
+    p.add_argument(
+        "--mb-budget",
+        type=int,
+        default=mb_budget,
+        help="real steps of each model-based run (default: the task's)",
+    )
+    p.add_argument(
+        "--mf-budget", type=int, default=mf_budget, help="steps of each model-free run (default: the task's)"
+    )
+    p.add_argument(
+        "--threshold",
+        type=float,
+        default=None,
+        help="the return whose real steps are counted (default: the task's, else the reference's final)",
+    )
+    p.add_argument("--reference", default="ppo", help="the model-free entry the ratios are taken against")
     p.add_argument("--eval-episodes", type=int, default=eval_episodes)
     p.add_argument("--eval-points", type=int, default=eval_points, help="evaluations over each budget")
+    p.add_argument(
+        "--planner-option", action="append", default=[], metavar="KEY=VALUE", help="a keyword of the planners"
+    )
+
+
+def _env_options(p: argparse.ArgumentParser, default: str) -> None:
+    p.add_argument(
+        "--env", default=default, help=f"any gymnasium id with Box observations (default {default})"
+    )
+    p.add_argument(
+        "--env-kwarg", action="append", default=[], metavar="KEY=VALUE", help="an option of the env"
+    )
+
+
+def _imitate_refine_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--expert",
+        default=None,
+        help="lqr, mpc, mppi, cem, or PATH.npz of saved Demonstrations (default: the task's)",
+    )
+    p.add_argument(
+        "--expert-option", action="append", default=[], metavar="KEY=VALUE", help="a keyword of the planner"
+    )
+    # mbpg.zoo.LOSS_TERM_ENTRIES, spelled out: importing it here would load torch for --help.
+    p.add_argument(
+        "--refiner", default="ppo", choices=REFINERS, help="the RL learner of both arms (from scratch too)"
+    )
+    p.add_argument(
+        "--demo-episodes", type=int, default=None, help="expert episodes per seed (default: the task's)"
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -157,10 +240,19 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     add_core_commands(sub)
 
-    p = sub.add_parser("mf-vs-mb", help="model-free against model-based on Pendulum-v1, one plot")
+    p = sub.add_parser("mf-vs-mb", help="model-free against model-based learning on one plot, any task")
     _common(p, seeds=(0, 1, 2))
-    _mf_vs_mb_options(p, mb_budget=2_000, mf_budget=60_000, eval_episodes=5, eval_points=10)
-    p.add_argument("--entries", nargs="+", default=None, help="see pipelines.model_based.ENTRIES")
+    _env_options(p, "Pendulum-v1")
+    _mf_vs_mb_options(p, mb_budget=None, mf_budget=None, eval_episodes=5, eval_points=10)
+    p.add_argument(
+        "--entries",
+        nargs="+",
+        default=None,
+        metavar="NAME",
+        help="learners of the zoo and planners (default: the task's planner, pets, dyna, bptt, ppo, td3); "
+        "model-based: " + ", ".join(MODEL_BASED_NAMES) + "; planners: lqr, mpc, mppi, cem; "
+        "model-free: any other name of `mbpg compare`",
+    )
     add_run_options(p)
     p.set_defaults(fn=cmd_mf_vs_mb)
 
@@ -171,14 +263,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ray-address", default=None, help="with --runner ray: the cluster to connect to")
     p.set_defaults(fn=cmd_vanilla_natural)
 
-    p = sub.add_parser("imitate-refine", help="expert demonstrations, behaviour cloning, then PPO or TD3")
+    p = sub.add_parser("imitate-refine", help="expert demonstrations, behaviour cloning, then RL, any task")
     _common(p, seeds=(0, 1, 2))
-    p.add_argument("--env", default="InvertedPendulum-v5", choices=("InvertedPendulum-v5", "Pendulum-v1"))
-    # pipelines.imitate_refine.REFINERS, spelled out: importing it here would load torch for --help.
-    p.add_argument(
-        "--refiner", default="ppo", choices=("ppo", "td3"), help="the RL learner (from scratch too)"
-    )
-    p.add_argument("--budget", type=int, default=30_720, help="refiner steps per job")
+    _env_options(p, "InvertedPendulum-v5")
+    _imitate_refine_options(p)
+    p.add_argument("--budget", type=int, default=None, help="refiner steps per job (default: the task's)")
+    p.add_argument("--eval-episodes", dest="ir_eval_episodes", type=int, default=None)
     add_run_options(p)
     p.set_defaults(fn=cmd_imitate_refine)
 
@@ -188,11 +278,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--runner", choices=RUNNERS, default="process")
     p.add_argument("--workers", type=int, default=None)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.add_argument("--env", default="InvertedPendulum-v5", choices=("InvertedPendulum-v5",))
-    p.add_argument("--budget", type=int, default=20_480, help="PPO steps of the imitate-then-refine jobs")
+    _env_options(p, "Pendulum-v1")
+    _imitate_refine_options(p)
+    p.add_argument("--budget", type=int, default=None, help="RL steps of the imitate-then-refine jobs")
+    p.add_argument("--ir-eval-episodes", type=int, default=None, help="imitate-then-refine's evaluations")
     # PETS's evaluations dominate the demo's time: fewer, shorter ones than mf-vs-mb's.
-    _mf_vs_mb_options(p, mb_budget=600, mf_budget=30_000, eval_episodes=2, eval_points=3)
-    p.set_defaults(entries=["mpc (known model)", "pets", "ppo"])
+    _mf_vs_mb_options(p, mb_budget=600, mf_budget=40_960, eval_episodes=2, eval_points=4)
+    p.set_defaults(entries=["mpc", "pets", "ppo"])
     add_run_options(p)
     p.set_defaults(fn=cmd_demo)
 
@@ -208,8 +300,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    return args.fn(args)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.fn(args)
+    except (ValueError, TypeError) as exc:
+        # The pipelines check what they are given before any job starts: one line, no traceback.
+        message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        parser.exit(2, f"mbpg: error: {message}\n")
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -1,52 +1,41 @@
-"""Imitate, then refine: an expert demonstrates, behaviour cloning starts a policy, PPO improves it.
+"""Imitate, then refine: an expert demonstrates, behaviour cloning starts a policy, RL improves it.
 
-The AlphaGo recipe of the study guide (a policy network by behaviour cloning, then policy-gradient
-self-improvement; Silver et al. 2016, Nature 529, "Supervised learning of policy networks" then
-"Reinforcement learning of policy networks") on a control task:
+The AlphaGo recipe (a policy network by behaviour cloning, then policy-gradient self-improvement;
+Silver et al. 2016, Nature 529) on any gymnasium task with Box observations:
 
-1. an expert — LQR on the MuJoCo model linearised with ``mjd_transitionFD``
-   (:class:`planners.LQR` of :class:`mbpg.models.MujocoModel`) for InvertedPendulum-v5, or the
-   swing-up MPC on the known pendulum model (:func:`planners.pendulum_swing_up_mpc`) for
-   Pendulum-v1 — gives ``demo_episodes`` demonstrations (:func:`imitation.collect_demonstrations`);
-2. :class:`imitation.BehaviourCloning` fits the mean of a Gaussian MLP policy to them;
-3. :class:`mbpg.learners.PPO` refines that policy on the real environment, held near the clone at
-   first by a decaying KL penalty; or, with ``refiner="td3"``, :class:`mbpg.learners.TD3` refines
-   a deterministic clone, with the demonstrations in its replay buffer, its critic learning the
-   clone's values before the actor moves (the DDPG-from-demonstrations recipe of Vecerik et al.
-   2017, without its prioritised replay and n-step returns) and the actor held near the clone by a
-   decaying squared-distance penalty (without it the clone collapsed on 3 of 3 InvertedPendulum
-   seeds within 2,048 steps; with it, none did).
+1. an expert gives ``demo_episodes`` demonstrations per seed (:func:`imitation.collect_demonstrations`):
+   a planner by name (:func:`pipelines.experts.make_expert`: LQR, casadi MPC, or sampling MPC on the
+   simulator), the user's own :class:`mbpg.Policy`, or a ``.npz`` file of
+   :class:`imitation.Demonstrations`;
+2. :class:`imitation.BehaviourCloning` fits the refiner's own policy to them (a stochastic policy's
+   mean only; its ``sigma`` at the hand-over is a setting, ``handover_std``);
+3. the refiner (any learner of :data:`mbpg.zoo.LOSS_TERM_ENTRIES`, or a factory of the user's) starts
+   from the clone and learns on the real environment, held near it at first by a decaying anchor
+   added to its loss through the learners' loss-term hook: ``KL(clone || policy)``
+   (:class:`mbpg.learners.KLAnchor`) for a stochastic policy, the squared distance to the clone's
+   action scaled by ``mean |Q|`` (:class:`mbpg.learners.SquaredDistanceAnchor`, the scale of
+   TD3+BC, Fujimoto & Gu 2021) for a deterministic one. An off-policy refiner (one with
+   ``add_transitions``) also gets the demonstrations in its replay buffer and, where its config has
+   the fields, acts with the clone from the first step and warms its critic up before the actor
+   moves (DDPG from demonstrations, Vecerik et al. 2017, without prioritised replay).
 
-Users of other libraries report the return collapsing right after the hand-over to RL (imitation
-issues #862 and #781, Stable-Baselines3 #543). The switches here, and what they did on
-InvertedPendulum-v5 (LQR expert, 3 seeds, 15 PPO updates, ``bench/imitate_refine.py``):
+Demonstrations are collected with Gaussian noise on the executed actions (:class:`NoisyExpert`,
+DART: Laskey et al. 2017), so they visit the states a slightly wrong clone reaches.
 
-* ``demo_noise``: demonstrations with noisy executed actions (:class:`NoisyExpert`, DART). Without
-  it the clone of 2 LQR episodes fell at once on 2 of 3 seeds (return 26 against 1000);
-* ``anchor_kl_coef``, ``anchor_kl_decay``: PPO's penalty ``KL(clone || policy)``, decaying. With it
-  no setting dipped; without it, ``sigma = 0.3`` with a fitted critic dipped to 37-62% of BC's
-  return on 2 of 3 seeds (lr 1e-4 or 3e-4 alike);
-* ``handover_std``: BC fits the mean only (a noise-free expert would shrink the likelihood's
-  ``sigma`` towards 0); the hand-over sets ``sigma`` (default: the learner's own 1);
-* ``pretrain_critic``: fit PPO's critic on the demonstrations' returns first
-  (:func:`fit_critic_to_demonstrations`), so the first advantages do not come from a random
-  ``V(s)``; it did not help here (with ``sigma = 0.3``, the dips above came with it, and went
-  without it), so it is off by default;
-* ``refine_learning_rate``: a smaller step at the hand-over (1e-4 did not prevent the dips).
-
-:func:`run_imitate_refine` draws, on one figure (:func:`mbpg.experiment.compare`): RL from scratch,
-BC alone (flat), BC then RL, and the expert (flat), and summarises the two claims of the pipeline:
-BC then RL reaches the expert's return in fewer environment steps than RL from scratch, and after
-the hand-over its return never falls more than 10% below BC's.
+:func:`run_imitate_refine` draws, on one figure: RL from scratch, BC alone (flat), BC then RL, and
+the expert (flat); and reports per seed the steps each RL arm needs to reach the expert's return and
+RL from scratch's final return, and the final returns against the expert's and BC's.
 """
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import functools
 import json
 import math
-from collections.abc import Sequence
+import pickle
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -56,57 +45,35 @@ import numpy as np
 import torch
 
 from imitation import BCConfig, BehaviourCloning, Demonstrations, collect_demonstrations
+from mbpg import zoo
 from mbpg.checkpoint import atomic_write
 from mbpg.experiment import Comparison, compare
-from mbpg.learners import PPO, TD3, PPOConfig, TD3Config
+from mbpg.interfaces import DeterministicPolicy, StochasticPolicy
+from mbpg.learners import KLAnchor, SquaredDistanceAnchor
 from mbpg.learners.critics import ValueNetwork
-from mbpg.policies import DeterministicMLPPolicy, GaussianMLPPolicy
+from mbpg.plotting import plot_comparison
+from pipelines.experts import ExpertSpec, check_expert_fits, env_name, make_expert
+from pipelines.tasks import task_settings
 
-#: The expert each supported environment gets by default.
-DEFAULT_EXPERTS = {"InvertedPendulum-v5": "lqr", "Pendulum-v1": "mpc"}
-#: ``(env_id, expert)`` pairs :func:`make_expert` knows.
-EXPERTS = {("InvertedPendulum-v5", "lqr"), ("Pendulum-v1", "mpc")}
-#: The RL learners that refine the clone (and learn from scratch).
-REFINERS = ("ppo", "td3")
 #: The entries of the comparison, in plotting order.
-SCRATCH, BC_ALONE, BC_RL, EXPERT = "RL from scratch", "BC alone", "BC then RL", "expert"
+SCRATCH, BC_ALONE, BC_RL = "RL from scratch", "BC alone", "BC then RL"
 
-# InvertedPendulum-v5's pole geom leans 1 mm over 0.6 m: the upright rest is at theta = -atan(1/600).
-_PENDULUM_UPRIGHT = -math.atan(1.0 / 600.0)
-
-
-def make_expert(env: gym.Env, expert: str) -> Any:
-    """The expert policy ``expert`` ("lqr" | "mpc") for ``env`` (a made gymnasium env).
-
-    * ``"lqr"`` on InvertedPendulum-v5: the env ships with RK4, which ``mjd_transitionFD`` refuses,
-      so A and B are those of the *Euler* step of the same model (a slightly different
-      discretisation than the env's); ``Q = diag(1, 1, 0.1, 0.1)``, ``R = 0.1`` around the upright
-      rest ``(0, -atan(1/600), 0, 0)``. It balances for the full 1000 steps.
-    * ``"mpc"`` on Pendulum-v1: :func:`planners.pendulum_swing_up_mpc` (horizon 30, about 2-3 ms a
-      step on this machine).
-    """
-    env_id = env.spec.id if env.spec is not None else type(env.unwrapped).__name__
-    if (env_id, expert) not in EXPERTS:
-        raise ValueError(
-            f"expert: {expert!r} is not available for {env_id!r}; known (env_id, expert) pairs: "
-            f"{sorted(EXPERTS)}"
-        )
-    if expert == "lqr":
-        from mbpg.models import MujocoModel
-        from planners import LQR
-
-        model = MujocoModel.from_env(env, linearize_integrator="euler")
-        return LQR.from_env(
-            env,
-            np.diag([1.0, 1.0, 0.1, 0.1]),
-            [[0.1]],
-            model=model,
-            x_eq=np.array([0.0, _PENDULUM_UPRIGHT, 0.0, 0.0]),
-            u_eq=[0.0],
-        )
-    from planners import pendulum_swing_up_mpc
-
-    return pendulum_swing_up_mpc(observation_space=env.observation_space, action_space=env.action_space)
+__all__ = [
+    "BC_ALONE",
+    "BC_RL",
+    "SCRATCH",
+    "ImitateRefineConfig",
+    "ImitateRefineResult",
+    "NoisyExpert",
+    "Refiner",
+    "SeedFigures",
+    "clone_policy",
+    "demonstration_returns",
+    "fit_critic_to_demonstrations",
+    "make_expert",
+    "run_imitate_refine",
+    "summarise",
+]
 
 
 class NoisyExpert:
@@ -146,18 +113,14 @@ class NoisyExpert:
 
 @dataclass(frozen=True)
 class ImitateRefineConfig:
-    """Settings of the pipeline. The defaults handed over without a dip on 3 of 3 seeds of
-    InvertedPendulum-v5 (the ``naive+kl`` row of bench/imitate_refine.py): the learner's own sigma and
-    step size, a fresh critic, and a KL penalty towards the clone that decays by 0.9 an update."""
+    """Settings of the hand-over from the expert to the refiner. None fields take the task's
+    setting (:data:`pipelines.tasks.TASKS`) or the anchor kind's default."""
 
-    demo_episodes: int = 2
-    """Expert episodes demonstrated (per seed)."""
+    demo_episodes: int | None = None
+    """Expert episodes demonstrated per seed (None: the task's; for a file: all of its episodes)."""
     demo_noise: float = 0.1
     """Gaussian noise on the executed (and recorded) expert actions, a fraction of the action
-    half-range (:class:`NoisyExpert`); 0 demonstrates the expert as it is (on InvertedPendulum-v5
-    the clone of 2 noise-free LQR episodes then falls on 3 of 4 seeds; with 0.1 it balances on 4 of 4)."""
-    hidden_sizes: tuple[int, ...] = (64, 64)
-    """Hidden layers of the Gaussian MLP policy (the same for RL from scratch)."""
+    half-range (:class:`NoisyExpert`); 0 demonstrates the expert as it is."""
     bc_epochs: int = 200
     """At most this many BC epochs (early stopping on a 10% validation split)."""
     bc_learning_rate: float = 1e-3
@@ -165,115 +128,244 @@ class ImitateRefineConfig:
     bc_batch_size: int = 256
     """BC minibatch size."""
     handover_std: float | None = None
-    """The policy's ``sigma`` when RL takes over; None: ``scratch_std``, the learner's own default
-    (0.3 with a fitted critic dipped on 2 of 3 seeds without the KL penalty, bench/imitate_refine.py)."""
-    scratch_std: float = 1.0
-    """Initial ``sigma`` of RL from scratch (CleanRL's and Stable-Baselines3's 1)."""
-    learning_rate: float = 3e-4
-    """PPO step size from scratch (Stable-Baselines3's default)."""
-    refine_learning_rate: float = 3e-4
-    """PPO step size when refining the clone (1e-4 did not prevent the dips, 3e-4 with the KL penalty
-    did not dip)."""
+    """A Gaussian clone's ``sigma`` when RL takes over; None: the refiner's own initial ``sigma``."""
+    anchor_coef: float | None = None
+    """Weight of the anchor towards the clone (0: none). None: 1.0 for the KL anchor of a stochastic
+    policy, 0.4 (TD3+BC's ``1 / alpha``) for the squared-distance anchor of a deterministic one."""
+    anchor_decay: float | None = None
+    """Factor on the anchor's weight after every update (1: constant). None: 0.9 per update for the
+    KL anchor (an on-policy update is thousands of steps), 0.9998 per actor step for the squared
+    distance (it halves in about 3,500 actor steps)."""
     pretrain_critic: bool = False
-    """Fit PPO's critic on the demonstrations' returns before refining (measured: no gain on
-    InvertedPendulum-v5, and with sigma 0.3 it came with dips; see the module docstring)."""
+    """Fit an actor-critic refiner's state-value critic on the demonstrations' returns first
+    (:func:`fit_critic_to_demonstrations`), so the first advantages do not come from a random V(s)."""
     critic_rounds: int = 3
     """Rounds of :func:`fit_critic_to_demonstrations` (each re-bootstraps the truncated ends)."""
     critic_epochs: int = 50
     """Epochs per round of critic fitting."""
-    anchor_kl_coef: float = 1.0
-    """Weight of PPO's KL penalty towards the cloned policy, ``KL(clone || policy)`` (0: none)."""
-    anchor_kl_decay: float = 0.9
-    """Factor applied to ``anchor_kl_coef`` after every update (1: no decay; 0.9: 0.2 after 15)."""
-    refiner: str = "ppo"
-    """The RL learner of both arms: ``"ppo"`` (a Gaussian MLP policy, held near the clone by the KL
-    penalty) or ``"td3"`` (a deterministic MLP policy cloned by squared error; the demonstrations go
-    into TD3's replay buffer, it acts with the clone from the first step, its critic learns the
-    clone's values for ``actor_warmup_updates`` steps before the actor moves, and the actor is held
-    near the clone by ``td3_anchor_coef``)."""
-    td3_hidden_sizes: tuple[int, ...] = (256, 256)
-    """Hidden layers (ReLU) of TD3's actor, cloned and from scratch (TD3's own default)."""
     actor_warmup_updates: int = 1000
-    """TD3 refiner: critic steps before the cloned actor's first step (0: at once)."""
-    td3_anchor_coef: float = 0.4
-    """TD3 refiner: weight of the actor's squared distance to the clone, relative to ``mean|Q|``
-    (TD3+BC's ``1 / alpha`` = 0.4; 0: none), the deterministic counterpart of ``anchor_kl_coef``."""
-    td3_anchor_decay: float = 0.9998
-    """TD3 refiner: factor on ``td3_anchor_coef`` after every actor step (TD3 steps its actor every
-    other environment step: 0.9998 halves it in about 7,000 environment steps)."""
-    n_steps: int = 2048
-    """PPO steps per update (both arms); also the default evaluation interval."""
-    discount: float = 0.99
-    """PPO's and the critic fit's discount."""
+    """Off-policy refiners whose config has the field: critic steps before the clone's actor moves."""
     tolerance: float = 0.05
-    """The expert's return counts as reached within ``tolerance * |expert return|``."""
+    """A return counts as reached within ``tolerance * |return|``."""
     max_drop: float = 0.10
     """The no-collapse claim: after the hand-over the return stays above ``BC - max_drop * |BC|``."""
+    margin: float = 0.10
+    """The refinement claim: BC then RL ends at least ``margin * |x|`` above the expert and BC."""
 
     def __post_init__(self) -> None:
-        for name in (
-            "demo_episodes",
-            "bc_epochs",
-            "bc_batch_size",
-            "critic_rounds",
-            "critic_epochs",
-            "n_steps",
-        ):
+        for name in ("bc_epochs", "bc_batch_size", "critic_rounds", "critic_epochs"):
+            _check_int(name, getattr(self, name), low=1)
+        if self.demo_episodes is not None:
+            _check_int("demo_episodes", self.demo_episodes, low=1)
+        _check_int("actor_warmup_updates", self.actor_warmup_updates, low=0)
+        _check_number("bc_learning_rate", self.bc_learning_rate, low=0.0, strict=True)
+        _check_number("demo_noise", self.demo_noise, low=0.0)
+        if self.handover_std is not None:
+            _check_number("handover_std", self.handover_std, low=0.0, strict=True)
+        if self.anchor_coef is not None:
+            _check_number("anchor_coef", self.anchor_coef, low=0.0)
+        if self.anchor_decay is not None:
+            _check_number("anchor_decay", self.anchor_decay, low=0.0, high=1.0)
+        for name in ("tolerance", "max_drop", "margin"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-                raise ValueError(f"ImitateRefineConfig.{name}: expected a positive integer, got {value!r}")
-        for name in ("bc_learning_rate", "scratch_std", "learning_rate", "refine_learning_rate"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ValueError(f"ImitateRefineConfig.{name}: expected a positive number, got {value!r}")
-        if self.handover_std is not None and not (math.isfinite(self.handover_std) and self.handover_std > 0):
-            raise ValueError(
-                "ImitateRefineConfig.handover_std: expected a positive number or None, got "
-                f"{self.handover_std!r}"
-            )
-        if not (math.isfinite(self.demo_noise) and self.demo_noise >= 0):
-            raise ValueError(
-                f"ImitateRefineConfig.demo_noise: expected a value >= 0, got {self.demo_noise!r}"
-            )
-        if not (math.isfinite(self.anchor_kl_coef) and self.anchor_kl_coef >= 0):
-            raise ValueError(
-                f"ImitateRefineConfig.anchor_kl_coef: expected a value >= 0, got {self.anchor_kl_coef!r}"
-            )
-        if not (math.isfinite(self.td3_anchor_coef) and self.td3_anchor_coef >= 0):
-            raise ValueError(
-                f"ImitateRefineConfig.td3_anchor_coef: expected a value >= 0, got {self.td3_anchor_coef!r}"
-            )
-        if not 0.0 <= self.td3_anchor_decay <= 1.0:
-            raise ValueError(
-                "ImitateRefineConfig.td3_anchor_decay: expected a value in [0, 1], got "
-                f"{self.td3_anchor_decay!r}"
-            )
-        if not 0.0 <= self.anchor_kl_decay <= 1.0:
-            raise ValueError(
-                "ImitateRefineConfig.anchor_kl_decay: expected a value in [0, 1], got "
-                f"{self.anchor_kl_decay!r}"
-            )
-        if not 0.0 < self.discount <= 1.0:
-            raise ValueError(
-                f"ImitateRefineConfig.discount: expected a value in (0, 1], got {self.discount!r}"
-            )
-        if self.refiner not in REFINERS:
-            raise ValueError(f"ImitateRefineConfig.refiner: expected one of {REFINERS}, got {self.refiner!r}")
-        if isinstance(self.actor_warmup_updates, bool) or self.actor_warmup_updates < 0:
-            raise ValueError(
-                "ImitateRefineConfig.actor_warmup_updates: expected an integer >= 0, got "
-                f"{self.actor_warmup_updates!r}"
-            )
-        for name in ("tolerance", "max_drop"):
-            if not 0.0 <= getattr(self, name) < 1.0:
+            if not (isinstance(value, (int, float)) and 0.0 <= value < 1.0):
+                raise ValueError(f"ImitateRefineConfig.{name}: expected a value in [0, 1), got {value!r}")
+
+
+def _check_int(name: str, value: Any, *, low: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+        raise ValueError(f"ImitateRefineConfig.{name}: expected an integer >= {low}, got {value!r}")
+
+
+def _check_number(name: str, value: Any, *, low: float, high: float = math.inf, strict: bool = False) -> None:
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    ok = ok and (value > low if strict else value >= low) and value <= high
+    if not ok:
+        bound = f"> {low:g}" if strict else f">= {low:g}"
+        bound += f" and <= {high:g}" if math.isfinite(high) else ""
+        raise ValueError(f"ImitateRefineConfig.{name}: expected a number {bound}, got {value!r}")
+
+
+# -- the refiner and the plan of a run ----------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Refiner:
+    """The RL learner of both arms: a zoo-style factory
+    ``factory(env, seed, *, policy=None, loss_terms=(), **config_overrides) -> Learner`` (every
+    entry of :data:`mbpg.zoo.LOSS_TERM_ENTRIES` is one), named ``name`` in tables."""
+
+    name: str
+    factory: Callable[..., Any]
+
+    @classmethod
+    def parse(cls, refiner: Any) -> Refiner:
+        """A zoo name, a :class:`Refiner`, or a factory of the form above."""
+        if isinstance(refiner, Refiner):
+            return refiner
+        if isinstance(refiner, str):
+            if refiner not in zoo.LOSS_TERM_ENTRIES:
+                known = "" if refiner in zoo.ENTRIES else " (not a zoo entry)"
                 raise ValueError(
-                    f"ImitateRefineConfig.{name}: expected a value in [0, 1), got {getattr(self, name)!r}"
+                    f"refiner: expected one of {list(zoo.LOSS_TERM_ENTRIES)} (learners that start from a "
+                    f"given policy and take loss terms) or a factory, got {refiner!r}{known}"
                 )
-        object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
-        object.__setattr__(self, "td3_hidden_sizes", tuple(int(h) for h in self.td3_hidden_sizes))
+            return cls(refiner, zoo.get(refiner))
+        if callable(refiner):
+            return cls(getattr(refiner, "__name__", type(refiner).__name__), refiner)
+        raise TypeError(f"refiner: expected a zoo name or a factory, got {type(refiner).__name__}")
 
 
-# -- the pieces ---------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class _Plan:
+    """Everything a job of the pipeline needs to rebuild its entry (picklable)."""
+
+    refiner: Refiner
+    expert: ExpertSpec
+    config: ImitateRefineConfig
+    policy: Callable[[gym.Env, int], Any] | None
+    handover: Mapping[str, Any]
+    cache_dir: str | None
+
+
+def anchor_terms(policy: Any, config: ImitateRefineConfig) -> tuple[Any, ...]:
+    """The decaying anchor towards ``policy`` (the clone, frozen by the term): KL for a stochastic
+    policy, the ``mean |Q|``-scaled squared distance for a deterministic one; none at weight 0."""
+    if isinstance(policy, StochasticPolicy):
+        coef = 1.0 if config.anchor_coef is None else config.anchor_coef
+        decay = 0.9 if config.anchor_decay is None else config.anchor_decay
+        return (KLAnchor(policy, coef=coef, decay=decay),) if coef > 0 else ()
+    if isinstance(policy, DeterministicPolicy):
+        coef = 0.4 if config.anchor_coef is None else config.anchor_coef
+        decay = 0.9998 if config.anchor_decay is None else config.anchor_decay
+        return (SquaredDistanceAnchor(policy, coef=coef, decay=decay),) if coef > 0 else ()
+    raise TypeError(
+        "policy: the clone must be an mbpg StochasticPolicy or DeterministicPolicy, got "
+        f"{type(policy).__name__}"
+    )
+
+
+def fresh_policy(env: gym.Env, seed: int, plan: _Plan) -> Any:
+    """A newly initialised policy of the refiner's kind: the user's ``policy`` factory, else the
+    policy the refiner's factory builds for ``env``."""
+    if plan.policy is not None:
+        return plan.policy(env, seed)
+    return plan.refiner.factory(env, seed).policy
+
+
+def demonstrations_for(env: gym.Env, seed: int, plan: _Plan) -> Demonstrations:
+    """The demonstrations of ``seed``: the file's (the first ``demo_episodes``), or ``demo_episodes``
+    episodes of the expert (with ``demo_noise``, see :class:`NoisyExpert`) on a fresh copy of ``env``.
+
+    With ``plan.cache_dir`` collected ones are kept in ``demos_seed<seed>.npz`` there and read back
+    by the other jobs of the seed (BC alone and BC then RL clone the same episodes; the write is
+    atomic, so two jobs writing at once leave one whole file).
+    """
+    config = plan.config
+    if plan.expert.demonstrations is not None:
+        demos = Demonstrations.load(plan.expert.demonstrations)
+        demos.check_fits(env)
+        if config.demo_episodes is not None:
+            demos = demos.slice(range(config.demo_episodes))
+        return demos
+    path = None
+    if plan.cache_dir is not None:
+        path = Path(plan.cache_dir) / f"demos_seed{seed}.npz"
+        if path.is_file():
+            demos = Demonstrations.load(path)
+            demos.check_fits(env)
+            return demos
+    demo_env = gym.make(env.spec.id, **env.spec.kwargs) if env.spec is not None else copy.deepcopy(env)
+    try:
+        teacher = NoisyExpert(plan.expert.build(demo_env, seed), config.demo_noise, seed=seed)
+        demos = collect_demonstrations(
+            teacher,
+            demo_env,
+            episodes=config.demo_episodes,
+            seed=seed,
+            deterministic=config.demo_noise == 0,
+            name=plan.expert.label,
+        )
+    finally:
+        demo_env.close()
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        demos.save(path, overwrite=True)
+    return demos
+
+
+def clone_policy(
+    policy: Any, demonstrations: Demonstrations, config: ImitateRefineConfig, *, seed: int
+) -> Any:
+    """Fit ``policy`` (in place) to ``demonstrations`` by behaviour cloning and return it.
+
+    A Gaussian policy's ``log_std`` is held fixed during the fit (on a noise-free expert the
+    likelihood would shrink ``sigma`` towards 0 and leave RL nothing to explore with) and set to
+    ``config.handover_std`` afterwards where that is given.
+    """
+    log_std = getattr(policy, "log_std", None)
+    trainable_std = isinstance(log_std, torch.nn.Parameter) and log_std.requires_grad
+    if trainable_std:
+        log_std.requires_grad_(False)
+    bc = BehaviourCloning(
+        policy,
+        BCConfig(
+            learning_rate=config.bc_learning_rate,
+            batch_size=config.bc_batch_size,
+            epochs=config.bc_epochs,
+            patience=20,
+            seed=seed,
+        ),
+    )
+    bc.fit(demonstrations)
+    if isinstance(log_std, torch.Tensor) and config.handover_std is not None:
+        with torch.no_grad():
+            log_std.fill_(math.log(config.handover_std))
+    if trainable_std:
+        log_std.requires_grad_(True)
+    return policy
+
+
+# -- the entries of the comparison (module level, so the process runner can pickle them) ---------
+
+
+def scratch_factory(env: gym.Env, seed: int, *, plan: _Plan) -> Any:
+    """The refiner from a freshly initialised policy."""
+    if plan.policy is not None:
+        return plan.refiner.factory(env, seed, policy=plan.policy(env, seed))
+    return plan.refiner.factory(env, seed)
+
+
+def bc_factory(env: gym.Env, seed: int, *, plan: _Plan) -> Any:
+    """The cloned policy itself (a Policy: drawn flat)."""
+    demos = demonstrations_for(env, seed, plan)
+    return clone_policy(fresh_policy(env, seed, plan), demos, plan.config, seed=seed)
+
+
+def refine_factory(env: gym.Env, seed: int, *, plan: _Plan) -> Any:
+    """The refiner started from the clone, anchored to it, with the hand-over settings of ``plan``."""
+    demos = demonstrations_for(env, seed, plan)
+    policy = clone_policy(fresh_policy(env, seed, plan), demos, plan.config, seed=seed)
+    terms = anchor_terms(policy, plan.config)
+    learner = plan.refiner.factory(env, seed, policy=policy, loss_terms=terms, **plan.handover)
+    if callable(getattr(learner, "add_transitions", None)):
+        learner.add_transitions(*demos.transitions())
+    if plan.config.pretrain_critic:
+        c = plan.config
+        fit_critic_to_demonstrations(
+            learner.critic,
+            demos,
+            discount=float(learner.config.discount),
+            rounds=c.critic_rounds,
+            epochs=c.critic_epochs,
+            seed=seed,
+        )
+    return learner
+
+
+def expert_factory(env: gym.Env, seed: int, *, plan: _Plan) -> Any:
+    """The expert (a Policy: drawn flat)."""
+    return plan.expert.build(env, seed)
 
 
 def demonstration_returns(
@@ -360,162 +452,98 @@ def fit_critic_to_demonstrations(
     }
 
 
-def demonstrations_for(
-    env: gym.Env, seed: int, *, expert: str, episodes: int, noise: float = 0.0, cache_dir: str | None = None
-) -> Demonstrations:
-    """``episodes`` demonstrations of ``expert`` (with ``noise``, see :class:`NoisyExpert`) on a fresh
-    copy of ``env`` seeded with ``seed``.
+# -- checks before any job starts ---------------------------------------------------------------
 
-    With ``cache_dir`` they are kept in ``demos_<expert>_seed<seed>_<episodes>_noise<noise>.npz``
-    there and read back by later jobs of the same seed (BC alone and BC then RL clone the same
-    episodes; the write is atomic, so two jobs writing at once leave one whole file).
-    """
-    path = None
-    if cache_dir is not None:
-        path = Path(cache_dir) / demos_filename(expert, seed, episodes, noise)
-        if path.is_file():
-            demos = Demonstrations.load(path)
-            demos.check_fits(env)
-            return demos
-    demo_env = gym.make(env.spec.id)
+
+def _make_env(env_id: str, env_kwargs: Mapping[str, Any]) -> gym.Env:
     try:
-        teacher = NoisyExpert(make_expert(demo_env, expert), noise, seed=seed)
-        demos = collect_demonstrations(
-            teacher, demo_env, episodes=episodes, seed=seed, deterministic=noise == 0, name=expert
-        )
-    finally:
-        demo_env.close()
-    if path is not None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        demos.save(path, overwrite=True)
-    return demos
+        return gym.make(env_id, **env_kwargs)
+    except gym.error.Error as exc:
+        raise ValueError(f"env_id: cannot make {env_id!r} with {dict(env_kwargs)}: {exc}") from None
+    except TypeError as exc:
+        raise ValueError(f"env_kwargs: {env_id!r} does not take {dict(env_kwargs)}: {exc}") from None
 
 
-def demos_filename(expert: str, seed: int, episodes: int, noise: float) -> str:
-    """The cache file name of :func:`demonstrations_for`."""
-    return f"demos_{expert}_seed{seed}_{episodes}_noise{noise:g}.npz"
-
-
-def clone_policy(
-    env: gym.Env, demonstrations: Demonstrations, config: ImitateRefineConfig, *, seed: int
-) -> Any:
-    """The policy of ``config.refiner`` cloned from ``demonstrations``: for PPO a
-    :class:`GaussianMLPPolicy` whose mean is cloned and whose ``sigma`` is ``config.handover_std``
-    (``scratch_std`` when None); for TD3 a :class:`DeterministicMLPPolicy` fitted by squared error.
-
-    Only the Gaussian's mean is fitted: on a noise-free expert the likelihood's ``sigma`` would
-    shrink towards 0 and leave RL nothing to explore with; ``sigma`` is a hand-over setting, not
-    something the expert shows. The network is initialised from a generator forked off ``seed`` (no
-    global seeding).
-    """
-    policy = _fresh_policy(env, config, seed=seed, std=config.handover_std)
-    gaussian = isinstance(policy, GaussianMLPPolicy)
-    if gaussian:
-        policy.log_std.requires_grad_(False)
-    bc = BehaviourCloning(
-        policy,
-        BCConfig(
-            learning_rate=config.bc_learning_rate,
-            batch_size=config.bc_batch_size,
-            epochs=config.bc_epochs,
-            patience=20,
-            seed=seed,
-        ),
-    )
-    bc.fit(demonstrations)
-    if gaussian:
-        policy.log_std.requires_grad_(True)
-    return policy
-
-
-def _fresh_policy(env: gym.Env, config: ImitateRefineConfig, *, seed: int, std: float | None = None) -> Any:
-    """A newly initialised policy of ``config.refiner`` (``std`` None: ``scratch_std``)."""
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(seed)
-        if config.refiner == "td3":
-            return DeterministicMLPPolicy(
-                env.observation_space, env.action_space, hidden_sizes=config.td3_hidden_sizes
+def _prepare(
+    env: gym.Env,
+    *,
+    expert: ExpertSpec,
+    refiner: Refiner,
+    policy: Callable[[gym.Env, int], Any] | None,
+    config: ImitateRefineConfig,
+    seed: int,
+    runner: str,
+    cache_dir: str,
+) -> _Plan:
+    """The plan of the run, with everything that cannot work refused here, before any job starts."""
+    name = env_name(env)
+    if not isinstance(env.observation_space, gym.spaces.Box):
+        raise ValueError(f"env_id: the pipeline needs Box observations, {name!r} has {env.observation_space}")
+    if policy is not None and not callable(policy):
+        raise TypeError(f"policy: expected a factory (env, seed) -> Policy, got {type(policy).__name__}")
+    if expert.demonstrations is not None:
+        demos = Demonstrations.load(expert.demonstrations)
+        try:
+            demos.check_fits(env)
+        except ValueError as exc:
+            raise ValueError(f"expert: {expert.demonstrations.name} does not fit {name}: {exc}") from None
+        if config.demo_episodes is not None and config.demo_episodes > demos.num_episodes:
+            raise ValueError(
+                f"ImitateRefineConfig.demo_episodes: {config.demo_episodes} asked, "
+                f"{expert.demonstrations.name} holds {demos.num_episodes} episodes"
             )
-        return GaussianMLPPolicy(
-            env.observation_space,
-            env.action_space,
-            hidden_sizes=config.hidden_sizes,
-            std=config.scratch_std if std is None else std,
-        )
-
-
-def _ppo_config(config: ImitateRefineConfig, seed: int, *, learning_rate: float) -> PPOConfig:
-    return PPOConfig(learning_rate=learning_rate, n_steps=config.n_steps, discount=config.discount, seed=seed)
-
-
-# -- the entries of the comparison (module level, so the process runner can pickle them) ---------
-
-
-def scratch_factory(env: gym.Env, seed: int, *, config: ImitateRefineConfig) -> Any:
-    """The refiner from a freshly initialised policy (TD3 with its uniformly random first steps)."""
-    policy = _fresh_policy(env, config, seed=seed)
-    if config.refiner == "td3":
-        return TD3(policy, TD3Config(seed=seed, discount=config.discount))
-    return PPO(policy, _ppo_config(config, seed, learning_rate=config.learning_rate))
-
-
-def bc_factory(
-    env: gym.Env, seed: int, *, config: ImitateRefineConfig, expert: str, cache_dir: str | None
-) -> Any:
-    """The cloned policy itself (a Policy: drawn flat)."""
-    demos = demonstrations_for(
-        env, seed, expert=expert, episodes=config.demo_episodes, noise=config.demo_noise, cache_dir=cache_dir
-    )
-    return clone_policy(env, demos, config, seed=seed)
-
-
-def refine_factory(
-    env: gym.Env, seed: int, *, config: ImitateRefineConfig, expert: str, cache_dir: str | None
-) -> Any:
-    """The refiner started from the cloned policy, with the hand-over settings of ``config``."""
-    demos = demonstrations_for(
-        env, seed, expert=expert, episodes=config.demo_episodes, noise=config.demo_noise, cache_dir=cache_dir
-    )
-    policy = clone_policy(env, demos, config, seed=seed)
-    if config.refiner == "td3":
-        td3_cfg = TD3Config(
-            seed=seed,
-            discount=config.discount,
-            learning_starts=0,
-            warmup_actions="policy",
-            actor_warmup_updates=config.actor_warmup_updates,
-            anchor_coef=config.td3_anchor_coef,
-            anchor_decay=config.td3_anchor_decay,
-        )
-        # TD3 copies and freezes the anchor: the clone as it was at the hand-over.
-        anchor = policy if config.td3_anchor_coef > 0 else None
-        learner = TD3(policy, td3_cfg, anchor_policy=anchor)
-        learner.add_transitions(*demos.transitions())
-        return learner
-    ppo_cfg = _ppo_config(config, seed, learning_rate=config.refine_learning_rate)
-    if config.anchor_kl_coef > 0:
-        ppo_cfg = dataclasses.replace(
-            ppo_cfg, anchor_kl_coef=config.anchor_kl_coef, anchor_kl_decay=config.anchor_kl_decay
-        )
-        # PPO deep-copies and freezes the anchor: the clone as it was at the hand-over.
-        learner = PPO(policy, ppo_cfg, anchor_policy=policy)
     else:
-        learner = PPO(policy, ppo_cfg)
-    if config.pretrain_critic:
-        fit_critic_to_demonstrations(
-            learner.critic,
-            demos,
-            discount=config.discount,
-            rounds=config.critic_rounds,
-            epochs=config.critic_epochs,
-            seed=seed,
+        check_expert_fits(expert.build(env, seed), env)
+    plan = _Plan(refiner, expert, config, policy, {}, cache_dir)
+    probe = refiner.factory(env, seed)
+    if not callable(getattr(probe, "learn", None)):
+        raise TypeError(
+            f"refiner: {refiner.name!r} built a {type(probe).__name__}; expected a Learner (learn, policy)"
         )
-    return learner
+    start = fresh_policy(env, seed, plan)
+    off_policy = callable(getattr(probe, "add_transitions", None))
+    if not off_policy and not isinstance(start, StochasticPolicy):
+        raise ValueError(
+            f"refiner: {refiner.name!r} learns on-policy and needs a stochastic policy to start from; the "
+            f"clone would be a {type(start).__name__}: use an off-policy refiner ('td3', 'ddpg') or a "
+            "stochastic policy"
+        )
+    scratch_factory(env, seed, plan=plan)
+    handover: dict[str, Any] = {}
+    if off_policy and dataclasses.is_dataclass(getattr(probe, "config", None)):
+        fields = {f.name for f in dataclasses.fields(probe.config)}
+        wanted = {
+            "learning_starts": 0,
+            "warmup_actions": "policy",
+            "actor_warmup_updates": config.actor_warmup_updates,
+        }
+        handover = {k: v for k, v in wanted.items() if k in fields}
+    if config.pretrain_critic and not isinstance(getattr(probe, "critic", None), ValueNetwork):
+        raise ValueError(
+            f"ImitateRefineConfig.pretrain_critic: {refiner.name!r} has no state-value critic to fit "
+            "(an actor-critic such as 'ppo', 'a2c' or 'trpo' has)"
+        )
+    # The anchored learner is built once here, so its loss terms check their fit now, not in the jobs.
+    refiner.factory(env, seed, policy=start, loss_terms=anchor_terms(start, config), **handover)
+    plan = dataclasses.replace(plan, handover=handover)
+    if runner != "serial":
+        try:
+            pickle.dumps(plan)
+        except Exception as exc:
+            raise ValueError(
+                f"expert, refiner, policy: the {runner!r} runner sends them to other processes and one "
+                f"cannot be pickled ({exc}); use module-level classes and functions or runner='serial'"
+            ) from None
+    return plan
 
 
-def expert_factory(env: gym.Env, seed: int, *, expert: str) -> Any:
-    """The expert (a Policy: drawn flat)."""
-    return make_expert(env, expert)
+def _demo_digest(expert: ExpertSpec, config: ImitateRefineConfig) -> str:
+    key = json.dumps(
+        [expert.label, dict(expert.options), config.demo_episodes, config.demo_noise], default=repr
+    )
+    import hashlib
+
+    return hashlib.sha256(key.encode()).hexdigest()[:10]
 
 
 # -- the figures --------------------------------------------------------------------------------
@@ -523,10 +551,12 @@ def expert_factory(env: gym.Env, seed: int, *, expert: str) -> Any:
 
 @dataclass(frozen=True)
 class SeedFigures:
-    """One seed's figures. ``steps_*`` are the learner's environment steps to the expert's return
-    (None: not within the budget; BC then RL's count excludes the ``demo_steps`` of the
-    demonstrations). ``min_ratio``: the lowest evaluation return after the hand-over over BC's,
-    as ``(min - bc) / |bc|`` (0: never below BC; -0.1: 10% below)."""
+    """One seed's figures. ``steps_*`` are a learner's environment steps (None: not within the
+    budget; BC then RL's exclude the ``demo_steps`` of the demonstrations): ``steps_scratch`` and
+    ``steps_refined`` to the expert's return (``threshold``), ``steps_refined_to_scratch_final`` to
+    RL from scratch's final return (``scratch_target``). ``gain_over_expert`` and ``gain_over_bc``:
+    BC then RL's final return over theirs, as ``(final - x) / |x|``; ``min_ratio``: the lowest
+    evaluation after the hand-over over BC's, as ``(min - bc) / |bc|`` (-0.1: 10% below)."""
 
     seed: int
     expert_return: float
@@ -536,6 +566,10 @@ class SeedFigures:
     threshold: float
     steps_scratch: int | None
     steps_refined: int | None
+    scratch_target: float
+    steps_refined_to_scratch_final: int | None
+    gain_over_expert: float
+    gain_over_bc: float
     demo_steps: int
     min_after_handover: float
     min_ratio: float
@@ -545,17 +579,22 @@ class SeedFigures:
 class ImitateRefineResult:
     """What :func:`run_imitate_refine` measured; ``paths`` of the CSV, PNG and JSON it wrote.
 
-    ``faster``: BC then RL reached the expert's return in fewer steps than RL from scratch on every
-    seed (a seed where scratch never reaches it counts as faster if BC then RL does);
-    ``no_collapse``: on every seed the return after the hand-over stayed within ``max_drop`` of BC's.
+    Claims over every seed: ``faster``: BC then RL reached the expert's return in fewer steps than RL
+    from scratch (a seed where scratch never reaches it counts if BC then RL does); ``no_collapse``:
+    after the hand-over the return stayed within ``max_drop`` of BC's; ``beats_expert``: BC then RL
+    ended at least ``margin`` above both the expert and BC alone; ``third_of_steps``: BC then RL
+    reached RL from scratch's final return within a third of the budget.
     """
 
     env_id: str
     expert: str
+    refiner: str
     budget: int
     seeds: tuple[SeedFigures, ...]
     faster: bool
     no_collapse: bool
+    beats_expert: bool
+    third_of_steps: bool
     comparison: Comparison = field(repr=False)
     paths: dict[str, Path] = field(default_factory=dict)
     config: ImitateRefineConfig = field(default_factory=ImitateRefineConfig)
@@ -564,125 +603,190 @@ class ImitateRefineResult:
         return {
             "env_id": self.env_id,
             "expert": self.expert,
+            "refiner": self.refiner,
             "budget": self.budget,
             "faster": self.faster,
             "no_collapse": self.no_collapse,
+            "beats_expert": self.beats_expert,
+            "third_of_steps": self.third_of_steps,
             "seeds": [dataclasses.asdict(s) for s in self.seeds],
             "config": dataclasses.asdict(self.config),
         }
 
     def table(self) -> str:
-        """A plain-text table, one row per seed."""
+        """A plain-text table, one row per seed, and the claims."""
 
         def fmt(steps: int | None) -> str:
             return "never" if steps is None else f"{steps:,}"
 
         head = (
-            f"{'seed':>4} {'expert':>8} {'BC':>8} {'scratch':>8} {'BC+RL':>8} {'steps scratch':>14} "
-            f"{'steps BC+RL':>12} {'demo steps':>10} {'min/BC-1':>9}"
+            f"{'seed':>4} {'expert':>8} {'BC':>8} {'scratch':>8} {'BC+RL':>8} {'vs expert':>9} "
+            f"{'to expert: scratch':>18} {'BC+RL':>7} {'BC+RL to scratch final':>22} {'min/BC-1':>9}"
         )
         rows = [
             f"{s.seed:>4} {s.expert_return:>8.1f} {s.bc_return:>8.1f} {s.scratch_final:>8.1f} "
-            f"{s.refined_final:>8.1f} {fmt(s.steps_scratch):>14} {fmt(s.steps_refined):>12} "
-            f"{s.demo_steps:>10,} {s.min_ratio:>+9.1%}"
+            f"{s.refined_final:>8.1f} {s.gain_over_expert:>+9.1%} {fmt(s.steps_scratch):>18} "
+            f"{fmt(s.steps_refined):>7} {fmt(s.steps_refined_to_scratch_final):>22} {s.min_ratio:>+9.1%}"
             for s in self.seeds
         ]
-        tail = f"faster on every seed: {self.faster}; no collapse on every seed: {self.no_collapse}"
+        tail = (
+            f"every seed: faster to the expert's return {self.faster}; no collapse {self.no_collapse}; "
+            f"ends {self.config.margin:.0%} above expert and BC {self.beats_expert}; "
+            f"scratch's final within a third of the budget {self.third_of_steps}"
+        )
         return "\n".join([head, *rows, tail])
 
 
+def _reach(value: float, tolerance: float) -> float:
+    return value - tolerance * abs(value)
+
+
+def _gain(final: float, reference: float) -> float:
+    return (final - reference) / max(abs(reference), 1e-12)
+
+
 def summarise(
-    comparison: Comparison, config: ImitateRefineConfig, *, expert_entry: str, demo_steps: dict[int, int]
-) -> tuple[tuple[SeedFigures, ...], bool, bool]:
-    """Per-seed figures from a comparison with the four entries; and the two claims over seeds."""
+    comparison: Comparison,
+    config: ImitateRefineConfig,
+    *,
+    expert_returns: Mapping[int, float],
+    demo_steps: Mapping[int, int],
+    budget: int,
+) -> tuple[tuple[SeedFigures, ...], dict[str, bool]]:
+    """Per-seed figures from a comparison with the three RL/BC entries and the expert's return per
+    seed; and the four claims over seeds (see :class:`ImitateRefineResult`)."""
     figures = []
-    for seed, expert_curve in comparison.curves[expert_entry].items():
-        expert_return = float(expert_curve.return_mean[0])
+    for seed, refined in comparison.curves[BC_RL].items():
+        expert_return = float(expert_returns[seed])
         bc_return = float(comparison.curves[BC_ALONE][seed].return_mean[0])
-        scratch, refined = comparison.curves[SCRATCH][seed], comparison.curves[BC_RL][seed]
-        threshold = expert_return - config.tolerance * abs(expert_return)
+        scratch = comparison.curves[SCRATCH][seed]
+        threshold = _reach(expert_return, config.tolerance)
+        scratch_final, refined_final = float(scratch.return_mean[-1]), float(refined.return_mean[-1])
         low = float(refined.return_mean.min())
         figures.append(
             SeedFigures(
                 seed=seed,
                 expert_return=expert_return,
                 bc_return=bc_return,
-                scratch_final=float(scratch.return_mean[-1]),
-                refined_final=float(refined.return_mean[-1]),
+                scratch_final=scratch_final,
+                refined_final=refined_final,
                 threshold=threshold,
                 steps_scratch=scratch.steps_to(threshold),
                 steps_refined=refined.steps_to(threshold),
+                scratch_target=_reach(scratch_final, config.tolerance),
+                steps_refined_to_scratch_final=refined.steps_to(_reach(scratch_final, config.tolerance)),
+                gain_over_expert=_gain(refined_final, expert_return),
+                gain_over_bc=_gain(refined_final, bc_return),
                 demo_steps=int(demo_steps.get(seed, 0)),
                 min_after_handover=low,
-                min_ratio=(low - bc_return) / max(abs(bc_return), 1e-12),
+                min_ratio=_gain(low, bc_return),
             )
         )
-    faster = all(
-        f.steps_refined is not None and (f.steps_scratch is None or f.steps_refined < f.steps_scratch)
-        for f in figures
-    )
-    no_collapse = all(f.min_ratio >= -config.max_drop for f in figures)
-    return tuple(figures), faster, no_collapse
+    claims = {
+        "faster": all(
+            f.steps_refined is not None and (f.steps_scratch is None or f.steps_refined < f.steps_scratch)
+            for f in figures
+        ),
+        "no_collapse": all(f.min_ratio >= -config.max_drop for f in figures),
+        "beats_expert": all(
+            f.gain_over_expert >= config.margin and f.gain_over_bc >= config.margin for f in figures
+        ),
+        "third_of_steps": all(
+            f.steps_refined_to_scratch_final is not None and f.steps_refined_to_scratch_final <= budget / 3
+            for f in figures
+        ),
+    }
+    return tuple(figures), claims
 
 
 def run_imitate_refine(
     out_dir: str | Path,
     *,
     env_id: str = "InvertedPendulum-v5",
-    expert: str | None = None,
-    budget: int = 30_720,
+    env_kwargs: Mapping[str, Any] | None = None,
+    expert: Any = None,
+    expert_options: Mapping[str, Any] | None = None,
+    refiner: Any = "ppo",
+    policy: Callable[[gym.Env, int], Any] | None = None,
+    budget: int | None = None,
     seeds: Sequence[int] = (0, 1, 2),
     runner: str = "process",
     workers: int | None = None,
     eval_every: int | None = None,
-    eval_episodes: int = 2,
+    eval_episodes: int | None = None,
     config: ImitateRefineConfig | None = None,
     progress: bool = True,
     checkpoint_every: int | None = None,
     resume: bool = False,
     ray_address: str | None = None,
 ) -> ImitateRefineResult:
-    """Run the four entries on every seed; write ``curves.csv``, ``curves.png``, ``summary.json``
-    (and the demonstrations, ``demos_*.npz``) into ``out_dir``.
+    """Run RL from scratch, BC alone, BC then RL and the expert on every seed of ``env_id``; write
+    ``curves.csv``, ``curves.png``, ``summary.json`` (and the demonstrations) into ``out_dir``.
 
-    ``expert`` defaults to :data:`DEFAULT_EXPERTS` ``[env_id]``; ``budget`` is the refiner's
-    environment steps per job (demonstrations come on top, counted in the summary); evaluation
-    (``eval_episodes`` deterministic episodes, the same starts for every entry of a seed) at the
-    start, every ``eval_every`` steps (default ``config.n_steps``, so after every PPO update, which
-    is what catches a collapse) and at the end. ``runner``, ``workers``, ``checkpoint_every``,
-    ``resume`` and ``ray_address`` go to :func:`mbpg.compare`.
+    ``expert``: a planner name (``"lqr"``, ``"mpc"``, ``"mppi"``, ``"cem"``, with ``expert_options``
+    for its keywords), a Policy of the task's spaces, or a path to a ``.npz`` of
+    :class:`imitation.Demonstrations` (then drawn as a line at their mean return); None: the task's
+    default (:data:`pipelines.tasks.TASKS`). ``refiner``: a name of :data:`mbpg.zoo.LOSS_TERM_ENTRIES`
+    or a zoo-style factory (:class:`Refiner`); ``policy``: a factory ``(env, seed) -> Policy`` of the
+    policy to clone into and learn from scratch with (default: the refiner's own). ``budget``: the
+    RL steps per job (None: the task's); evaluation with ``eval_episodes`` deterministic episodes
+    (the same starts for every entry of a seed) at the start, every ``eval_every`` steps (default a
+    twentieth of the budget) and at the end. ``runner``, ``workers``, ``checkpoint_every``,
+    ``resume`` and ``ray_address`` go to :func:`mbpg.compare`. Everything that cannot work (an
+    expert of other spaces, an LQR expert on a task with no linearisable model, a deterministic
+    clone for an on-policy refiner, an object the runner cannot pickle) raises before any job starts.
     """
     config = ImitateRefineConfig() if config is None else config
     if not isinstance(config, ImitateRefineConfig):
         raise TypeError(f"config: expected ImitateRefineConfig, got {type(config).__name__}")
+    settings = task_settings(env_id)
     if expert is None:
-        if env_id not in DEFAULT_EXPERTS:
-            raise ValueError(
-                f"env_id: no default expert for {env_id!r}; supported: {sorted(DEFAULT_EXPERTS)}"
-            )
-        expert = DEFAULT_EXPERTS[env_id]
-    if (env_id, expert) not in EXPERTS:
-        raise ValueError(
-            f"expert: {expert!r} is not available for {env_id!r}; known (env_id, expert) pairs: "
-            f"{sorted(EXPERTS)}"
+        expert, expert_options = (
+            settings.expert,
+            settings.expert_options if expert_options is None else expert_options,
         )
+    spec = ExpertSpec.parse(expert, options=expert_options)
+    budget = settings.refine_budget if budget is None else budget
+    eval_episodes = settings.eval_episodes if eval_episodes is None else eval_episodes
+    if isinstance(budget, bool) or not isinstance(budget, int) or budget < 1:
+        raise ValueError(f"budget: expected a positive integer, got {budget!r}")
+    seeds = tuple(seeds)
+    if not seeds:
+        raise ValueError("seeds: expected at least one seed, got none")
+    if spec.demonstrations is None and config.demo_episodes is None:
+        config = dataclasses.replace(config, demo_episodes=settings.demo_episodes)
+    refiner_spec = Refiner.parse(refiner)
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    cache = str(out)
-    expert_entry = f"{EXPERT} ({expert.upper()})"
+    env_kwargs = dict(env_kwargs or {})
+    env = _make_env(env_id, env_kwargs)
+    try:
+        plan = _prepare(
+            env,
+            expert=spec,
+            refiner=refiner_spec,
+            policy=policy,
+            config=config,
+            seed=seeds[0],
+            runner=runner,
+            cache_dir=str(out / f"demos_{_demo_digest(spec, config)}"),
+        )
+    finally:
+        env.close()
     entries = {
-        SCRATCH: functools.partial(scratch_factory, config=config),
-        BC_ALONE: functools.partial(bc_factory, config=config, expert=expert, cache_dir=cache),
-        BC_RL: functools.partial(refine_factory, config=config, expert=expert, cache_dir=cache),
-        expert_entry: functools.partial(expert_factory, expert=expert),
+        SCRATCH: functools.partial(scratch_factory, plan=plan),
+        BC_ALONE: functools.partial(bc_factory, plan=plan),
+        BC_RL: functools.partial(refine_factory, plan=plan),
     }
+    if spec.demonstrations is None:
+        entries[spec.label] = functools.partial(expert_factory, plan=plan)
     comparison = compare(
         entries,
         env_id,
         seeds=seeds,
         budget=budget,
-        eval_every=config.n_steps if eval_every is None else eval_every,
+        eval_every=max(1, budget // 20) if eval_every is None else eval_every,
         eval_episodes=eval_episodes,
+        env_kwargs=env_kwargs,
         runner=runner,
         workers=workers,
         out_dir=out,
@@ -691,22 +795,28 @@ def run_imitate_refine(
         resume=resume,
         ray_address=ray_address,
     )
-    demo_steps = {}
+    demo_steps, expert_returns = {}, {}
     for seed in comparison.curves[BC_RL]:
-        path = out / demos_filename(expert, seed, config.demo_episodes, config.demo_noise)
-        demo_steps[seed] = len(Demonstrations.load(path)) if path.is_file() else 0
-    figures, faster, no_collapse = summarise(
-        comparison, config, expert_entry=expert_entry, demo_steps=demo_steps
+        if spec.demonstrations is not None:
+            demos = demonstrations_for(gym.make(env_id, **env_kwargs), seed, plan)
+            expert_returns[seed] = float(demos.episode_returns().mean())
+        else:
+            path = Path(plan.cache_dir) / f"demos_seed{seed}.npz"
+            demos = Demonstrations.load(path) if path.is_file() else None
+            expert_returns[seed] = float(comparison.curves[spec.label][seed].return_mean[0])
+        demo_steps[seed] = len(demos) if demos is not None else 0
+    figures, claims = summarise(
+        comparison, config, expert_returns=expert_returns, demo_steps=demo_steps, budget=budget
     )
     result = ImitateRefineResult(
         env_id=env_id,
-        expert=expert,
+        expert=spec.label,
+        refiner=refiner_spec.name,
         budget=budget,
         seeds=figures,
-        faster=faster,
-        no_collapse=no_collapse,
         comparison=comparison,
         config=config,
+        **claims,
     )
     summary_path = out / "summary.json"
     summary = json.loads(summary_path.read_text())
@@ -714,5 +824,16 @@ def run_imitate_refine(
     atomic_write(
         summary_path, lambda fh: fh.write((json.dumps(summary, indent=2, default=str) + "\n").encode())
     )
-    paths = {"csv": out / "curves.csv", "png": out / "curves.png", "summary": summary_path}
+    hlines = {}
+    if spec.demonstrations is not None:
+        hlines[f"{spec.label}: mean return {np.mean(list(expert_returns.values())):.1f}"] = float(
+            np.mean(list(expert_returns.values()))
+        )
+    png = plot_comparison(
+        comparison,
+        out / "curves.png",
+        title=f"{env_id}: {spec.label} -> BC -> {refiner_spec.name}",
+        hlines=hlines,
+    )
+    paths = {"csv": out / "curves.csv", "png": png, "summary": summary_path}
     return dataclasses.replace(result, paths=paths)

@@ -1,24 +1,29 @@
-"""Model-free against model-based learning on one plot, against real environment steps.
+"""Model-free against model-based learning on one plot, against real environment steps, on any task.
 
-On Pendulum-v1: PPO, TD3 and NAC (model-free) against PETS (Chua et al. 2018), DynaPG (MBPO-style,
-Janner et al. 2019), backpropagation through a learned model, and MPC on the known pendulum model
-(a planner: a flat line). Model-based learners are given far fewer real steps than
-model-free ones (``mb_budget`` against ``mf_budget``); the plot's step axis is symmetric-log so
-both fit, and the table reports, per entry, the real steps to a return threshold (first
-evaluation at or above it), the ratio against the reference learner (PPO) and the wall time.
+Entries are names of :data:`mbpg.zoo.ENTRIES` (model-free learners such as PPO and TD3; the
+model-based PETS, Chua et al. 2018; DynaPG, MBPO-style, Janner et al. 2019; backpropagation through
+a learned model; each with its reward known where the library has it, else learned, and a
+``-learned-reward`` variant) and planners on the known model (:data:`pipelines.experts.EXPERT_NAMES`,
+drawn flat). Model-based learners get far fewer real steps than model-free ones (``mb_budget``
+against ``mf_budget``); the plot's step axis is symmetric-log so both fit, and the table reports, per
+entry, the real steps to a return threshold (first evaluation at or above it), the ratio against
+the reference learner (PPO) and the wall time per real step. Budgets and thresholds default to the
+task's row of :data:`pipelines.tasks.TASKS`; on a task not listed the threshold is the reference's
+median final return.
 
 Every entry runs as independent ``(entry, seed)`` jobs through :func:`mbpg.compare`, one call per
 budget, so the runners (``serial``, ``process``, ``ray``) and the per-job resume of the run folder
 apply.
 
     from pipelines.model_based import run_model_free_vs_model_based
-    result = run_model_free_vs_model_based("runs/mf_vs_mb", seeds=(0, 1, 2))
+    result = run_model_free_vs_model_based("runs/mf_vs_mb", env_id="Pendulum-v1", seeds=(0, 1, 2))
 """
 
 from __future__ import annotations
 
+import functools
 import json
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -30,105 +35,76 @@ from mbpg import zoo
 from mbpg.checkpoint import atomic_write
 from mbpg.experiment import Comparison, compare
 from mbpg.plotting import plot_comparison
+from pipelines.experts import EXPERT_NAMES, make_expert
+from pipelines.tasks import task_settings
 
 MODEL_BASED = "model-based"
 MODEL_FREE = "model-free"
 PLANNER = "planner"
+#: The names an entry may have: the zoo's, and the planners on the known model.
+ENTRY_NAMES = tuple(zoo.ENTRIES) + tuple(n for n in EXPERT_NAMES if n not in zoo.ENTRIES)
+#: The model-free and model-based learners drawn by default (the task's planner comes first).
+DEFAULT_LEARNERS = ("pets", "dyna", "bptt", "ppo", "td3")
 
 
-def pendulum_mpc(env: gym.Env, seed: int) -> Any:
-    """Nonlinear MPC (casadi, ipopt) on the known pendulum model: the swing-up planner."""
-    from planners import pendulum_swing_up_mpc
-
-    return pendulum_swing_up_mpc(observation_space=env.observation_space, action_space=env.action_space)
-
-
-def pendulum_pets(env: gym.Env, seed: int) -> Any:
-    """PETS with CEM on a 5-member ensemble; smaller than the paper's so a real step costs ~40 ms."""
-    from mbpg.learners.pets import PETS, PETSConfig, pendulum_observation_reward
-    from planners import CEM
-
-    config = PETSConfig(
-        hidden_sizes=(64, 64),
-        horizon=20,
-        num_samples=100,
-        num_elites=10,
-        iterations=3,
-        particles=5,
-        seed=seed,
-    )
-    return PETS(
-        env.observation_space,
-        env.action_space,
-        reward_fn=pendulum_observation_reward,
-        planner=CEM,
-        config=config,
-    )
+def group_of(entry: str) -> str:
+    """``"planner"``, ``"model-based"`` or ``"model-free"``."""
+    if entry in EXPERT_NAMES:
+        return PLANNER
+    return MODEL_BASED if entry in zoo.MODEL_BASED_ENTRIES else MODEL_FREE
 
 
-def pendulum_ppo(env: gym.Env, seed: int, *, clip_range: float | None = 0.2) -> Any:
-    """PPO with RL-Zoo's Pendulum-v1 settings (4 envs, n_steps 1024, gamma 0.9, lr 1e-3, clip 0.2;
-    ``clip_range=None`` for the unclipped surrogate of the PPO paper's ablation)."""
-    from mbpg.learners import PPO, PPOConfig
-    from mbpg.policies import GaussianMLPPolicy
-
-    config = PPOConfig(
-        num_envs=4,
-        n_steps=1024,
-        batch_size=64,
-        n_epochs=10,
-        discount=0.9,
-        gae_lambda=0.95,
-        learning_rate=1e-3,
-        clip_range=clip_range,
-        seed=seed,
-    )
-    return PPO(GaussianMLPPolicy(env.observation_space, env.action_space), config)
+def label_of(entry: str) -> str:
+    """How an entry is named in curves and tables (a planner says that it knows the model)."""
+    return f"{entry} (known model)" if group_of(entry) == PLANNER else entry
 
 
-@dataclass(frozen=True)
-class Entry:
-    """A named factory and the group (model-based, model-free, planner) it is budgeted and drawn in."""
-
-    factory: Callable[[gym.Env, int], Any]
-    group: str
+def planner_factory(env: gym.Env, seed: int, *, name: str, options: Mapping[str, Any]) -> Any:
+    """The planner ``name`` on ``env``'s known model (:func:`pipelines.experts.make_expert`)."""
+    return make_expert(env, name, seed=seed, options=options)
 
 
-ENTRIES: dict[str, Entry] = {
-    "mpc (known model)": Entry(pendulum_mpc, PLANNER),
-    "pets": Entry(pendulum_pets, MODEL_BASED),
-    "ppo": Entry(pendulum_ppo, MODEL_FREE),
-    "td3": Entry(zoo.td3, MODEL_FREE),
-    "nac": Entry(zoo.nac, MODEL_FREE),
-    "dyna": Entry(zoo.dyna, MODEL_BASED),
-    "bptt": Entry(zoo.bptt, MODEL_BASED),
-}
-DEFAULT_ENTRIES = ("mpc (known model)", "pets", "dyna", "bptt", "ppo", "td3")
+def entry_factory(entry: str, options: Mapping[str, Any] | None = None) -> Any:
+    """The factory of ``entry``: a planner with ``options`` as its keywords, a zoo learner with
+    ``options`` as config fields over the zoo's settings."""
+    if group_of(entry) == PLANNER:
+        return functools.partial(planner_factory, name=entry, options=dict(options or {}))
+    return functools.partial(zoo.get(entry), **dict(options or {})) if options else zoo.get(entry)
 
 
 @dataclass(frozen=True)
 class MFvsMBResult:
-    """The merged comparison, one summary row per entry, and the files written."""
+    """The merged comparison, one summary row per entry, the threshold used and the files written."""
 
     comparison: Comparison
     rows: tuple[dict[str, Any], ...]
     paths: Mapping[str, Path]
+    threshold: float
 
     def row(self, entry: str) -> dict[str, Any]:
         for r in self.rows:
-            if r["entry"] == entry:
+            if r["entry"] in (entry, label_of(entry)):
                 return r
         raise KeyError(f"entry: expected one of {[r['entry'] for r in self.rows]}, got {entry!r}")
+
+
+def _positive(name: str, value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"{name}: expected a positive integer, got {value!r}")
+    return value
 
 
 def run_model_free_vs_model_based(
     out_dir: str | Path,
     *,
     env_id: str = "Pendulum-v1",
-    entries: Sequence[str] = DEFAULT_ENTRIES,
-    mb_budget: int = 2_000,
-    mf_budget: int = 60_000,
-    threshold: float = -300.0,
+    env_kwargs: Mapping[str, Any] | None = None,
+    entries: Sequence[str] | None = None,
+    planner_options: Mapping[str, Any] | None = None,
+    entry_config: Mapping[str, Mapping[str, Any]] | None = None,
+    mb_budget: int | None = None,
+    mf_budget: int | None = None,
+    threshold: float | None = None,
     reference: str = "ppo",
     seeds: Sequence[int] = (0, 1, 2),
     eval_episodes: int = 5,
@@ -140,42 +116,67 @@ def run_model_free_vs_model_based(
     resume: bool = False,
     ray_address: str | None = None,
 ) -> MFvsMBResult:
-    """Run the comparison, write ``curves.csv``, ``summary.json`` and ``curves.png`` into ``out_dir``.
+    """Run the comparison on ``env_id``; write ``curves.csv``, ``summary.json`` and ``curves.png``.
 
+    ``entries``: names of :data:`ENTRY_NAMES` (None: the task's planner, then
+    :data:`DEFAULT_LEARNERS`); ``planner_options`` are the planners' keywords, ``entry_config`` maps
+    a learner's name to config fields over the zoo's settings (``{"pets": {"horizon": 10}}``).
     Model-based entries get ``mb_budget`` real steps, model-free ones ``mf_budget`` (a planner is
-    evaluated once and drawn across the plot); each group is evaluated ``eval_points`` times over
-    its budget with ``eval_episodes`` deterministic episodes. ``reference`` (a model-free entry) is the
-    learner the steps-to-threshold ratios are taken against: the median over seeds of the
-    reference's steps (a seed that never reached the threshold counts its whole budget, and the
-    ratio is then a lower bound, ``ratio_is_lower_bound``) over the entry's median over the seeds
-    that reached it. ``checkpoint_every``, ``resume`` and
-    ``ray_address`` go to :func:`mbpg.compare` (each budget group is a run folder of its own).
+    evaluated once and drawn across the plot); None takes the task's (:data:`pipelines.tasks.TASKS`).
+    Each group is evaluated ``eval_points`` times over its budget with ``eval_episodes``
+    deterministic episodes.
+    ``reference`` (a model-free entry) is the learner the steps-to-threshold ratios are taken
+    against: the median over seeds of the reference's steps (a seed that never reached the
+    threshold counts its whole budget, and the ratio is then a lower bound,
+    ``ratio_is_lower_bound``) over the entry's median over the seeds that reached it. ``threshold``
+    None: the task's, else the reference's median final return. Every entry is built once before
+    any job starts, so one that cannot work on the task (a planner without a model of it) is refused
+    at once. ``checkpoint_every``, ``resume`` and ``ray_address`` go to :func:`mbpg.compare` (each
+    budget group is a run folder of its own).
     """
-    unknown = [e for e in entries if e not in ENTRIES]
+    settings = task_settings(env_id)
+    if entries is None:
+        entries = ((settings.planner,) if settings.planner else ()) + DEFAULT_LEARNERS
+    entries = list(entries)
+    unknown = [e for e in entries if e not in ENTRY_NAMES]
     if unknown or not entries:
-        raise ValueError(f"entries: expected names among {list(ENTRIES)}, got {list(entries)}")
-    if reference not in entries or ENTRIES[reference].group != MODEL_FREE:
-        raise ValueError(f"reference: expected a model-free entry among {list(entries)}, got {reference!r}")
-    for name, value in (("mb_budget", mb_budget), ("mf_budget", mf_budget), ("eval_points", eval_points)):
-        if not isinstance(value, int) or value < 1:
-            raise ValueError(f"{name}: expected a positive integer, got {value!r}")
+        raise ValueError(f"entries: expected names among {list(ENTRY_NAMES)}, got {entries}")
+    if len(set(entries)) != len(entries):
+        raise ValueError(f"entries: each name once, got {entries}")
+    if reference not in entries or group_of(reference) != MODEL_FREE:
+        raise ValueError(f"reference: expected a model-free entry among {entries}, got {reference!r}")
+    mb_budget = _positive("mb_budget", settings.mb_budget if mb_budget is None else mb_budget)
+    mf_budget = _positive("mf_budget", settings.mf_budget if mf_budget is None else mf_budget)
+    _positive("eval_points", eval_points)
+    threshold = settings.threshold if threshold is None else float(threshold)
+    env_kwargs = dict(env_kwargs or {})
+    entry_config = dict(entry_config or {})
+    stray = sorted(set(entry_config) - set(entries))
+    if stray:
+        raise ValueError(f"entry_config: names {stray} are not among the entries {entries}")
+    factories = {
+        label_of(e): entry_factory(e, planner_options if group_of(e) == PLANNER else entry_config.get(e))
+        for e in entries
+    }
+    _check_entries(env_id, env_kwargs, factories, seeds)
     out = Path(out_dir)
     groups = {
-        "model_based": ([e for e in entries if ENTRIES[e].group == MODEL_BASED], mb_budget),
+        "model_based": ([e for e in entries if group_of(e) == MODEL_BASED], mb_budget),
         # A planner's budget only sets where its flat line ends: across the whole plot.
-        "model_free": ([e for e in entries if ENTRIES[e].group != MODEL_BASED], mf_budget),
+        "model_free": ([e for e in entries if group_of(e) != MODEL_BASED], mf_budget),
     }
     curves: dict[str, Any] = {}
     for folder, (names, budget) in groups.items():
         if not names:
             continue
         part = compare(
-            {name: ENTRIES[name].factory for name in names},
+            {label_of(name): factories[label_of(name)] for name in names},
             env_id,
             seeds=seeds,
             budget=budget,
             eval_every=max(1, budget // eval_points),
             eval_episodes=eval_episodes,
+            env_kwargs=env_kwargs,
             runner=runner,
             workers=workers,
             out_dir=out / folder,
@@ -188,13 +189,16 @@ def run_model_free_vs_model_based(
     comparison = Comparison(
         env_id,
         mf_budget,
-        {name: curves[name] for name in entries},
+        {label_of(name): curves[label_of(name)] for name in entries},
         config={"mb_budget": mb_budget, "mf_budget": mf_budget, "seeds": list(seeds), "runner": runner},
     )
+    if threshold is None:
+        threshold = float(np.median(comparison.final_returns(reference)))
     rows = tuple(_summary_rows(comparison, threshold, reference, mb_budget, mf_budget))
     paths = comparison.save(out, plot=False)
     summary = {
         "env_id": env_id,
+        "env_kwargs": env_kwargs,
         "threshold": threshold,
         "reference": reference,
         "mb_budget": mb_budget,
@@ -210,7 +214,27 @@ def run_model_free_vs_model_based(
         xscale="symlog",
         hlines={f"threshold {threshold:g}": threshold},
     )
-    return MFvsMBResult(comparison, rows, paths)
+    return MFvsMBResult(comparison, rows, paths, threshold)
+
+
+def _check_entries(
+    env_id: str, env_kwargs: Mapping[str, Any], factories: Mapping[str, Any], seeds: Sequence[int]
+) -> None:
+    """Build every entry once on the task, so what cannot work is refused before any job starts."""
+    try:
+        env = gym.make(env_id, **env_kwargs)
+    except gym.error.Error as exc:
+        raise ValueError(f"env_id: cannot make {env_id!r} with {dict(env_kwargs)}: {exc}") from None
+    except TypeError as exc:
+        raise ValueError(f"env_kwargs: {env_id!r} does not take {dict(env_kwargs)}: {exc}") from None
+    try:
+        for label, factory in factories.items():
+            try:
+                factory(env, int(seeds[0]) if seeds else 0)
+            except (ValueError, TypeError) as exc:
+                raise ValueError(f"entries: {label!r} cannot run on {env_id}: {exc}") from None
+    finally:
+        env.close()
 
 
 def _summary_rows(
@@ -227,7 +251,7 @@ def _summary_rows(
     ref_bound = any(s is None for s in ref_all)
     rows = []
     for entry, by_seed in comparison.curves.items():
-        group = ENTRIES[entry].group
+        group = group_of(entry.removesuffix(" (known model)"))
         hits = reached(entry)
         # A planner is not learning: its "steps to threshold" is 0 if it is good enough; no ratio.
         median = float(np.median(hits)) if hits else None

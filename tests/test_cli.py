@@ -89,4 +89,38 @@ def test_demo_runs_end_to_end_as_a_console_script(tmp_path):
     for part in ("imitate_refine", "mf_vs_mb"):
         for name in ("curves.csv", "curves.png", "summary.json"):
             assert (out / part / name).is_file(), (part, name)
-    assert "faster on every seed" in proc.stdout and "steps to thr" in proc.stdout
+    assert "faster to the expert's return" in proc.stdout and "steps to thr" in proc.stdout
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (
+            ["imitate-refine", "--env", "NoSuchEnv-v0", "--expert", "mppi"],
+            "env_id: cannot make 'NoSuchEnv-v0'",
+        ),
+        (["imitate-refine", "--env", "Pendulum-v1", "--expert", "lqr"], "'lqr' needs a linear-quadratic"),
+        (["imitate-refine", "--expert", "nosuch.npz"], "is not a file of demonstrations"),
+        (["imitate-refine", "--env-kwarg", "bogus"], "--env-kwarg: expected KEY=VALUE"),
+        (["imitate-refine", "--budget", "-3"], "budget: expected a positive integer"),
+        (["mf-vs-mb", "--entries", "ppo", "nope"], "entries: expected names among"),
+        (["mf-vs-mb", "--env", "HalfCheetah-v5", "--entries", "mpc", "ppo"], "cannot run on HalfCheetah-v5"),
+    ],
+)
+def test_pipeline_mistakes_are_one_line_before_any_job(tmp_path, capsys, argv, message):
+    from pipelines.cli import main as mbpg_main
+
+    out = tmp_path / "out"
+    with pytest.raises(SystemExit) as exc:
+        mbpg_main([*argv, "--out", str(out), "--runner", "serial", "--quiet"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("mbpg: error: ") and message in err and "\n" not in err, err
+    assert not out.exists()
+
+
+def test_cli_choices_agree_with_the_zoo():
+    from mbpg import zoo
+    from pipelines.cli import MODEL_BASED_NAMES, REFINERS
+
+    assert REFINERS == zoo.LOSS_TERM_ENTRIES and MODEL_BASED_NAMES == zoo.MODEL_BASED_ENTRIES

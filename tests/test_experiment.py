@@ -240,3 +240,20 @@ def test_run_jobs_runs_any_job_function_and_reports_failures():
         run_jobs(_job_square, specs, runner="serial", ray_address="127.0.0.1:1")
     with pytest.raises(TypeError, match="job_fn"):
         run_jobs(lambda s: s, specs, runner="process")
+
+
+def test_the_process_runner_refuses_an_unguarded_script_in_one_line(tmp_path):
+    # A spawned worker re-imports the script: an unguarded call would run again in every worker.
+    import subprocess
+    import sys
+
+    call = "from mbpg.experiment import check_main_guard\n"
+    (tmp_path / "unguarded.py").write_text(call + "check_main_guard()\nprint('started')\n")
+    (tmp_path / "guarded.py").write_text(
+        call + "if __name__ == '__main__':\n    check_main_guard()\n    print('started')\n"
+    )
+    bad = subprocess.run([sys.executable, "unguarded.py"], cwd=tmp_path, capture_output=True, text=True)
+    assert bad.returncode != 0 and "started" not in bad.stdout
+    assert 'put that call under `if __name__ == "__main__":`' in bad.stderr.splitlines()[-1]
+    good = subprocess.run([sys.executable, "guarded.py"], cwd=tmp_path, capture_output=True, text=True)
+    assert good.returncode == 0 and good.stdout.strip() == "started", good.stderr

@@ -12,17 +12,22 @@ import torch
 from imitation import Demonstrations, SpaceSpec
 from mbpg.learners.critics import ValueNetwork
 from mbpg.results import Curve
+from pipelines.experts import ExpertSpec
 from pipelines.imitate_refine import (
     BC_ALONE,
     BC_RL,
     SCRATCH,
     ImitateRefineConfig,
     NoisyExpert,
+    Refiner,
+    _prepare,
     clone_policy,
     demonstration_returns,
     fit_critic_to_demonstrations,
     make_expert,
+    refine_factory,
     run_imitate_refine,
+    scratch_factory,
     summarise,
 )
 
@@ -80,42 +85,92 @@ def test_steps_to_reach_and_summary_by_hand():
 
     class FakeComparison:
         curves = {
-            SCRATCH: {0: curve([0, 100, 200], [10.0, 60.0, 100.0])},
-            BC_ALONE: {0: curve([0, 200], [90.0, 90.0])},
-            BC_RL: {0: curve([0, 100, 200], [90.0, 85.0, 100.0])},
-            "expert": {0: curve([0, 200], [100.0, 100.0])},
+            SCRATCH: {0: curve([0, 100, 200, 300], [10.0, 60.0, 100.0, 120.0])},
+            BC_ALONE: {0: curve([0, 300], [90.0, 90.0])},
+            BC_RL: {0: curve([0, 100, 200, 300], [90.0, 85.0, 130.0, 140.0])},
         }
 
-    cfg = ImitateRefineConfig(tolerance=0.05, max_drop=0.1)
-    (fig,), faster, no_collapse = summarise(FakeComparison(), cfg, expert_entry="expert", demo_steps={0: 7})
+    cfg = ImitateRefineConfig(tolerance=0.05, max_drop=0.1, margin=0.1)
+    (fig,), claims = summarise(
+        FakeComparison(), cfg, expert_returns={0: 100.0}, demo_steps={0: 7}, budget=300
+    )
     assert (fig.threshold, fig.steps_scratch, fig.steps_refined, fig.demo_steps) == (95.0, 200, 200, 7)
+    # Scratch ends at 120: within 5% is 114, which BC then RL first reaches at step 200 (> 300 / 3).
+    assert fig.scratch_target == pytest.approx(114.0) and fig.steps_refined_to_scratch_final == 200
+    assert fig.gain_over_expert == pytest.approx(0.4) and fig.gain_over_bc == pytest.approx(50.0 / 90.0)
     assert fig.min_ratio == pytest.approx(-5.0 / 90.0)
-    assert not faster and no_collapse  # equal steps are not fewer
+    assert claims == {"faster": False, "no_collapse": True, "beats_expert": True, "third_of_steps": False}
+    # Negative returns (Pendulum): -300 is 25% above -400.
+    FakeComparison.curves[BC_RL][0] = curve([0, 300], [-500.0, -300.0])
+    FakeComparison.curves[BC_ALONE][0] = curve([0, 300], [-500.0, -500.0])
+    (fig,), claims = summarise(FakeComparison(), cfg, expert_returns={0: -400.0}, demo_steps={}, budget=300)
+    assert fig.gain_over_expert == pytest.approx(0.25) and fig.gain_over_bc == pytest.approx(0.4)
+    assert claims["beats_expert"] and claims["no_collapse"]
 
 
-def test_config_and_expert_errors_name_the_problem():
+def test_config_errors_name_the_field():
     with pytest.raises(ValueError, match="handover_std"):
         ImitateRefineConfig(handover_std=0.0)
     with pytest.raises(ValueError, match="demo_episodes"):
         ImitateRefineConfig(demo_episodes=0)
-    with pytest.raises(ValueError, match="anchor_kl_decay"):
-        ImitateRefineConfig(anchor_kl_decay=2.0)
-    with pytest.raises(ValueError, match="not available"):
+    with pytest.raises(ValueError, match="anchor_decay"):
+        ImitateRefineConfig(anchor_decay=2.0)
+    with pytest.raises(ValueError, match="margin"):
+        ImitateRefineConfig(margin=-0.1)
+
+
+def test_what_cannot_work_is_refused_before_any_job(tmp_path):
+    out = tmp_path / "never"
+    with pytest.raises(ValueError, match="'lqr' needs a linear-quadratic environment"):
         make_expert(gym.make("Pendulum-v1"), "lqr")
-    with pytest.raises(ValueError, match="no default expert"):
-        run_imitate_refine("unused", env_id="CartPole-v1")
+    with pytest.raises(ValueError, match="expert: expected one of"):
+        run_imitate_refine(out, env_id="Pendulum-v1", expert="nosuch")
+    # CartPole-v1 has discrete actions: its default sampling-MPC expert cannot plan on it.
+    with pytest.raises(ValueError, match="samples continuous action sequences"):
+        run_imitate_refine(out, env_id="CartPole-v1", budget=100, runner="serial")
+    with pytest.raises(ValueError, match="refiner: expected one of"):
+        run_imitate_refine(out, env_id="Pendulum-v1", refiner="gpomdp")
+    with pytest.raises(ValueError, match="env_id: cannot make 'NoSuchEnv-v0'"):
+        run_imitate_refine(out, env_id="NoSuchEnv-v0", expert="mppi")
+    # An expert of other spaces.
+    from mbpg.policies import LinearFeedbackPolicy
+
+    other = gym.make("mbpg/LinearQuadratic-v0", preset="cartpole")
+    foreign = LinearFeedbackPolicy(
+        other.observation_space, other.action_space, feedback_gain=np.zeros((1, 4))
+    )
+    with pytest.raises(ValueError, match="expert: its action_space .* differs"):
+        run_imitate_refine(out, env_id="InvertedPendulum-v5", expert=foreign, runner="serial")
+    # A deterministic clone cannot start an on-policy learner.
+    from mbpg.policies import DeterministicMLPPolicy
+
+    def deterministic(env, seed):
+        return DeterministicMLPPolicy(env.observation_space, env.action_space, hidden_sizes=(8,))
+
+    with pytest.raises(ValueError, match="learns on-policy and needs a stochastic policy"):
+        run_imitate_refine(out, expert="lqr", refiner="ppo", policy=deterministic, runner="serial")
+    # The process runner pickles the plan: a local function cannot go.
+    with pytest.raises(ValueError, match="cannot be pickled"):
+        run_imitate_refine(out, expert="lqr", refiner="td3", policy=deterministic, runner="process")
+    with pytest.raises(ValueError, match="pretrain_critic"):
+        run_imitate_refine(
+            out, refiner="td3", runner="serial", config=ImitateRefineConfig(pretrain_critic=True)
+        )
+    assert not out.exists()  # nothing was started or written
 
 
 def test_clone_fits_the_mean_and_sets_the_handover_std():
     env = gym.make("InvertedPendulum-v5")
     expert = make_expert(env, "lqr")
     from imitation import collect_demonstrations
+    from mbpg.policies import GaussianMLPPolicy
 
     demos = collect_demonstrations(expert, env, episodes=1, seed=0)
     cfg = ImitateRefineConfig(handover_std=0.25, bc_epochs=30)
-    policy = clone_policy(env, demos, cfg, seed=0)
+    torch.manual_seed(0)
+    policy = clone_policy(GaussianMLPPolicy(env.observation_space, env.action_space), demos, cfg, seed=0)
     np.testing.assert_allclose(policy.log_std.detach().exp().numpy(), [0.25], rtol=1e-6)
-    assert policy.log_std.requires_grad  # PPO learns it after the hand-over
+    assert policy.log_std.requires_grad  # the refiner learns it after the hand-over
     obs = demos.observations[:200]
     err = np.abs(policy.act(obs, deterministic=True) - expert.act(obs))
     assert float(err.mean()) < 0.05, float(err.mean())
@@ -135,9 +190,9 @@ def test_noisy_expert_labels_are_the_expert_plus_zero_mean_noise():
 
 
 def test_pipeline_smoke_writes_the_run_folder(tmp_path):
-    # The defaults plus the critic fit, so the KL-anchored and the critic-fitting paths both run.
+    # PPO with the critic fit, so the KL-anchored and the critic-fitting paths both run.
     cfg = ImitateRefineConfig(
-        demo_episodes=1, bc_epochs=20, pretrain_critic=True, critic_rounds=1, critic_epochs=2, n_steps=256
+        demo_episodes=1, bc_epochs=20, pretrain_critic=True, critic_rounds=1, critic_epochs=2
     )
     result = run_imitate_refine(
         tmp_path, budget=512, seeds=(0,), eval_episodes=1, config=cfg, runner="serial", progress=False
@@ -146,42 +201,53 @@ def test_pipeline_smoke_writes_the_run_folder(tmp_path):
         assert result.paths[name].is_file() and result.paths[name].stat().st_size > 0
     summary = json.loads(result.paths["summary"].read_text())
     assert summary["imitate_refine"]["seeds"][0]["seed"] == 0
+    assert summary["imitate_refine"]["refiner"] == "ppo"
     (fig,) = result.seeds
     assert fig.expert_return == 1000.0  # the LQR balances for the whole episode
-    assert fig.demo_steps == 1000 and (tmp_path / "demos_lqr_seed0_1_noise0.1.npz").is_file()
+    assert fig.demo_steps == 1000 and len(list(tmp_path.glob("demos_*/demos_seed0.npz"))) == 1
     assert set(result.comparison.entries) == {SCRATCH, BC_ALONE, BC_RL, "expert (LQR)"}
-    assert "faster on every seed" in result.table()
+    assert "faster to the expert's return" in result.table()
 
 
 def test_td3_refiner_starts_from_the_clone_with_the_demonstrations_in_its_buffer(tmp_path):
     from imitation import collect_demonstrations
-    from mbpg.learners import TD3
+    from mbpg.learners import TD3, SquaredDistanceAnchor
     from mbpg.policies import DeterministicMLPPolicy
-    from pipelines.imitate_refine import refine_factory, scratch_factory
 
-    cfg = ImitateRefineConfig(refiner="td3", demo_episodes=1, bc_epochs=30, actor_warmup_updates=50)
+    cfg = ImitateRefineConfig(demo_episodes=1, bc_epochs=30, actor_warmup_updates=50)
     env = gym.make("InvertedPendulum-v5")
-    learner = refine_factory(env, 0, config=cfg, expert="lqr", cache_dir=str(tmp_path))
+    plan = _prepare(
+        env,
+        expert=ExpertSpec.parse("lqr"),
+        refiner=Refiner.parse("td3"),
+        policy=None,
+        config=cfg,
+        seed=0,
+        runner="serial",
+        cache_dir=str(tmp_path),
+    )
+    assert plan.handover == {"learning_starts": 0, "warmup_actions": "policy", "actor_warmup_updates": 50}
+    learner = refine_factory(env, 0, plan=plan)
     assert isinstance(learner, TD3) and isinstance(learner.policy, DeterministicMLPPolicy)
     # One terminated-free LQR episode of 1000 steps: 999 transitions with a known next observation.
     assert learner.buffer.size == 999 and learner.total_steps == 0
     assert learner.config.warmup_actions == "policy" and learner.config.actor_warmup_updates == 50
-    assert learner.anchor is not None and learner.anchor_coef == cfg.td3_anchor_coef == 0.4
+    (term,) = learner.loss_terms
+    assert isinstance(term, SquaredDistanceAnchor) and term.coef == 0.4
     demos = collect_demonstrations(make_expert(env, "lqr"), env, episodes=1, seed=1)
     err = np.abs(learner.policy.act(demos.observations[:200]) - demos.actions[:200])
     assert float(err.mean()) < 0.1, float(err.mean())  # the clone acts like the expert
-    scratch = scratch_factory(env, 0, config=cfg)
+    scratch = scratch_factory(env, 0, plan=plan)
     assert (
         isinstance(scratch, TD3) and scratch.config.warmup_actions == "uniform" and scratch.buffer.size == 0
     )
-    with pytest.raises(ValueError, match="ImitateRefineConfig.refiner: expected one of"):
-        ImitateRefineConfig(refiner="sac")
 
 
 def test_pipeline_smoke_with_the_td3_refiner(tmp_path):
-    cfg = ImitateRefineConfig(refiner="td3", demo_episodes=1, bc_epochs=10, actor_warmup_updates=20)
+    cfg = ImitateRefineConfig(demo_episodes=1, bc_epochs=10, actor_warmup_updates=20)
     result = run_imitate_refine(
         tmp_path,
+        refiner="td3",
         budget=300,
         seeds=(0,),
         eval_every=150,
@@ -193,3 +259,56 @@ def test_pipeline_smoke_with_the_td3_refiner(tmp_path):
     (fig,) = result.seeds
     assert fig.expert_return == 1000.0 and fig.demo_steps == 1000
     assert result.comparison.curves[BC_RL][0].steps[-1] >= 300
+
+
+def test_a_task_expert_and_learner_it_was_not_built_around(tmp_path):
+    # The LQ cart-pole with its Riccati feedback as the user's own expert object, refined by A2C.
+    from mbpg.policies import LinearFeedbackPolicy
+
+    env = gym.make("mbpg/LinearQuadratic-v0", preset="scalar")
+    K, _ = env.unwrapped.riccati()
+    expert = LinearFeedbackPolicy(env.observation_space, env.action_space, feedback_gain=K)
+    result = run_imitate_refine(
+        tmp_path,
+        env_id="mbpg/LinearQuadratic-v0",
+        env_kwargs={"preset": "scalar"},
+        expert=expert,
+        refiner="a2c",
+        budget=400,
+        seeds=(0,),
+        eval_episodes=10,
+        # The action box is +-20: noise of 1% of it still shows the clone states off the expert's path.
+        config=ImitateRefineConfig(demo_episodes=3, bc_epochs=200, demo_noise=0.01),
+        runner="serial",
+        progress=False,
+    )
+    (fig,) = result.seeds
+    assert result.refiner == "a2c" and result.expert == "expert (LinearFeedbackPolicy)"
+    # The clone of a linear gain on a scalar system is close to the expert.
+    assert fig.bc_return == pytest.approx(fig.expert_return, rel=0.25), (fig.bc_return, fig.expert_return)
+
+
+def test_demonstrations_from_a_file(tmp_path):
+    from imitation import collect_demonstrations
+
+    env = gym.make("InvertedPendulum-v5")
+    demos = collect_demonstrations(NoisyExpert(make_expert(env, "lqr"), 0.1, seed=0), env, episodes=2, seed=0)
+    path = demos.save(tmp_path / "mine.npz")
+    result = run_imitate_refine(
+        tmp_path / "run",
+        expert=str(path),
+        budget=256,
+        seeds=(0,),
+        eval_episodes=1,
+        config=ImitateRefineConfig(bc_epochs=10),
+        runner="serial",
+        progress=False,
+    )
+    (fig,) = result.seeds
+    assert fig.expert_return == pytest.approx(float(demos.episode_returns().mean()))
+    assert fig.demo_steps == len(demos)
+    assert set(result.comparison.entries) == {SCRATCH, BC_ALONE, BC_RL}  # the file is a line, not a job
+    with pytest.raises(ValueError, match="holds 2 episodes"):
+        run_imitate_refine(tmp_path / "x", expert=str(path), config=ImitateRefineConfig(demo_episodes=3))
+    with pytest.raises(ValueError, match="does not fit"):
+        run_imitate_refine(tmp_path / "x", env_id="Pendulum-v1", expert=str(path))

@@ -61,7 +61,7 @@ def test_exploration_is_the_std_on_lq_and_the_entropy_on_two_state():
 def test_model_free_vs_model_based_writes_one_plot_and_a_table(tmp_path):
     result = run_model_free_vs_model_based(
         tmp_path,
-        entries=("mpc (known model)", "pets", "ppo"),
+        entries=("mpc", "pets", "ppo"),
         mb_budget=200,
         mf_budget=4096,
         seeds=(0,),
@@ -79,6 +79,58 @@ def test_model_free_vs_model_based_writes_one_plot_and_a_table(tmp_path):
     assert result.paths["png"].stat().st_size > 1000
     # each budget group keeps its own resumable run folder
     assert (tmp_path / "model_based" / "curves.csv").exists() and (tmp_path / "model_free").is_dir()
+    assert result.threshold == -300.0  # Pendulum-v1's row of pipelines.tasks.TASKS
+
+
+SMALL_PETS = {
+    "horizon": 5,
+    "num_samples": 50,
+    "num_elites": 5,
+    "iterations": 2,
+    "particles": 2,
+    "hidden_sizes": (32, 32),
+    "initial_steps": 50,
+    "steps_per_fit": 100,
+    "fit_epochs": 5,
+}
+
+
+def test_model_free_vs_model_based_on_a_task_it_was_not_built_around(tmp_path):
+    # InvertedPendulum-v5: PETS plans with the task's own reward and termination (mbpg.models.mujoco_tasks),
+    # the threshold is the task's (950), and a learned-reward PETS runs beside it.
+    result = run_model_free_vs_model_based(
+        tmp_path,
+        env_id="InvertedPendulum-v5",
+        entries=("pets", "pets-learned-reward", "ppo"),
+        # A small planner: each PETS action plans over 5 x 50 x 2 sampled steps.
+        entry_config={name: SMALL_PETS for name in ("pets", "pets-learned-reward")},
+        mb_budget=150,
+        mf_budget=2048,
+        seeds=(0,),
+        eval_episodes=1,
+        eval_points=2,
+        runner="serial",
+        progress=False,
+    )
+    assert result.threshold == 950.0
+    rows = {r["entry"]: r for r in result.rows}
+    assert set(rows) == {"pets", "pets-learned-reward", "ppo"}
+    assert rows["pets"]["group"] == rows["pets-learned-reward"]["group"] == "model-based"
+    # Without a threshold of the task's, the reference's median final return is the threshold.
+    other = run_model_free_vs_model_based(
+        tmp_path / "generic",
+        env_id="mbpg/LinearQuadratic-v0",
+        entries=("gpomdp", "ppo"),
+        mb_budget=10,
+        mf_budget=400,
+        seeds=(0,),
+        eval_episodes=2,
+        eval_points=2,
+        runner="serial",
+        progress=False,
+    )
+    assert other.threshold == pytest.approx(other.comparison.final_returns("ppo")[0])
+    assert other.row("ppo")["seeds_reached"] == 1
 
 
 def test_model_free_vs_model_based_refuses_bad_entries(tmp_path):
@@ -88,6 +140,12 @@ def test_model_free_vs_model_based_refuses_bad_entries(tmp_path):
         run_model_free_vs_model_based(tmp_path, entries=("pets", "ppo"), reference="pets")
     with pytest.raises(ValueError, match="mb_budget: expected a positive integer"):
         run_model_free_vs_model_based(tmp_path, entries=("pets", "ppo"), mb_budget=0)
+    with pytest.raises(ValueError, match="entries: each name once"):
+        run_model_free_vs_model_based(tmp_path, entries=("ppo", "ppo"))
+    # A planner with no model of the task is refused before any job starts.
+    with pytest.raises(ValueError, match="'mpc \\(known model\\)' cannot run on HalfCheetah-v5"):
+        run_model_free_vs_model_based(tmp_path / "never", env_id="HalfCheetah-v5", entries=("mpc", "ppo"))
+    assert not (tmp_path / "never").exists()
 
 
 def test_cli_runs_the_vanilla_natural_pipeline(tmp_path, capsys):

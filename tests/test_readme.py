@@ -1,0 +1,65 @@
+"""Every Python example of README.md, run as written: as a script in a fresh folder, its output checked."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+def readme_examples() -> list[str]:
+    """The ```python blocks of the README, in order."""
+    return re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
+
+
+def _run(code: str, folder: Path) -> str:
+    script = folder / "example.py"
+    script.write_text(code)
+    proc = subprocess.run(
+        [sys.executable, str(script)], cwd=folder, capture_output=True, text=True, timeout=1200
+    )
+    assert proc.returncode == 0, f"exit {proc.returncode}\n{proc.stderr[-3000:]}"
+    return proc.stdout
+
+
+def _numbers(line: str) -> list[float]:
+    return [float(x) for x in re.findall(r"-?\d+\.\d+(?:e[-+]?\d+)?", line)]
+
+
+def check_gpomdp(out: str) -> None:
+    # GPOMDP's learned gain scores within 5% of the Riccati policy's return on the same starts.
+    lines = {line.split()[0]: _numbers(line)[-1] for line in out.splitlines() if line.strip()}
+    assert lines["GPOMDP"] == pytest.approx(lines["Riccati"], rel=0.05), out
+
+
+def check_compare(out: str) -> None:
+    finals = {line.split()[0]: float(line.split()[-1]) for line in out.splitlines() if line.strip()}
+    assert set(finals) == {"gpomdp", "lqr"}, out
+    assert finals["gpomdp"] == pytest.approx(finals["lqr"], rel=0.1), out
+
+
+def check_imitate_refine(out: str) -> None:
+    assert "faster to the expert's return" in out and len(out.splitlines()) >= 3, out
+
+
+def check_loss_terms(out: str) -> None:
+    assert "loss_term/kl_anchor" in out, out
+
+
+CHECKS = [check_gpomdp, check_compare, check_imitate_refine, check_loss_terms]
+
+
+def test_every_example_has_a_check():
+    assert len(readme_examples()) == len(CHECKS)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("index", range(len(CHECKS)), ids=[c.__name__ for c in CHECKS])
+def test_readme_example_runs_as_written(index, tmp_path):
+    out = _run(readme_examples()[index], tmp_path)
+    CHECKS[index](out)
