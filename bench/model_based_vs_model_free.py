@@ -37,7 +37,6 @@ import torch
 
 from mbpg import zoo
 from mbpg.rollout import evaluate
-from pipelines.model_based import pendulum_pets, pendulum_ppo
 
 TARGET = -300.0
 ENV = "Pendulum-v1"
@@ -53,12 +52,10 @@ def _from(factory: Callable[[gym.Env, int], Any]) -> Callable[[int], Any]:
     return make
 
 
-# The pipeline's factories (pipelines.model_based, mbpg.zoo): the figures here are of the very
-# learners `mbpg mf-vs-mb` runs. DynaPG: TD3 inner (64-64), 200 random steps, 10 updates per real
+# The zoo's factories with its Pendulum-v1 settings (mbpg.zoo.HYPERPARAMS): the figures here are of
+# the very learners `mbpg mf-vs-mb` runs. DynaPG: TD3 inner (64-64), 200 random steps, 10 updates per real
 # step, real_ratio 0.5, 400 one-step branches per step, refit every 200 steps.
-make_pets, make_dyna, make_bptt, make_ppo = (
-    _from(f) for f in (pendulum_pets, zoo.dyna, zoo.bptt, pendulum_ppo)
-)
+make_pets, make_dyna, make_bptt, make_ppo = (_from(f) for f in (zoo.pets, zoo.dyna, zoo.bptt, zoo.ppo))
 
 
 # name -> (factory, budget, quick budget, evaluate every)
