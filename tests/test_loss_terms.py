@@ -204,7 +204,7 @@ def test_behaviour_cloning_gradient_is_the_bc_loss_gradient():
     idx = torch.randint(40, (16,), generator=torch.Generator().manual_seed(5))
     o, a = torch.as_tensor(DEMOS_CARTPOLE[0])[idx], torch.as_tensor(DEMOS_CARTPOLE[1])[idx]
     bc = -0.3 * policy.log_prob(o, a).mean()
-    assert float(value.detach()) == pytest.approx(float(bc), rel=1e-6)
+    assert float(value.detach()) == pytest.approx(float(bc.detach()), rel=1e-6)
     for g, h in zip(grads, torch.autograd.grad(bc, list(policy.parameters())), strict=True):
         torch.testing.assert_close(g, h)
     # The next call draws the next rows of the term's own generator.
