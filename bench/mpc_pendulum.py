@@ -192,10 +192,11 @@ def our_modes(model, env, quick):
         if shutil.which("gcc"):
             modes["sqp, gcc jit"] = dict(  # casadi compiles in the working directory: a temporary one
                 solver="sqp",
-                solver_options={
+                solver_options={  # the temporary directory removes the files, not casadi at exit
                     "jit": True,
+                    "jit_cleanup": False,
                     "compiler": "shell",
-                    "jit_options": {"compiler": "gcc", "flags": ["-O2"], "verbose": False},
+                    "jit_options": {"compiler": "gcc", "flags": ["-O2"], "verbose": False, "cleanup": False},
                 },
             )
     planners = {}
