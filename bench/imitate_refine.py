@@ -10,8 +10,10 @@ seconds of all jobs (children's user + system time) beside the wall time.
 
 Cases (``--cases``):
 
-* ``pendulum-weak-cem-ppo``: Pendulum-v1, CEM with a 10-step horizon and 30 samples on the exact
-  model (the task's default expert), 20 noisy demonstrations, PPO with RL Zoo's settings;
+* ``pendulum-flawed-mpc-ppo``: Pendulum-v1, the task's default expert: the casadi MPC without its
+  terminal energy term (it pushes at full torque forever from some starts near the bottom), 40 noisy
+  demonstrations, PPO with RL Zoo's settings;
+* ``pendulum-weak-cem-ppo``: the same with CEM of a 10-step horizon and 30 samples on the exact model;
 * ``pendulum-mpc-ppo``: the same with the strong casadi swing-up MPC (horizon 30) as the expert;
 * ``inverted-pendulum-lqr-ppo``, ``inverted-pendulum-lqr-td3``: InvertedPendulum-v5 with the LQR
   expert (the clone starts at the maximum: only the hand-over without collapse can show);
@@ -54,13 +56,21 @@ class Case:
 
 
 CASES = {
-    "pendulum-weak-cem-ppo": Case("Pendulum-v1", "cem", "ppo", 40_960, 20_480),
+    "pendulum-flawed-mpc-ppo": Case("Pendulum-v1", "mpc", "ppo", 40_960, 20_480),
+    "pendulum-weak-cem-ppo": Case(
+        "Pendulum-v1",
+        "cem",
+        "ppo",
+        40_960,
+        20_480,
+        expert_options={"horizon": 10, "num_samples": 30, "num_elites": 3, "iterations": 3},
+    ),
     "pendulum-mpc-ppo": Case("Pendulum-v1", "mpc", "ppo", 40_960, 20_480, expert_options={}),
     "inverted-pendulum-lqr-ppo": Case("InvertedPendulum-v5", "lqr", "ppo", 30_720, 12_288),
     "inverted-pendulum-lqr-td3": Case("InvertedPendulum-v5", "lqr", "td3", 20_000, 6_000),
     "halfcheetah-mppi-td3": Case("HalfCheetah-v5", "mppi", "td3", 100_000, 10_000),
 }
-DEFAULT_CASES = ("pendulum-weak-cem-ppo", "pendulum-mpc-ppo", "inverted-pendulum-lqr-ppo")
+DEFAULT_CASES = ("pendulum-flawed-mpc-ppo", "pendulum-mpc-ppo", "inverted-pendulum-lqr-ppo")
 
 
 def _children_cpu() -> float:

@@ -393,8 +393,16 @@ def dyna(env: gym.Env, seed: int, *, reward: str = "auto", **overrides: Any) -> 
     defaults = {"real_ratio": 0.5, "rollout_length": 1, "rollouts_per_step": 400, "model_train_freq": 200}
     config = learner_config("dyna", DynaPGConfig, env, seed, defaults=defaults, **overrides)
     reward_fn = _model_based_reward("dyna", env, reward)
+    # With the reward learned, the termination is learned too (on a task that never ends the
+    # classifier learns "never"); with the known reward it is the task's known termination.
     termination_fn = known_termination(env) if reward_fn is not None else None
-    return DynaPG(TD3(policy, td3_config), reward_fn=reward_fn, termination_fn=termination_fn, config=config)
+    return DynaPG(
+        TD3(policy, td3_config),
+        reward_fn=reward_fn,
+        termination_fn=termination_fn,
+        learn_termination=reward_fn is None,
+        config=config,
+    )
 
 
 def dyna_learned_reward(env: gym.Env, seed: int, **overrides: Any) -> Any:

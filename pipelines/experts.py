@@ -7,7 +7,7 @@ planner that knows the model" for the task at hand. :func:`make_expert` builds o
   LQR on the MuJoCo simulator linearised with ``mjd_transitionFD`` around a rest point, for a MuJoCo
   task whose observation is its state and whose goal is to stay at that rest point (the balance
   tasks: InvertedPendulum-v5). A task with no linearisable model is refused.
-* ``"mpc"``: nonlinear MPC with casadi/ipopt on a known model written in casadi: Pendulum-v1's
+* ``"mpc"``: nonlinear MPC with casadi (SQP or ipopt) on a known model written in casadi: Pendulum-v1's
   swing-up (:func:`planners.pendulum_swing_up_mpc`).
 * ``"mppi"``, ``"cem"``: sampling MPC (Williams et al. 2017; Chua et al. 2018) on a known model:
   the MuJoCo simulator itself for every MuJoCo task the library knows the reward of
@@ -85,7 +85,7 @@ def _lqr(env: gym.Env, options: Mapping[str, Any]) -> Any:
 def _mpc(env: gym.Env, options: Mapping[str, Any]) -> Any:
     if env_name(env) != "Pendulum-v1":
         raise ValueError(
-            f"expert: 'mpc' (casadi/ipopt) needs a model written in casadi: Pendulum-v1, got "
+            f"expert: 'mpc' (casadi) needs a model written in casadi: Pendulum-v1, got "
             f"{env_name(env)!r}; use 'mppi' or 'cem', which plan on the simulator"
         )
     from planners import pendulum_swing_up_mpc

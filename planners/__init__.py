@@ -1,4 +1,4 @@
-"""Planners as policies: LQR, iLQR, MPC (casadi/ipopt and sampling-based), MCTS and value iteration.
+"""Planners as policies: LQR, iLQR, MPC (casadi and sampling-based), MCTS and value iteration.
 
 Every planner implements :class:`mbpg.Planner`: ``plan(obs) -> PlanResult`` and ``act(obs)``, the
 first planned action, so it can be evaluated, compared and used as an expert like any policy.

@@ -5,6 +5,7 @@ check_env play the same part for environments; see test_envs.py for those).
 """
 
 import dataclasses
+import functools
 
 import gymnasium as gym
 import numpy as np
@@ -134,8 +135,30 @@ def test_dynamics_model_contract(name):
         assert mean.shape == x.shape and var.shape == x.shape and np.all(np.asarray(var) >= 0)
 
 
-# Every learner, through its zoo factory (the defaults a user gets), on the scalar LQ problem.
-LEARNERS = {name: factory for name, factory in zoo.ENTRIES.items() if name not in ("random", "lqr")}
+# Every learner, through its zoo factory (the defaults a user gets), on the scalar LQ problem; PETS
+# plans with CEM at every real step, so it runs with a small planner and ensemble here.
+SMALL_PETS = {
+    "horizon": 5,
+    "num_samples": 20,
+    "num_elites": 4,
+    "iterations": 2,
+    "particles": 2,
+    "hidden_sizes": (16, 16),
+    "initial_steps": 50,
+    "steps_per_fit": 100,
+    "fit_epochs": 3,
+}
+LEARNERS = {
+    name: functools.partial(factory, **SMALL_PETS) if name.startswith("pets") else factory
+    for name, factory in zoo.ENTRIES.items()
+    if name not in ("random", "lqr")
+}
+
+
+def _learned_tensors(learner):
+    """The policy's parameters; for a planning learner (PETS), its model's."""
+    policy = learner.policy
+    return list(policy.parameters()) if hasattr(policy, "parameters") else list(learner.model.parameters())
 
 
 @pytest.mark.parametrize("name", sorted(LEARNERS))
@@ -151,7 +174,7 @@ def test_learner_contract(name, tmp_path):
     learner.save(tmp_path / "ck.pt")
     other = LEARNERS[name](env, 1)
     other.load(tmp_path / "ck.pt")
-    for p, q in zip(learner.policy.parameters(), other.policy.parameters(), strict=True):
+    for p, q in zip(_learned_tensors(learner), _learned_tensors(other), strict=True):
         assert torch.equal(p, q)
     assert isinstance(learner.policy.act(env.observation_space.sample()), np.ndarray)
 
@@ -303,6 +326,6 @@ def test_training_continues_identically_after_a_load(name, tmp_path):
     restored.load(tmp_path / "ck.pt")
     original.learn(fresh_env(), total_steps=300, progress=False)
     restored.learn(fresh_env(), total_steps=300, progress=False)
-    for p, q in zip(original.policy.parameters(), restored.policy.parameters(), strict=True):
+    for p, q in zip(_learned_tensors(original), _learned_tensors(restored), strict=True):
         assert torch.equal(p, q)
     assert original.total_steps == restored.total_steps
