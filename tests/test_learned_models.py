@@ -481,3 +481,30 @@ def test_heads_save_load_and_leave_the_state_part_alone(tmp_path):
     ):
         np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(loaded.termination_probability(x, u), model.termination_probability(x, u))
+
+
+def test_interleaved_members_take_the_reshape_path_with_the_sorted_paths_results(fitted_reward, monkeypatch):
+    # Row i on member i % E (PETS's particles) is grouped by a reshape instead of a sort; the rows,
+    # their order within each member, and so the draws of the generator, are the same.
+    import mbpg.models.learned as learned
+
+    model, _ = fitted_reward
+    rng = np.random.default_rng(3)
+    E = model.ensemble_size
+    x, u = rng.uniform(-1, 1, (4 * E, 2)), rng.uniform(-2, 2, (4 * E, 1))
+    members = np.arange(4 * E) % E
+
+    def run():
+        model._sample_generator.manual_seed(11)
+        return model.transition_members(x, u, members, sample=True)
+
+    fast = run()
+    with monkeypatch.context() as m:
+        m.setattr(learned.torch, "equal", lambda a, b: False)  # take the general, sorting path
+        slow = run()
+    for a, b in zip(fast[:2], slow[:2], strict=True):
+        np.testing.assert_array_equal(a, b)
+    # And each row is its own member's mean prediction.
+    means, _ = model.predict_members(x, u)
+    rows = model.step_members(x, u, members, sample=False)
+    np.testing.assert_allclose(rows, means[members, np.arange(4 * E)], rtol=1e-5, atol=1e-6)  # float32

@@ -712,33 +712,51 @@ class EnsembleModel(nn.Module):
                 f"members: expected indices in [0, {self.ensemble_size}), got [{idx.min()}, {idx.max()}]"
             )
         sample = self.sample_members if sample is None else bool(sample)
-        counts = torch.bincount(idx, minlength=self.ensemble_size)
-        starts = torch.cumsum(counts, 0) - counts
-        order = torch.argsort(idx, stable=True)
-        sorted_members = idx[order]
-        position = torch.arange(len(idx)) - starts[sorted_members]
+        E, B = self.ensemble_size, len(idx)
+        # Trajectory sampling assigns row i to member i % E (PETS's particles): the rows grouped by
+        # member are then a reshape, the same rows in the same order as the sort below gives.
+        interleaved = B > 0 and B % E == 0 and torch.equal(idx, torch.arange(B) % E)
+        if not interleaved:
+            counts = torch.bincount(idx, minlength=E)
+            starts = torch.cumsum(counts, 0) - counts
+            order = torch.argsort(idx, stable=True)
+            sorted_members = idx[order]
+            position = torch.arange(B) - starts[sorted_members]
         n = self.state_dim
         reward = probability = None
         with torch.set_grad_enabled(out_dtype is not None and torch.is_grad_enabled()):
-            z = self._normalise_inputs(x, u)[order]
-            padded = z.new_zeros(self.ensemble_size, int(counts.max()) if len(idx) else 0, z.shape[-1])
-            padded = padded.index_put((sorted_members, position), z)
+            z = self._normalise_inputs(x, u)
+            if interleaved:
+                padded = z.reshape(B // E, E, z.shape[-1]).transpose(0, 1)
+            else:
+                z = z[order]
+                padded = z.new_zeros(E, int(counts.max()) if B else 0, z.shape[-1])
+                padded = padded.index_put((sorted_members, position), z)
             if extras:
                 mean_n, logvar_n = self._forward_outputs(padded)
             else:
                 mean_n, logvar_n = self._forward_normalised(padded)
             logit = self._termination_logit(padded) if extras and self.predict_termination else None
-            mean_n, logvar_n = mean_n[sorted_members, position], logvar_n[sorted_members, position]
+            if interleaved:  # member-major rows, as in the sorted order
+                mean_n, logvar_n = mean_n.reshape(B, -1), logvar_n.reshape(B, -1)
+            else:
+                mean_n, logvar_n = mean_n[sorted_members, position], logvar_n[sorted_members, position]
             if sample:
                 noise = torch.randn(mean_n.shape, generator=self._sample_generator, dtype=mean_n.dtype)
                 mean_n = mean_n + torch.exp(0.5 * logvar_n) * noise
-            delta = torch.empty_like(mean_n).index_put((order,), mean_n)
+            if interleaved:
+                delta = mean_n.reshape(E, B // E, -1).transpose(0, 1).reshape(B, -1)
+            else:
+                delta = torch.empty_like(mean_n).index_put((order,), mean_n)
             out = x + delta[:, :n] * self.out_std + self.out_mean
             if extras and self.predict_reward:
                 reward = delta[:, n] * self.reward_std + self.reward_mean
             if logit is not None:
-                p_sorted = torch.sigmoid(logit[sorted_members, position])
-                probability = torch.empty_like(p_sorted).index_put((order,), p_sorted)
+                if interleaved:
+                    probability = torch.sigmoid(logit).transpose(0, 1).reshape(B)
+                else:
+                    p_sorted = torch.sigmoid(logit[sorted_members, position])
+                    probability = torch.empty_like(p_sorted).index_put((order,), p_sorted)
         out = self._output(out, True, out_dtype)
         if reward is not None:
             reward = self._output(reward, True, out_dtype)
