@@ -281,9 +281,11 @@ def build_parser() -> argparse.ArgumentParser:
     _env_options(p, "Pendulum-v1")
     _imitate_refine_options(p)
     p.add_argument("--budget", type=int, default=None, help="RL steps of the imitate-then-refine jobs")
-    p.add_argument("--ir-eval-episodes", type=int, default=None, help="imitate-then-refine's evaluations")
-    # PETS's evaluations dominate the demo's time: fewer, shorter ones than mf-vs-mb's.
-    _mf_vs_mb_options(p, mb_budget=600, mf_budget=40_960, eval_episodes=2, eval_points=4)
+    p.add_argument(
+        "--ir-eval-episodes", type=int, default=None, help="episodes per evaluation of imitate-then-refine"
+    )
+    # PETS plans at every step of its evaluations too, which dominate the demo's time: few, short ones.
+    _mf_vs_mb_options(p, mb_budget=600, mf_budget=40_960, eval_episodes=2, eval_points=2)
     p.set_defaults(entries=["mpc", "pets", "ppo"])
     add_run_options(p)
     p.set_defaults(fn=cmd_demo)

@@ -300,7 +300,9 @@ def test_planner_contract(name):
     planner.reset()
 
 
-@pytest.mark.parametrize("name", sorted(LEARNERS))
+# The learned-reward variants are the same learners with a reward head: their bitwise resume is
+# tested in tests/test_pets.py (round trip), test_dyna.py and test_bptt.py, so not repeated here.
+@pytest.mark.parametrize("name", sorted(n for n in LEARNERS if not n.endswith("-learned-reward")))
 def test_training_continues_identically_after_a_load(name, tmp_path):
     # A checkpoint holds the learner's whole state (policy, critics, optimisers, buffers, generators,
     # counters); episodes running in the environment at save time are not part of it, so both runs
