@@ -33,7 +33,7 @@ test-ray: $(STAMP)
 	$(BIN)/python -m pytest -q -m ray
 
 lint: $(STAMP)
-	$(BIN)/ruff check mbpg planners imitation tests demos bench
+	$(BIN)/ruff check mbpg planners imitation pipelines tests demos bench
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

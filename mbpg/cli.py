@@ -12,22 +12,26 @@ from pathlib import Path
 from typing import Any
 
 
-def _parse_value(text: str) -> Any:
-    """``key=value`` values: JSON where it parses (numbers, lists, true/false), else a string."""
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError:
-        return text
-
-
-def _env_kwargs(pairs: Sequence[str]) -> dict[str, Any]:
-    out = {}
+def key_values(pairs: Sequence[str], flag: str) -> dict[str, Any]:
+    """``KEY=VALUE`` pairs as a dict, values as JSON where they parse (numbers, lists, true/false),
+    else strings; a pair without ``=`` raises ``ValueError`` naming ``flag``."""
+    out: dict[str, Any] = {}
     for pair in pairs:
         key, sep, value = pair.partition("=")
         if not sep or not key:
-            raise SystemExit(f"--env-kwarg: expected KEY=VALUE, got {pair!r}")
-        out[key] = _parse_value(value)
+            raise ValueError(f"{flag}: expected KEY=VALUE, got {pair!r}")
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
     return out
+
+
+def _env_kwargs(pairs: Sequence[str]) -> dict[str, Any]:
+    try:
+        return key_values(pairs, "--env-kwarg")
+    except ValueError as exc:
+        raise SystemExit(str(exc)) from None
 
 
 def _print_table(rows: list[dict[str, Any]]) -> None:

@@ -7,14 +7,12 @@ model-based comparison at a small budget, each into its own folder under ``--out
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
 
-from mbpg.cli import add_core_commands, add_run_options
+from mbpg.cli import add_core_commands, add_run_options, key_values
 from mbpg.experiment import RUNNERS
 
 #: mbpg.zoo.LOSS_TERM_ENTRIES and MODEL_BASED_ENTRIES, spelled out: importing the zoo here would load
@@ -42,29 +40,15 @@ def _common(p: argparse.ArgumentParser, *, seeds: Sequence[int], runner: str = "
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
-def _kv(pairs: Sequence[str], flag: str) -> dict[str, Any]:
-    """``KEY=VALUE`` pairs as a dict, values as JSON where they parse (numbers, lists, true/false)."""
-    out: dict[str, Any] = {}
-    for pair in pairs:
-        key, sep, value = pair.partition("=")
-        if not sep or not key:
-            raise ValueError(f"{flag}: expected KEY=VALUE, got {pair!r}")
-        try:
-            out[key] = json.loads(value)
-        except json.JSONDecodeError:
-            out[key] = value
-    return out
-
-
 def _mf_vs_mb(args: argparse.Namespace, out: Path) -> None:
     from pipelines.model_based import format_table, run_model_free_vs_model_based
 
     result = run_model_free_vs_model_based(
         out,
         env_id=args.env,
-        env_kwargs=_kv(args.env_kwarg, "--env-kwarg"),
+        env_kwargs=key_values(args.env_kwarg, "--env-kwarg"),
         entries=args.entries,
-        planner_options=_kv(args.planner_option, "--planner-option"),
+        planner_options=key_values(args.planner_option, "--planner-option"),
         mb_budget=args.mb_budget,
         mf_budget=args.mf_budget,
         threshold=args.threshold,
@@ -115,11 +99,11 @@ def cmd_vanilla_natural(args: argparse.Namespace) -> int:
 def _imitate_refine(args: argparse.Namespace, out: Path, budget: int | None) -> None:
     from pipelines.imitate_refine import ImitateRefineConfig, run_imitate_refine
 
-    expert_options = _kv(args.expert_option, "--expert-option")
+    expert_options = key_values(args.expert_option, "--expert-option")
     result = run_imitate_refine(
         out,
         env_id=args.env,
-        env_kwargs=_kv(args.env_kwarg, "--env-kwarg"),
+        env_kwargs=key_values(args.env_kwarg, "--env-kwarg"),
         expert=args.expert,
         expert_options=expert_options or None,
         refiner=args.refiner,

@@ -216,7 +216,8 @@ class ExpertSpec:
                     f"expert: expected one of {EXPERT_NAMES}, a path to a .npz file of demonstrations or a "
                     f"Policy, got {expert!r}"
                 )
-            return cls(name=expert, options=options, label=f"expert ({expert.upper()})")
+            shown = "".join(f", {k}={v}" for k, v in sorted(options.items()))
+            return cls(name=expert, options=options, label=f"expert ({expert.upper()}{shown})")
         if options:
             raise ValueError(f"expert_options: only a planner name takes options, got {sorted(options)}")
         if not callable(getattr(expert, "act", None)):
