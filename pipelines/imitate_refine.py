@@ -53,7 +53,7 @@ from mbpg.learners import KLAnchor, SquaredDistanceAnchor
 from mbpg.learners.critics import ValueNetwork
 from mbpg.plotting import plot_comparison
 from pipelines.experts import ExpertSpec, check_expert_fits, env_name, make_expert
-from pipelines.tasks import task_settings
+from pipelines.tasks import check_seeds, task_settings
 
 #: The entries of the comparison, in plotting order.
 SCRATCH, BC_ALONE, BC_RL = "RL from scratch", "BC alone", "BC then RL"
@@ -750,9 +750,7 @@ def run_imitate_refine(
     eval_episodes = settings.eval_episodes if eval_episodes is None else eval_episodes
     if isinstance(budget, bool) or not isinstance(budget, int) or budget < 1:
         raise ValueError(f"budget: expected a positive integer, got {budget!r}")
-    seeds = tuple(seeds)
-    if not seeds:
-        raise ValueError("seeds: expected at least one seed, got none")
+    seeds = check_seeds(seeds)
     if spec.demonstrations is None and config.demo_episodes is None:
         config = dataclasses.replace(config, demo_episodes=settings.demo_episodes)
     refiner_spec = Refiner.parse(refiner)

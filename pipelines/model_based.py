@@ -36,7 +36,7 @@ from mbpg.checkpoint import atomic_write
 from mbpg.experiment import Comparison, compare
 from mbpg.plotting import plot_comparison
 from pipelines.experts import EXPERT_NAMES, make_expert
-from pipelines.tasks import task_settings
+from pipelines.tasks import check_seeds, task_settings
 
 MODEL_BASED = "model-based"
 MODEL_FREE = "model-free"
@@ -135,6 +135,7 @@ def run_model_free_vs_model_based(
     budget group is a run folder of its own).
     """
     settings = task_settings(env_id)
+    seeds = check_seeds(seeds)
     if entries is None:
         entries = ((settings.planner,) if settings.planner else ()) + DEFAULT_LEARNERS
     entries = list(entries)

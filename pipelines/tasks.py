@@ -92,3 +92,16 @@ def task_settings(env_id: str, **overrides: Any) -> TaskSettings:
     values are left at the task's)."""
     base = TASKS.get(env_id, GENERIC)
     return replace(base, **{k: v for k, v in overrides.items() if v is not None})
+
+
+def check_seeds(seeds: Any) -> tuple[int, ...]:
+    """``seeds`` as a tuple of distinct integers >= 0; anything else raises naming ``seeds``."""
+    seeds = tuple(seeds)
+    if not seeds:
+        raise ValueError("seeds: expected at least one seed, got none")
+    bad = [s for s in seeds if isinstance(s, bool) or not isinstance(s, int) or s < 0]
+    if bad:
+        raise ValueError(f"seeds: expected integers >= 0, got {bad}")
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"seeds: expected each seed once, got {list(seeds)}")
+    return seeds

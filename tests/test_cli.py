@@ -104,6 +104,8 @@ def test_demo_runs_end_to_end_as_a_console_script(tmp_path):
         (["imitate-refine", "--env-kwarg", "bogus"], "--env-kwarg: expected KEY=VALUE"),
         (["imitate-refine", "--budget", "-3"], "budget: expected a positive integer"),
         (["mf-vs-mb", "--entries", "ppo", "nope"], "entries: expected names among"),
+        (["mf-vs-mb", "--seeds", "0", "0"], "seeds: expected each seed once"),
+        (["imitate-refine", "--seeds", "-1"], "seeds: expected integers >= 0, got [-1]"),
         (["mf-vs-mb", "--env", "HalfCheetah-v5", "--entries", "mpc", "ppo"], "cannot run on HalfCheetah-v5"),
     ],
 )
