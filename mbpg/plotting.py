@@ -49,8 +49,11 @@ def plot_comparison(
 
     fig, ax = plt.subplots(figsize=(7, 4.2), dpi=120)
     # Entries that sit on one another (a clone at its expert's return) stay visible: each later
-    # entry is drawn thinner and in another dash pattern on top of the earlier ones.
+    # entry is drawn thinner and in another dash pattern on top of the earlier ones, with its own
+    # marker at positions staggered against the other entries' markers.
     n = max(len(comparison.curves) - 1, 1)
+    markers = ("o", "s", "^", "D", "v", "P", "X", "*")
+    stride = 4 * len(markers)
     for i, (entry, by_seed) in enumerate(comparison.curves.items()):
         curves = list(by_seed.values())
         if not curves:
@@ -60,7 +63,16 @@ def plot_comparison(
         mean, lo, hi = mean_and_band(curves, grid)
         style = ("-", "--", "-.", ":")[i % 4]
         width = 3.5 - 2.0 * i / n
-        (line,) = ax.plot(grid, mean, style, linewidth=width, label=f"{entry} ({len(curves)} seeds)")
+        (line,) = ax.plot(
+            grid,
+            mean,
+            style,
+            linewidth=width,
+            marker=markers[i % len(markers)],
+            markersize=5,
+            markevery=(4 * (i % len(markers)), stride),
+            label=f"{entry} ({len(curves)} seeds)",
+        )
         ax.fill_between(grid, lo, hi, color=line.get_color(), alpha=0.2, linewidth=0)
     for label, y in (hlines or {}).items():
         ax.axhline(y, color="0.4", linestyle="--", linewidth=1, label=label)
