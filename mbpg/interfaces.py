@@ -186,7 +186,9 @@ class DynamicsModel(Protocol):
     * ``casadi_step(x, u)`` — a symbolic casadi expression, for MPC;
     * ``torch_step(state, action)`` — differentiable, for backpropagation through the model;
     * ``fit(transitions) -> FitMetrics`` and ``predict(state, action) -> (mean, var)``;
-    * ``observe(state) -> obs`` and ``state_from_obs(obs) -> state``.
+    * ``observe(state) -> obs`` and ``state_from_obs(obs) -> state``;
+    * ``rollout(states [B, n], actions [B, H, m]) -> next states [B, H, n]`` — a whole horizon of a
+      batch in one call (the MuJoCo simulator's), which the sampling planners use when present.
     """
 
     state_dim: int
@@ -204,6 +206,7 @@ OPTIONAL_MODEL_CAPABILITIES = (
     "predict",
     "observe",
     "state_from_obs",
+    "rollout",
 )
 
 

@@ -130,6 +130,13 @@ def test_dynamics_model_contract(name):
             model.state_dim,
             model.action_dim,
         )
+    if "rollout" in caps:  # the horizon in one call equals the steps one by one
+        plan = rng.normal(size=(4, 3, model.action_dim))
+        rolled = model.rollout(x, plan)
+        state = x
+        for t in range(3):
+            state = model.step(state, plan[:, t])
+            np.testing.assert_allclose(rolled[:, t], state, atol=1e-6)
     if "predict" in caps:
         mean, var = model.predict(x, u)
         assert mean.shape == x.shape and var.shape == x.shape and np.all(np.asarray(var) >= 0)
