@@ -62,4 +62,5 @@ def test_every_example_has_a_check():
 @pytest.mark.parametrize("index", range(len(CHECKS)), ids=[c.__name__ for c in CHECKS])
 def test_readme_example_runs_as_written(index, tmp_path):
     out = _run(readme_examples()[index], tmp_path)
+    assert out.strip(), "the example printed nothing"
     CHECKS[index](out)

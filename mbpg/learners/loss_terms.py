@@ -217,7 +217,22 @@ def closed_form_kl(p: torch.distributions.Distribution, q: torch.distributions.D
     return torch.distributions.kl_divergence(p, q)
 
 
-class KLAnchor(_DecayingTerm):
+class _AnchorTerm(_DecayingTerm):
+    """A decaying term towards a frozen copy of a policy, ``self.anchor``; the copy's weights and the
+    current weight are its checkpointed state."""
+
+    anchor: torch.nn.Module
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"coef": self.coef, "anchor": self.anchor.state_dict()}
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        _require_keys(self, state, ("coef", "anchor"))
+        self.anchor.load_state_dict(state["anchor"])
+        self.coef = float(state["coef"])
+
+
+class KLAnchor(_AnchorTerm):
     """``coef_k * mean_s KL(pi_anchor(.|s) || pi(.|s))`` on the minibatch states, for stochastic
     policies (PPO, A2C, TRPO).
 
@@ -268,16 +283,8 @@ class KLAnchor(_DecayingTerm):
             anchor = self.anchor.distribution(ctx.obs)
         return self.coef * closed_form_kl(anchor, ctx.distribution).mean()
 
-    def state_dict(self) -> dict[str, Any]:
-        return {"coef": self.coef, "anchor": self.anchor.state_dict()}
 
-    def load_state_dict(self, state: Mapping[str, Any]) -> None:
-        _require_keys(self, state, ("coef", "anchor"))
-        self.anchor.load_state_dict(state["anchor"])
-        self.coef = float(state["coef"])
-
-
-class SquaredDistanceAnchor(_DecayingTerm):
+class SquaredDistanceAnchor(_AnchorTerm):
     """``coef_k * mean|Q(s, mu(s))|.detach() * mean(((mu(s) - mu_anchor(s)) / h)^2)`` on the
     minibatch states, for deterministic policy-gradient learners (DDPG, TD3).
 
@@ -323,14 +330,6 @@ class SquaredDistanceAnchor(_DecayingTerm):
         half = self.half_width.to(ctx.actions.dtype)
         distance = (((ctx.actions - anchor_actions) / half) ** 2).mean()
         return self.coef * ctx.q_values.detach().abs().mean() * distance
-
-    def state_dict(self) -> dict[str, Any]:
-        return {"coef": self.coef, "anchor": self.anchor.state_dict()}
-
-    def load_state_dict(self, state: Mapping[str, Any]) -> None:
-        _require_keys(self, state, ("coef", "anchor"))
-        self.anchor.load_state_dict(state["anchor"])
-        self.coef = float(state["coef"])
 
 
 class BehaviourCloningTerm(_DecayingTerm):
