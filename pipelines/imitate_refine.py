@@ -253,6 +253,12 @@ def fresh_policy(env: gym.Env, seed: int, plan: _Plan) -> Any:
     return plan.refiner.factory(env, seed).policy
 
 
+def file_demonstrations(path: Path, config: ImitateRefineConfig) -> Demonstrations:
+    """The demonstrations of a ``.npz`` file: its first ``config.demo_episodes`` episodes (all: None)."""
+    demos = Demonstrations.load(path)
+    return demos if config.demo_episodes is None else demos.slice(range(config.demo_episodes))
+
+
 def demonstrations_for(env: gym.Env, seed: int, plan: _Plan) -> Demonstrations:
     """The demonstrations of ``seed``: the file's (the first ``demo_episodes``), or ``demo_episodes``
     episodes of the expert (with ``demo_noise``, see :class:`NoisyExpert`) on a fresh copy of ``env``.
@@ -263,10 +269,8 @@ def demonstrations_for(env: gym.Env, seed: int, plan: _Plan) -> Demonstrations:
     """
     config = plan.config
     if plan.expert.demonstrations is not None:
-        demos = Demonstrations.load(plan.expert.demonstrations)
+        demos = file_demonstrations(plan.expert.demonstrations, config)
         demos.check_fits(env)
-        if config.demo_episodes is not None:
-            demos = demos.slice(range(config.demo_episodes))
         return demos
     path = None
     if plan.cache_dir is not None:
@@ -795,8 +799,8 @@ def run_imitate_refine(
     )
     demo_steps, expert_returns = {}, {}
     for seed in comparison.curves[BC_RL]:
-        if spec.demonstrations is not None:
-            demos = demonstrations_for(gym.make(env_id, **env_kwargs), seed, plan)
+        if spec.demonstrations is not None:  # the same episodes for every seed
+            demos = file_demonstrations(spec.demonstrations, config)
             expert_returns[seed] = float(demos.episode_returns().mean())
         else:
             path = Path(plan.cache_dir) / f"demos_seed{seed}.npz"
