@@ -48,6 +48,16 @@ def env_name(env: gym.Env) -> str:
     return env.spec.id if env.spec is not None else type(env.unwrapped).__name__
 
 
+def make_env(env_id: str, env_kwargs: Mapping[str, Any]) -> gym.Env:
+    """``gymnasium.make(env_id, **env_kwargs)``; an unknown id or option raises ``ValueError`` naming it."""
+    try:
+        return gym.make(env_id, **env_kwargs)
+    except gym.error.Error as exc:
+        raise ValueError(f"env_id: cannot make {env_id!r} with {dict(env_kwargs)}: {exc}") from None
+    except TypeError as exc:
+        raise ValueError(f"env_kwargs: {env_id!r} does not take {dict(env_kwargs)}: {exc}") from None
+
+
 def is_mujoco(env: gym.Env) -> bool:
     """Whether ``env`` is a gymnasium MuJoCo environment (its ``unwrapped.model`` an ``MjModel``)."""
     import mujoco

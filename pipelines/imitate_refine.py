@@ -52,7 +52,7 @@ from mbpg.interfaces import DeterministicPolicy, StochasticPolicy
 from mbpg.learners import KLAnchor, SquaredDistanceAnchor
 from mbpg.learners.critics import ValueNetwork
 from mbpg.plotting import plot_comparison
-from pipelines.experts import ExpertSpec, check_expert_fits, env_name, make_expert
+from pipelines.experts import ExpertSpec, check_expert_fits, env_name, make_env, make_expert
 from pipelines.tasks import check_seeds, task_settings
 
 #: The entries of the comparison, in plotting order.
@@ -459,15 +459,6 @@ def fit_critic_to_demonstrations(
 # -- checks before any job starts ---------------------------------------------------------------
 
 
-def _make_env(env_id: str, env_kwargs: Mapping[str, Any]) -> gym.Env:
-    try:
-        return gym.make(env_id, **env_kwargs)
-    except gym.error.Error as exc:
-        raise ValueError(f"env_id: cannot make {env_id!r} with {dict(env_kwargs)}: {exc}") from None
-    except TypeError as exc:
-        raise ValueError(f"env_kwargs: {env_id!r} does not take {dict(env_kwargs)}: {exc}") from None
-
-
 def _prepare(
     env: gym.Env,
     *,
@@ -760,7 +751,7 @@ def run_imitate_refine(
     refiner_spec = Refiner.parse(refiner)
     out = Path(out_dir)
     env_kwargs = dict(env_kwargs or {})
-    env = _make_env(env_id, env_kwargs)
+    env = make_env(env_id, env_kwargs)
     try:
         plan = _prepare(
             env,

@@ -35,7 +35,7 @@ from mbpg import zoo
 from mbpg.checkpoint import atomic_write
 from mbpg.experiment import Comparison, compare
 from mbpg.plotting import plot_comparison
-from pipelines.experts import EXPERT_NAMES, make_expert
+from pipelines.experts import EXPERT_NAMES, make_env, make_expert
 from pipelines.tasks import check_seeds, task_settings
 
 MODEL_BASED = "model-based"
@@ -222,12 +222,7 @@ def _check_entries(
     env_id: str, env_kwargs: Mapping[str, Any], factories: Mapping[str, Any], seeds: Sequence[int]
 ) -> None:
     """Build every entry once on the task, so what cannot work is refused before any job starts."""
-    try:
-        env = gym.make(env_id, **env_kwargs)
-    except gym.error.Error as exc:
-        raise ValueError(f"env_id: cannot make {env_id!r} with {dict(env_kwargs)}: {exc}") from None
-    except TypeError as exc:
-        raise ValueError(f"env_kwargs: {env_id!r} does not take {dict(env_kwargs)}: {exc}") from None
+    env = make_env(env_id, env_kwargs)
     try:
         for label, factory in factories.items():
             try:
