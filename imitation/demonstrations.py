@@ -28,6 +28,7 @@ from mbpg.interfaces import Policy
 from mbpg.rollout import Sampler
 
 FORMAT = "imitation-demonstrations-v1"
+SPACE_KINDS = ("box", "discrete")
 
 
 @dataclass(frozen=True)
@@ -43,6 +44,10 @@ class SpaceSpec:
     high: np.ndarray = field(repr=False)
     n: int = 0
     start: int = 0
+
+    def __post_init__(self) -> None:
+        if self.kind not in SPACE_KINDS:
+            raise ValueError(f"SpaceSpec.kind: expected one of {SPACE_KINDS}, got {self.kind!r}")
 
     @classmethod
     def of(cls, space: spaces.Space, *, name: str = "space") -> SpaceSpec:
@@ -313,9 +318,16 @@ class Demonstrations:
         if not path.is_file():
             raise FileNotFoundError(f"{path}: no such demonstrations file")
         try:
-            with np.load(path, allow_pickle=False) as data:
-                if not isinstance(data, np.lib.npyio.NpzFile):
-                    raise ValueError("a single .npy array, not an .npz archive")
+            data = np.load(path, allow_pickle=False)
+        except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
+            raise ValueError(f"{path}: not a demonstrations file of format {FORMAT!r}: {exc}") from exc
+        if not isinstance(data, np.lib.npyio.NpzFile):
+            raise ValueError(
+                f"{path}: expected an .npz archive written by Demonstrations.save (format {FORMAT!r}), "
+                f"got a single .npy array of shape {np.shape(data)}"
+            )
+        try:
+            with data:
                 found = str(data["format"][()]) if "format" in data.files else None
                 if found != FORMAT:
                     raise ValueError(f"expected format {FORMAT!r}, got {found!r}")

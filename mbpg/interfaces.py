@@ -100,6 +100,18 @@ class _TorchPolicy(nn.Module):
     def reset(self) -> None:
         """Stateless: nothing to reset."""
 
+    def _act_input(self, obs: Any) -> tuple[torch.Tensor, bool]:
+        """What :meth:`act` was given as a float tensor ``[B, obs_dim]`` and whether it was batched.
+
+        ``act`` is where observations enter from outside, so numpy and torch input alike are
+        checked by :func:`~mbpg.spaces.check_observation` (shape, real and finite values, a
+        Discrete space's range), each error naming ``obs``.
+        """
+        if isinstance(obs, torch.Tensor):
+            obs = obs.detach().cpu()
+            obs = (obs.float() if obs.dtype == torch.bfloat16 else obs).numpy()
+        return obs_to_tensor(self.observation_space, obs, dtype=self._dtype())
+
     def to_numpy_action(self, action: torch.Tensor, batched: bool) -> np.ndarray:
         """Torch actions `[B, ...]` as numpy in the action space's dtype (one if not `batched`)."""
         out = action.detach().cpu().numpy()
@@ -139,9 +151,11 @@ class StochasticPolicy(_TorchPolicy, abc.ABC):
     ) -> np.ndarray:
         """Sample an action (or take the mode when ``deterministic``) for numpy observations.
 
-        ``generator`` makes sampling reproducible; without it torch's global generator is used.
+        ``obs``: one observation or a batch ``[B, ...]``, numpy or torch, checked as it comes in (a
+        NaN, a complex value or a wrong shape raises ``ValueError`` naming ``obs``). ``generator``
+        makes sampling reproducible; without it torch's global generator is used.
         """
-        x, batched = obs_to_tensor(self.observation_space, obs, dtype=self._dtype())
+        x, batched = self._act_input(obs)
         with torch.no_grad():
             action = self.mode(x) if deterministic else self.sample(x, generator=generator)
         return self.to_numpy_action(action, batched)
@@ -166,8 +180,11 @@ class DeterministicPolicy(_TorchPolicy, abc.ABC):
     def forward(self, obs: torch.Tensor) -> torch.Tensor: ...
 
     def act(self, obs: Any, *, deterministic: bool = True) -> np.ndarray:
-        """The action ``mu(obs)`` as numpy; ``deterministic`` is accepted for the Policy contract."""
-        x, batched = obs_to_tensor(self.observation_space, obs, dtype=self._dtype())
+        """The action ``mu(obs)`` as numpy; ``deterministic`` is accepted for the Policy contract.
+
+        ``obs`` (numpy or torch, one or a batch) is checked as in :meth:`StochasticPolicy.act`.
+        """
+        x, batched = self._act_input(obs)
         with torch.no_grad():
             action = self.forward(x)
         return self.to_numpy_action(action, batched)

@@ -20,10 +20,17 @@ Two ways to ask for experience:
 Sampled actions are stored as sampled; what is sent to the environment is clipped to a bounded Box
 (the common practice of Stable-Baselines3 and CleanRL), so ``log_prob`` of the stored action stays
 the density that was actually sampled from.
+
+What comes in is checked where it comes in: each batch of actions against the action space's shape
+and for NaN or inf (the error names the policy's class), each observation against the observation
+space (shape, real and finite values). Rewards are stored as they come; :func:`evaluate` refuses a
+non-finite one naming the episode and step, and the learners' loop (:mod:`mbpg.learners.base`)
+refuses a batch holding one before it updates (:func:`first_nonfinite_reward` locates it).
 """
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 from typing import Any
 
@@ -272,6 +279,15 @@ def make_vector_env(env: Any, *, num_envs: int = 1, **env_kwargs: Any) -> Vector
     four are otherwise stepped in turn (:class:`EnvListVector`), more by a SAME_STEP
     ``SyncVectorEnv``: on 2 cores a process pool costs more than it gains for these small
     environments (``AsyncVectorEnv`` of 8 measured several times slower).
+
+    Several from a ``gymnasium.Env``: an env exactly as ``gymnasium.make(id, **kwargs)`` builds it
+    (its spec, with no wrappers added and the registered time limit, and its wrapper stack equal
+    to a fresh one's) is rebuilt from its id as above; any other one (wrapped by the user, made
+    with other ``make`` options, or not made by ``make``) is deep-copied ``num_envs`` times, so the
+    copies keep its wrappers (an observation or reward change, a fault injection) and its state.
+    An env that cannot be deep-copied raises ``ValueError`` saying what to pass instead. The
+    rebuild does not see attributes of the base environment changed after ``make``: pass a
+    wrapped env, or build the ``VectorEnv`` yourself, where that matters.
     """
     if num_envs < 1:
         raise ValueError(f"num_envs: expected a positive integer, got {num_envs}")
@@ -308,15 +324,53 @@ def make_vector_env(env: Any, *, num_envs: int = 1, **env_kwargs: Any) -> Vector
             raise TypeError(f"env_kwargs {sorted(env_kwargs)} cannot be applied to an existing Env")
         if num_envs == 1:
             return SingleEnvVector(env)
-        if env.spec is None:
-            raise ValueError(
-                f"num_envs={num_envs} needs copies of env, but {env!r} was not made by gymnasium.make "
-                "(it has no spec); pass num_envs=1 or an environment id"
-            )
-        return make_vector_env(env.spec.id, num_envs=num_envs, **dict(env.spec.kwargs))
+        if _as_made(env):
+            return make_vector_env(env.spec.id, num_envs=num_envs, **dict(env.spec.kwargs))
+        copies = _copies(env, num_envs)
+        if num_envs <= _LIST_VECTOR_MAX_ENVS:
+            return EnvListVector(copies)
+        fns = [lambda e=e: e for e in copies]
+        return gym.vector.SyncVectorEnv(fns, autoreset_mode=AutoresetMode.SAME_STEP)
     raise TypeError(
         f"env: expected an environment id, a gymnasium.Env or a VectorEnv, got {type(env).__name__}"
     )
+
+
+def _wrapper_types(env: gym.Env) -> list[type]:
+    types = [type(env)]
+    while isinstance(env, gym.Wrapper):
+        env = env.env
+        types.append(type(env))
+    return types
+
+
+def _as_made(env: gym.Env) -> bool:
+    """Whether ``env`` is what ``gymnasium.make(env.spec.id, **env.spec.kwargs)`` builds: same spec
+    (no wrappers added, the same make options) and the same stack of wrapper classes."""
+    spec = env.spec
+    if spec is None or spec.additional_wrappers:
+        return False
+    try:
+        fresh = gym.make(spec.id, **dict(spec.kwargs))
+    except Exception:  # an id that is not (or no longer) registered: copy the env instead
+        return False
+    try:
+        return fresh.spec == spec and _wrapper_types(fresh) == _wrapper_types(env)
+    finally:
+        fresh.close()
+
+
+def _copies(env: gym.Env, num_envs: int) -> list[gym.Env]:
+    """``num_envs`` deep copies of ``env`` (its wrappers and state included)."""
+    try:
+        return [copy.deepcopy(env) for _ in range(num_envs)]
+    except Exception as exc:
+        raise ValueError(
+            f"num_envs={num_envs}: env {env!r} is wrapped or not made by gymnasium.make, so it is "
+            f"deep-copied for each environment, and copying it failed ({type(exc).__name__}: {exc}); "
+            "pass num_envs=1, an environment id (with env_kwargs), or a VectorEnv of your wrapped envs "
+            "(e.g. gymnasium.vector.SyncVectorEnv([make_wrapped] * n, autoreset_mode=SAME_STEP))"
+        ) from exc
 
 
 def _shift(out: tuple[np.ndarray, np.ndarray], start: int) -> tuple[np.ndarray, np.ndarray]:
@@ -329,6 +383,9 @@ class Sampler:
 
     ``seed`` seeds the environments (env ``i`` with ``seed + i``, gymnasium's convention) and the
     generator of the policy's action noise, so the same seed gives the same batches.
+
+    :attr:`step_limit` caps ``steps=`` requests: the learners' loop sets it to what is left of the
+    budget of ``learn(total_steps=...)`` so that the last batch stops there.
     """
 
     def __init__(self, env: Any, *, num_envs: int = 1, seed: int | None = None, **env_kwargs: Any) -> None:
@@ -350,6 +407,11 @@ class Sampler:
         self._pending_reset = np.zeros(self.num_envs, dtype=bool)  # NEXT_STEP: next step is a reset
         space = self.observation_space
         self._obs_shape = (self.num_envs, *space.shape) if isinstance(space, spaces.Box) else None
+        space = self.action_space
+        self._act_shape = (self.num_envs, *space.shape) if isinstance(space, spaces.Box) else (self.num_envs,)
+        self.step_limit: int | None = None
+        """At most this many steps for a ``steps=`` request (whole vector steps, so up to
+        ``num_envs - 1`` more); ``None``: no cap. ``episodes=`` requests are not capped."""
         self.total_steps = 0
         self.total_episodes = 0
 
@@ -373,6 +435,23 @@ class Sampler:
         if not (obs.shape == self._obs_shape and obs.dtype.kind == "f" and np.isfinite(obs).all()):
             check_observation(self.observation_space, obs, name="observation from the environment")
         return obs
+
+    def _refuse_actions(self, policy: Policy, action: np.ndarray, t: int) -> None:
+        """Raise ``ValueError`` naming the policy's class: ``action`` (one vector step's actions) has
+        the wrong shape or holds NaN or inf."""
+        who = type(policy).__name__
+        if action.shape != self._act_shape:
+            space = self.action_space
+            one = f"shape {space.shape}" if isinstance(space, spaces.Box) else "an integer"
+            raise ValueError(
+                f"action from the policy {who}: expected shape {self._act_shape} (one action of {one} "
+                f"for each of the {self.num_envs} environments of {space}), got shape {action.shape}"
+            )
+        bad = np.flatnonzero(~np.isfinite(action).reshape(self.num_envs, -1).all(axis=1))
+        raise ValueError(
+            f"action from the policy {who}: expected finite values, got {action[bad[0]]!r} for env "
+            f"{bad[0]} at vector step {t} of the batch (the observation it acted on was finite)"
+        )
 
     def _actions(self, policy: Policy, obs: np.ndarray, deterministic: bool) -> tuple[np.ndarray, np.ndarray]:
         if isinstance(policy, StochasticPolicy):
@@ -417,13 +496,19 @@ class Sampler:
         episodes: int | None = None,
         deterministic: bool = False,
     ) -> Batch:
-        """Collect ``steps`` transitions (continuing) or exactly ``episodes`` fresh episodes."""
+        """Collect ``steps`` transitions (continuing) or exactly ``episodes`` fresh episodes.
+
+        ``steps`` is capped by :attr:`step_limit` when that is set. Each vector step's actions are
+        checked (shape ``[N, *action_shape]``, finite values) before they reach the environments.
+        """
         if (steps is None) == (episodes is None):
             raise ValueError(f"give exactly one of steps or episodes, got steps={steps}, episodes={episodes}")
         if steps is not None and steps < 1:
             raise ValueError(f"steps: expected a positive integer, got {steps}")
         if episodes is not None and episodes < 1:
             raise ValueError(f"episodes: expected a positive integer, got {episodes}")
+        if steps is not None and self.step_limit is not None:
+            steps = max(1, min(steps, int(self.step_limit)))
         # Episodes mode starts from fresh resets; so does steps mode after an episodes-mode batch,
         # whose surplus steps were not counted into the running episodes.
         if episodes is not None or self._obs is None or self._last_mode == "episodes":
@@ -440,6 +525,7 @@ class Sampler:
         done_count = np.zeros(self.num_envs, dtype=np.int64)
         active = quota > 0 if quota is not None else np.ones(self.num_envs, dtype=bool)
         low, high, start = self._low, self._high, self._start
+        act_shape = self._act_shape
         act = self._acting(policy, deterministic)
         single = self.num_envs == 1
         next_step_reset = self._next_step_reset
@@ -457,6 +543,8 @@ class Sampler:
                 break
             obs = self._obs
             action, logp = act(obs)
+            if action.shape != act_shape or (action.dtype.kind == "f" and not np.isfinite(action).all()):
+                self._refuse_actions(policy, action, t)
             if low is not None:
                 env_action = np.clip(action, low, high)
             elif start:  # Discrete(n, start): the batch keeps indices from 0, the env wants start..
@@ -552,8 +640,27 @@ def collect(
     try:
         return sampler.sample(policy, steps=steps, episodes=episodes, deterministic=deterministic)
     finally:
-        if not isinstance(env, (gym.Env, VectorEnv)):
+        # Environments made here (from an id, or copies of an Env) are closed; the caller's are not.
+        if not isinstance(env, VectorEnv) and (not isinstance(env, gym.Env) or num_envs > 1):
             sampler.close()
+
+
+def first_nonfinite_reward(batch: Batch) -> tuple[int, int, int, int] | None:
+    """Where the first NaN or inf reward of ``batch``'s valid steps is, or ``None`` if all are finite.
+
+    Returns ``(t, n, episode, step)``: vector step ``t`` of the batch, environment ``n``, the
+    ``episode``-th episode (from 0) of that environment's column in the batch (in ``steps=`` mode
+    the first may have begun in an earlier batch) and its ``step``-th valid step (from 0) in it.
+    """
+    bad = batch.valid & ~np.isfinite(batch.rewards)
+    if not bad.any():
+        return None
+    t, n = (int(i) for i in np.argwhere(bad)[0])
+    valid, done = batch.valid[:t, n], batch.dones[:t, n] & batch.valid[:t, n]
+    ends = np.flatnonzero(done)
+    episode = len(ends)
+    step = int(valid[ends[-1] + 1 :].sum()) if len(ends) else int(valid.sum())
+    return t, n, episode, step
 
 
 @dataclass(frozen=True)
@@ -585,8 +692,25 @@ def evaluate(
 
     ``deterministic=True`` takes each policy's mode (the mean of a Gaussian); pass False for
     problems whose optimum is stochastic (rock-paper-scissors, the aliased gridworld).
+
+    A NaN or inf reward raises ``ValueError`` naming the environment, episode and step where it
+    came, and so does a return that overflowed; a non-finite action raises naming the policy.
     """
     if num_envs is None:
         num_envs = min(episodes, 8) if not isinstance(env, (gym.Env, VectorEnv)) else 1
     batch = collect(policy, env, episodes=episodes, num_envs=num_envs, seed=seed, deterministic=deterministic)
+    where = first_nonfinite_reward(batch)
+    if where is not None:
+        t, n, episode, step = where
+        raise ValueError(
+            f"evaluate: reward from the environment: expected finite values, got "
+            f"{batch.rewards[t, n]} at step {step} of episode {episode} of env {n}; the returns would be "
+            "meaningless"
+        )
+    overflow = np.flatnonzero(~np.isfinite(batch.episode_returns))
+    if len(overflow):
+        raise ValueError(
+            f"evaluate: the return of episode {int(overflow[0])} is {batch.episode_returns[overflow[0]]} "
+            "although each of its rewards is finite (their sum overflowed)"
+        )
     return Evaluation(returns=batch.episode_returns, lengths=batch.episode_lengths)

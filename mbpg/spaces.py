@@ -40,6 +40,11 @@ def check_observation(space: spaces.Space, obs: Any, *, name: str = "obs") -> tu
     Discrete observations as int64 ``[B]`` (or ``()``).
     """
     arr = np.asarray(obs)
+    if np.iscomplexobj(arr):
+        raise ValueError(
+            f"{name}: expected real values, got complex dtype {arr.dtype} (the imaginary part would be "
+            "dropped); pass the real part, or its real and imaginary parts as separate features"
+        )
     if isinstance(space, spaces.Discrete):
         if arr.ndim > 1:
             raise ValueError(f"{name}: expected an integer or a 1-d batch of integers, got shape {arr.shape}")
@@ -77,10 +82,16 @@ def obs_to_tensor(
 ) -> tuple[torch.Tensor, bool]:
     """Observation(s) as a float tensor ``[B, flat_dim]``: Box flattened, Discrete one-hot.
 
-    ``obs`` may be numpy or torch; a torch tensor is trusted to be well-formed (learner internals),
-    numpy input is checked with :func:`check_observation`. Returns ``(tensor, batched)``.
+    ``obs`` may be numpy or torch; a torch tensor is trusted to be well-formed (learner internals)
+    except that a complex one is refused, numpy input is checked with :func:`check_observation`.
+    Returns ``(tensor, batched)``.
     """
     if isinstance(obs, torch.Tensor):
+        if obs.is_complex():
+            raise ValueError(
+                f"obs: expected real values, got complex dtype {obs.dtype} (the imaginary part would be "
+                "dropped); pass the real part, or its real and imaginary parts as separate features"
+            )
         if isinstance(space, spaces.Discrete):
             batched = obs.ndim == 1
             # Raw observations, as the environment gives them (from ``start``), like the numpy path.

@@ -12,7 +12,9 @@ from __future__ import annotations
 import abc
 import copy
 import dataclasses
+import math
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -33,7 +35,13 @@ from mbpg.checkpoint import (
 from mbpg.interfaces import StochasticPolicy
 from mbpg.learners.loss_terms import LossContext, LossTerm
 from mbpg.results import Curve, TrainResult, UpdateMetrics
-from mbpg.rollout import Batch, Sampler
+from mbpg.rollout import Batch, Sampler, evaluate, first_nonfinite_reward
+
+SEED_MAX = 2**32 - 1
+"""The largest seed a learner takes (numpy's and gymnasium's seeds are 32-bit words)."""
+
+CONFIG_ON_LOAD = ("check", "checkpoint", "current")
+"""What :meth:`BatchLearner.load` does with the checkpoint's config (see there)."""
 
 
 def check_positive(config: Any, *names: str, integer: bool = False) -> None:
@@ -44,6 +52,13 @@ def check_positive(config: Any, *names: str, integer: bool = False) -> None:
             raise ValueError(f"{type(config).__name__}.{name}: expected a positive integer, got {value!r}")
         if not value > 0:
             raise ValueError(f"{type(config).__name__}.{name}: expected a positive value, got {value!r}")
+
+
+def check_seed(config: Any) -> None:
+    """``ValueError`` naming ``<ConfigClass>.seed`` unless it is an int in [0, 2**32 - 1], not a bool."""
+    seed = getattr(config, "seed", None)
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed <= SEED_MAX:
+        raise ValueError(f"{type(config).__name__}.seed: expected an integer in [0, 2**32 - 1], got {seed!r}")
 
 
 def check_unit_interval(config: Any, *names: str) -> None:
@@ -105,13 +120,20 @@ class BatchLearner(abc.ABC):
     policy loss (:meth:`add_loss_terms`) and ends with :meth:`finish_loss_terms` (or calls
     :meth:`loss_terms_after_update` after each policy step and returns :meth:`loss_term_metrics`).
     Their states are checkpointed with the learner.
+
+    ``config.seed`` is checked here for every learner (:func:`check_seed`).
     """
 
     name = "learner"
     loss_context_fields: tuple[str, ...] = ()
     """What this learner's loss context holds beyond policy, obs and update (empty: no loss terms)."""
+    max_update_records: int = 10_000
+    """How many of the latest updates' :class:`~mbpg.results.UpdateMetrics` :meth:`learn` keeps (in
+    ``TrainResult.updates`` and in its checkpoints): an online learner updates at every step, and a
+    record per step would grow without bound. The counters and the curve stay whole."""
 
     def __init__(self, policy: Any, config: Any, *, loss_terms: Sequence[LossTerm] = ()) -> None:
+        check_seed(config)
         self._policy = policy
         self.config = config
         self.iteration = 0
@@ -298,6 +320,19 @@ class BatchLearner(abc.ABC):
         self._sampler = None
         return self._sampler_for(env)
 
+    def _check_rewards(self, batch: Any) -> None:
+        """Refuse a batch whose valid steps hold a NaN or inf reward, before any update."""
+        if not isinstance(batch, Batch):
+            return
+        where = first_nonfinite_reward(batch)
+        if where is not None:
+            t, n, _, _ = where
+            raise NonFiniteUpdateError(
+                f"{self.name}: non-finite reward from the environment at iteration {self.iteration}: "
+                f"{batch.rewards[t, n]} at vector step {t} of the batch (env {n}); the update was refused "
+                "and the parameters are unchanged"
+            )
+
     def _check_spaces(self, sampler: Sampler) -> None:
         pol = self._policy
         for what in ("observation_space", "action_space"):
@@ -318,11 +353,25 @@ class BatchLearner(abc.ABC):
         checkpoint_every: int | None = None,
         resume: bool = False,
     ) -> TrainResult:
-        """Train for ``total_steps`` more environment steps (whole batches: the last may overshoot).
+        """Train for ``total_steps`` more environment steps.
+
+        The budget: a learner that samples ``steps=`` batches (actor-critics, PPO, TRPO, DDPG, the
+        model-based learners) cuts its last batch to what is left, so it stops at ``total_steps``
+        (rounded up to whole vector steps: at most ``num_envs - 1`` more). A learner that samples
+        whole episodes (REINFORCE, eNAC, the episode-based learners) cannot cut an episode: its last
+        batch runs its episodes to their end, which can take up to a batch more. Either way
+        ``TrainResult.total_steps`` and the last update's ``steps`` are the steps really taken.
+
+        ``TrainResult.updates`` holds the latest :attr:`max_update_records` updates' metrics (all of
+        them in short runs); the curve and the counters cover the whole run.
 
         ``callback(learner, metrics)`` runs after each update; returning ``False`` stops training.
         A callback with ``state_dict()`` and ``load_state_dict(state)`` (an evaluator keeping its
-        curve) has that state checkpointed and restored with the learner.
+        curve) has that state checkpointed and restored with the learner. :class:`EvalCallback`
+        evaluates the policy on a separate environment every so many steps.
+
+        A batch with a NaN or inf reward is refused before the update with
+        :class:`NonFiniteUpdateError` naming the reward, where it came and the iteration.
 
         Checkpoints (``latest.pt``, the one before it kept as ``previous.pt``, both written
         atomically with a SHA-256 checksum) hold the policy, optimisers, buffers, normalisers, every
@@ -360,7 +409,7 @@ class BatchLearner(abc.ABC):
 
         ck_dir = Path(checkpoint_dir) if checkpoint_dir is not None else None
         points: list[dict[str, float]] = []
-        updates: list[UpdateMetrics] = []
+        updates: deque[UpdateMetrics] = deque(maxlen=self.max_update_records)
         stopped = False
         start_steps = self.total_steps
         elapsed = 0.0  # wall time of earlier processes of a resumed run
@@ -379,7 +428,7 @@ class BatchLearner(abc.ABC):
             self._load_state(state, path)
             start_steps = int(run["start_steps"])
             points = [dict(p) for p in run["points"]]
-            updates = [_metrics_from_plain(u) for u in run["updates"]]
+            updates = deque((_metrics_from_plain(u) for u in run["updates"]), maxlen=self.max_update_records)
             stopped = bool(run["stopped"])
             elapsed = float(run["wall_time"])
             if run["callback"] is not None:
@@ -396,7 +445,9 @@ class BatchLearner(abc.ABC):
         bar.update(self.total_steps - start_steps)
         try:
             while self.total_steps < target and not stopped:
+                sampler.step_limit = target - self.total_steps  # the last steps= batch stops at the budget
                 batch = self.collect(sampler)
+                self._check_rewards(batch)
                 values = self.update(batch)
                 self.iteration += 1
                 self.total_steps += batch.num_steps
@@ -445,6 +496,8 @@ class BatchLearner(abc.ABC):
                     save_rotating_checkpoint(ck_dir, self._state())
         finally:
             bar.close()
+            if self._sampler is not None:
+                self._sampler.step_limit = None
         return TrainResult(
             curve=Curve.from_points(points, label=self.name),
             updates=tuple(updates),
@@ -483,29 +536,55 @@ class BatchLearner(abc.ABC):
         """Write the policy, counters, config, generators and extra state atomically, with a checksum."""
         return save_checkpoint(path, self._state())
 
-    def load(self, path: str | Path) -> None:
-        """Restore a checkpoint of this learner (same algorithm, same policy shapes)."""
-        self._load_state(load_checkpoint(path), path)
+    def load(self, path: str | Path, *, config: str = "check") -> None:
+        """Restore a checkpoint of this learner (same algorithm, same policy shapes).
 
-    def _load_state(self, state: dict[str, Any], path: str | Path) -> None:
+        ``config`` says what happens to the configuration the checkpoint was written with:
+
+        * ``"check"`` (the default): it must equal this learner's (every field held as plain
+          data: numbers, strings, tuples); otherwise ``ValueError`` names each differing field
+          with both values, and nothing is loaded;
+        * ``"checkpoint"``: this learner takes the checkpoint's values (seed, learning rates, ...),
+          to continue a run exactly as it was configured;
+        * ``"current"``: this learner keeps its own config and loads the rest (policy, optimisers,
+          counters, generators), e.g. to go on with a new learning rate.
+
+        Fields holding other objects (a callable, a module) are stored as their repr: they keep
+        this learner's value and are not compared.
+        """
+        if config not in CONFIG_ON_LOAD:
+            raise ValueError(f"config: expected one of {CONFIG_ON_LOAD}, got {config!r}")
+        self._load_state(load_checkpoint(path), path, config=config)
+
+    def _load_state(self, state: dict[str, Any], path: str | Path, *, config: str = "check") -> None:
         if state.get("learner") != self.name:
             raise ValueError(f"{path}: a checkpoint of {state.get('learner')!r}, not of {self.name!r}")
+        if config == "check":
+            differing = config_differences(self.config, state["config"])
+            if differing:
+                shown = "; ".join(f"{k}: checkpoint {a!r}, this learner {b!r}" for k, a, b in differing)
+                raise ValueError(
+                    f"{path}: written with another {type(self.config).__name__} ({shown}); construct the "
+                    "learner with the checkpoint's config, or pass load(..., config='checkpoint') to take "
+                    "the checkpoint's values or config='current' to keep this learner's"
+                )
         # A checkpoint refused part-way (mismatched loss terms, generator or shape) would leave the
         # learner half loaded: it is put back as it was before the error is raised.
         before = copy.deepcopy(self._state())
         try:
-            self._apply_state(state, path)
+            self._apply_state(state, path, keep_config=config == "current")
         except Exception:
             self._apply_state(before, path)
             raise
         self._sampler = None
         self._loss_term_log = (-1, {})
 
-    def _apply_state(self, state: dict[str, Any], path: str | Path) -> None:
+    def _apply_state(self, state: dict[str, Any], path: str | Path, *, keep_config: bool = False) -> None:
         if "loss_terms" not in state["extra"]:  # checkpoints without terms hold none
             self.load_loss_terms_state(state.get("loss_terms"), path)
         self._policy.load_state_dict(state["policy"])
-        self.config = restore_config(self.config, state["config"])
+        if not keep_config:
+            self.config = restore_config(self.config, state["config"])
         self.iteration, self.total_steps, self.total_episodes = (int(c) for c in state["counters"])
         self.load_extra_state(state["extra"])
         if "generators" in state:  # checkpoints written before generators were captured lack them
@@ -516,6 +595,91 @@ class BatchLearner(abc.ABC):
                         f"{path}: holds the generator {key!r}, which this {self.name} learner does not have"
                     )
                 _restore_generator(live[key], saved, key)
+
+
+class EvalCallback:
+    """A :meth:`BatchLearner.learn` callback that evaluates the policy every ``every`` steps.
+
+    ``learner.learn(env, total_steps=50_000, callback=(ev := EvalCallback(eval_env, every=5000)))``
+    runs :func:`~mbpg.rollout.evaluate` (``episodes`` episodes, the same ``seed`` each time, so
+    evaluations differ by the policy only; ``deterministic`` as there) after the first update at
+    or past each multiple of ``every`` steps of the learner's count, and after the update that
+    ends the learn() call; ``ev.curve`` is then the :class:`~mbpg.results.Curve` of those
+    evaluations (``steps``, ``episodes`` and ``wall_time`` of the learner when each was taken).
+
+    ``eval_env``: an environment id or a ``gymnasium.Env`` other than the one trained on (an
+    evaluation resets it). ``stop_at``: stop training (return ``False``) once an evaluation's mean
+    return reaches it. Its state is checkpointed and restored with the learner (``state_dict``).
+    """
+
+    def __init__(
+        self,
+        eval_env: gym.Env | str,
+        *,
+        every: int,
+        episodes: int = 10,
+        seed: int = 0,
+        deterministic: bool = True,
+        stop_at: float | None = None,
+        label: str = "",
+    ) -> None:
+        for name, value, low in (("every", every, 1), ("episodes", episodes, 1), ("seed", seed, 0)):
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+                raise ValueError(f"EvalCallback.{name}: expected an integer >= {low}, got {value!r}")
+        if not isinstance(eval_env, (str, gym.Env)):
+            raise TypeError(
+                f"EvalCallback.eval_env: expected an environment id or a gymnasium.Env, got "
+                f"{type(eval_env).__name__}"
+            )
+        self.eval_env = eval_env
+        self.every, self.episodes, self.seed = int(every), int(episodes), int(seed)
+        self.deterministic = bool(deterministic)
+        self.stop_at = None if stop_at is None else float(stop_at)
+        self.label = label
+        self.points: list[dict[str, float]] = []
+        self.next_eval: int | None = None  # steps at which the next evaluation is due
+
+    def __call__(self, learner: Any, metrics: UpdateMetrics) -> bool:
+        if isinstance(self.eval_env, gym.Env) and self.eval_env is learner._sampler_env:
+            raise ValueError(
+                "EvalCallback.eval_env: expected an environment other than the one being trained on "
+                "(an evaluation resets it and would cut the learner's running episodes)"
+            )
+        if self.next_eval is None:
+            self.next_eval = self.every
+        last = metrics.steps >= learner.target_steps
+        if metrics.steps < self.next_eval and not last:
+            return True
+        ev = evaluate(
+            learner.policy,
+            self.eval_env,
+            episodes=self.episodes,
+            seed=self.seed,
+            deterministic=self.deterministic,
+        )
+        self.points.append(
+            {
+                "steps": metrics.steps,
+                "episodes": metrics.episodes,
+                "wall_time": metrics.wall_time,
+                "return_mean": ev.mean,
+                "return_std": ev.std,
+            }
+        )
+        self.next_eval = (metrics.steps // self.every + 1) * self.every
+        return not (self.stop_at is not None and ev.mean >= self.stop_at)
+
+    @property
+    def curve(self) -> Curve:
+        """The evaluations so far: ``[P]`` arrays of steps, episodes, wall time, mean and std return."""
+        return Curve.from_points(self.points, label=self.label)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"points": [dict(p) for p in self.points], "next_eval": self.next_eval}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.points = [dict(p) for p in state["points"]]
+        self.next_eval = None if state["next_eval"] is None else int(state["next_eval"])
 
 
 # -- generators, found by scanning -----------------------------------------------------------------
@@ -629,6 +793,32 @@ def config_state(config: Any) -> dict[str, Any]:
     """A config dataclass as plain data for a checkpoint: fields holding other objects (a callable,
     a module) as their repr. :func:`restore_config` reads it back."""
     return {k: _plain(v) for k, v in dataclasses.asdict(config).items()}
+
+
+def _is_plain(value: Any) -> bool:
+    """Whether :func:`config_state` stores ``value`` as data (not as its repr)."""
+    return isinstance(value, str) or _plain(value) != repr(value)
+
+
+def _same(a: Any, b: Any) -> bool:
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+        return True
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
+    return a == b
+
+
+def config_differences(current: Any, saved: dict[str, Any]) -> list[tuple[str, Any, Any]]:
+    """``[(field, saved value, current value)]`` for each field of the config dataclass ``current``
+    stored as plain data in ``saved`` (:func:`config_state`) with another value; empty if none."""
+    out = []
+    for f in dataclasses.fields(current):
+        now = getattr(current, f.name)
+        if f.name not in saved or not _is_plain(now):
+            continue
+        if not _same(saved[f.name], _plain(now)):
+            out.append((f.name, saved[f.name], now))
+    return out
 
 
 def restore_config(current: Any, saved: dict[str, Any]) -> Any:

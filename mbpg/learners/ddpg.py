@@ -105,6 +105,11 @@ class DDPGConfig:
             integer=True,
         )
         check_unit_interval(self, "discount", "tau")
+        if self.buffer_size < self.batch_size:
+            raise ValueError(
+                f"{type(self).__name__}.buffer_size: expected at least batch_size ({self.batch_size}: a "
+                f"minibatch is drawn from the buffer), got {self.buffer_size}"
+            )
         if self.noise not in NOISES:
             raise ValueError(f"DDPGConfig.noise: expected one of {NOISES}, got {self.noise!r}")
         if self.warmup_actions not in WARMUP_ACTIONS:
