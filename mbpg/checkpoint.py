@@ -10,7 +10,7 @@ from __future__ import annotations
 import hashlib
 import io
 import os
-import tempfile
+import secrets
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -27,10 +27,23 @@ class CheckpointError(ValueError):
 
 def atomic_write(path: str | Path, write: Callable[[BinaryIO], None]) -> Path:
     """Write ``path`` through ``write(file)`` into a temporary file beside it, flushed to disk,
-    then renamed over ``path``: a crash leaves the old file or the new one, never half of one."""
+    then renamed over ``path``: a crash leaves the old file or the new one, never half of one.
+
+    The file gets the mode of any newly created file (``0o666`` less the process's umask), not
+    the owner-only mode of a private temporary file.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0)
+    for _ in range(100):
+        tmp = path.parent / f".{path.name}.{secrets.token_hex(6)}.tmp"
+        try:
+            fd = os.open(tmp, flags, 0o666)  # the kernel applies the umask, as for open(path, "w")
+            break
+        except FileExistsError:
+            continue
+    else:  # pragma: no cover - 100 collisions of 48 random bits
+        raise FileExistsError(f"{path.parent}: no free temporary file name for {path.name}")
     try:
         with os.fdopen(fd, "wb") as fh:
             write(fh)
@@ -38,7 +51,7 @@ def atomic_write(path: str | Path, write: Callable[[BinaryIO], None]) -> Path:
             os.fsync(fh.fileno())
         os.replace(tmp, path)
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        tmp.unlink(missing_ok=True)
         raise
     return path
 
@@ -72,13 +85,22 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     if not isinstance(outer, dict) or outer.get("format") != FORMAT:
         found = outer.get("format") if isinstance(outer, dict) else type(outer).__name__
         raise CheckpointError(f"{path}: expected format {FORMAT!r}, got {found!r}")
-    payload = outer["payload"].numpy().tobytes()
+    try:
+        payload = outer["payload"].numpy().tobytes()
+    except Exception as exc:
+        raise CheckpointError(f"{path}: no payload tensor in the checkpoint ({exc})") from exc
     digest = hashlib.sha256(payload).hexdigest()
     if digest != outer.get("sha256"):
         raise CheckpointError(
             f"{path}: checksum mismatch (file corrupted): stored {outer.get('sha256')}, computed {digest}"
         )
-    return torch.load(io.BytesIO(payload), weights_only=True, map_location="cpu")
+    try:
+        # A payload with a matching checksum can still fail here (another writer's format, a
+        # pickle of objects weights_only refuses): every failure is a CheckpointError, so the
+        # caller can fall back to the previous checkpoint.
+        return torch.load(io.BytesIO(payload), weights_only=True, map_location="cpu")
+    except Exception as exc:
+        raise CheckpointError(f"{path}: the checkpoint's payload cannot be loaded: {exc}") from exc
 
 
 def numpy_generator_state(rng: np.random.Generator) -> dict[str, Any]:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -16,6 +17,11 @@ def _as_array(values: Sequence[float] | np.ndarray, name: str, dtype: Any = np.f
         raise ValueError(f"{name}: expected a 1-d sequence, got shape {arr.shape}")
     arr.setflags(write=False)
     return arr
+
+
+def _shown(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
 
 
 CURVE_COLUMNS = ("steps", "episodes", "wall_time", "return_mean", "return_std")
@@ -71,6 +77,50 @@ class Curve:
 
     def to_dict(self) -> dict[str, Any]:
         return {"label": self.label, **{c: getattr(self, c).tolist() for c in CURVE_COLUMNS}}
+
+    @classmethod
+    def from_dict(cls, data: Any) -> Curve:
+        """The inverse of :meth:`to_dict`, every field checked: a ``ValueError`` names the first
+        field that is missing or wrong (``steps[3]: expected an integer, got 100.7``).
+
+        ``steps`` and ``episodes`` are integers >= 0 (``steps`` non-decreasing), ``wall_time``
+        finite seconds >= 0, ``return_mean`` and ``return_std`` numbers (NaN and infinities are
+        kept: a diverged policy has them), all ``[P]`` lists of one length ``P >= 1``.
+        """
+        if not isinstance(data, Mapping):
+            raise ValueError(f"expected a mapping of {', '.join(CURVE_COLUMNS)}, got {type(data).__name__}")
+        missing = [c for c in CURVE_COLUMNS if c not in data]
+        if missing:
+            raise ValueError(f"{missing[0]}: missing (a curve has {', '.join(CURVE_COLUMNS)})")
+        label = data.get("label", "")
+        if not isinstance(label, str):
+            raise ValueError(f"label: expected a string, got {label!r}")
+        n = None
+        for name in CURVE_COLUMNS:
+            values = data[name]
+            if not isinstance(values, list) or not values:
+                raise ValueError(f"{name}: expected a non-empty list, got {_shown(values)}")
+            if n is None:
+                n = len(values)
+            elif len(values) != n:
+                raise ValueError(f"{name}: expected {n} points like steps, got {len(values)}")
+            for i, v in enumerate(values):
+                if name in ("steps", "episodes"):
+                    ok = isinstance(v, int) and not isinstance(v, bool) and v >= 0
+                    what = "an integer >= 0"
+                else:
+                    ok = isinstance(v, (int, float)) and not isinstance(v, bool)
+                    what = "a number"
+                    if name == "wall_time":
+                        ok = ok and math.isfinite(v) and v >= 0
+                        what = "finite seconds >= 0"
+                if not ok:
+                    raise ValueError(f"{name}[{i}]: expected {what}, got {_shown(v)}")
+        steps = data["steps"]
+        for i in range(1, len(steps)):
+            if steps[i] < steps[i - 1]:
+                raise ValueError(f"steps[{i}]: {steps[i]} after {steps[i - 1]}; expected non-decreasing")
+        return cls(**{c: data[c] for c in CURVE_COLUMNS}, label=label)
 
     def steps_to(self, threshold: float) -> int | None:
         """Environment steps at the first evaluation whose mean return is at least ``threshold``;

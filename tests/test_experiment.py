@@ -196,12 +196,12 @@ def test_an_interrupted_comparison_resumes_to_the_uninterrupted_curves(tmp_path)
         assert np.all(np.diff(again.curves["gpomdp"][seed].wall_time) >= 0)
     assert (jobs / "gpomdp__seed1.json").is_file()
     # A finished comparison resumed again reads every job back.
-    last = resumable(tmp_path / "run", resume=True)
+    last = resumable(tmp_path / "run", entry=entry, resume=True)
     assert all(info["from_file"] for info in last.jobs["gpomdp"].values())
     # Results of another comparison in the same folder are refused, naming the file and field.
     with pytest.raises(ValueError, match=r"gpomdp__seed0\.json.*budget"):
         compare(
-            {"gpomdp": small_gpomdp},
+            {"gpomdp": entry},
             ENV,
             seeds=(0,),
             budget=800,
