@@ -19,6 +19,7 @@ from mbpg.envs import (
     RockPaperScissorsEnv,
     TwoStateEnv,
 )
+from mbpg.envs.linear_quadratic import DEFAULT_DISCOUNT, DEFAULT_HORIZON
 from mbpg.models import CartPoleModel, LinearModel
 
 IDS = mbpg.envs.registered_ids()
@@ -175,6 +176,33 @@ def test_lq_presets():
     env = gym.make("mbpg/LinearQuadratic-v0", preset="scalar", noise_std=0.5, horizon=7).unwrapped
     assert env.problem.noise_cov.tolist() == [[0.25]] and env.horizon == 7
     assert isinstance(env.model, LinearModel) and env.model.noise_cov.tolist() == [[0.25]]
+
+
+def test_lq_system_without_a_preset_takes_documented_defaults_and_shows_them():
+    # The textbook LQR setting: undiscounted, 100-step episodes, no noise, x0 ~ N(0, I), unbounded.
+    env = LinearQuadraticEnv(A=[[2.0]], B=[[1.0]], Q=[[3.0]], R=[[5.0]], horizon=3)
+    p = env.problem
+    assert (p.horizon, p.discount, p.action_bound, p.preset) == (3, 1.0, None, None)
+    assert p.defaulted == ("noise_cov", "discount", "init_mean", "init_cov", "action_bound")
+    assert "horizon=3," in repr(env) and "discount=1.0 [default]" in repr(env)
+    bare = gym.make("mbpg/LinearQuadratic-v0", A=np.eye(2), B=np.ones((2, 1)), Q=np.eye(2), R=[[1.0]])
+    assert (
+        (bare.unwrapped.horizon, bare.unwrapped.discount) == (DEFAULT_HORIZON, DEFAULT_DISCOUNT) == (100, 1.0)
+    )
+    assert "horizon=100 [default], discount=1.0 [default]" in repr(bare)  # also through the wrappers
+    noisy = LinearQuadraticVectorEnv(
+        2, A=[[0.5]], B=[[1.0]], Q=[[1.0]], R=[[1.0]], noise_std=0.1, discount=0.9
+    )
+    assert "noise_cov" not in noisy.problem.defaulted and "discount=0.9," in repr(noisy)
+    assert "num_envs=2" in repr(noisy) and "horizon=100 [default]" in repr(noisy)
+    # A preset's values are the preset's, not defaults.
+    scalar = gym.make("mbpg/LinearQuadratic-v0").unwrapped
+    assert scalar.problem.defaulted == () and "[default]" not in repr(scalar)
+    assert "preset='scalar'" in repr(scalar) and "discount=0.95" in repr(scalar)
+    with pytest.raises(
+        ValueError, match=r"^B: .*without a preset \(or preset= one of \['scalar', 'cartpole'\]\)"
+    ):
+        LinearQuadraticEnv(A=np.eye(2))
 
 
 def test_lq_overflow_is_an_error_not_an_inf_observation():

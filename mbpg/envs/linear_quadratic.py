@@ -9,6 +9,13 @@ The environment returns undiscounted rewards; ``discount`` is stored for the lea
 closed forms (:meth:`LinearQuadraticEnv.riccati`, :meth:`LinearQuadraticEnv.policy_cost`, which
 wrap :mod:`mbpg.lq`).
 
+A system given by its matrices (``A``, ``B``, ``Q``, ``R`` and no preset) takes the textbook LQR
+setting for whatever else is not given: discount 1 (the undiscounted cost
+``sum_t x_t' Q x_t + u_t' R u_t`` that ``dlqr`` minimises, as :func:`mbpg.lq.dlqr` does by
+default), episodes of :data:`DEFAULT_HORIZON` = 100 steps, no process noise, ``x_0 ~ N(0, I)`` and
+an unbounded action. The ``repr`` of the environment shows the horizon and the discount and marks
+each one that came from these defaults (``[default]``).
+
 Presets (:func:`linear_quadratic_preset`):
 
 * ``"scalar"`` — ``A = 0.9, B = 1, Q = 1, R = 1``, process-noise std 0.1, ``x_0 ~ N(0, 1)``,
@@ -45,6 +52,9 @@ from mbpg.models.model_env import covariance_root
 from mbpg.spaces import check_action, reject_unknown
 
 PRESETS = ("scalar", "cartpole")
+#: Horizon and discount of a system given by its matrices without a preset (see the module docstring).
+DEFAULT_HORIZON = 100
+DEFAULT_DISCOUNT = 1.0
 CARTPOLE_START_STD = np.array([0.1, 0.1, 0.05, 0.05])
 CARTPOLE_FORCE_BOUND = 30.0
 CARTPOLE_HORIZON = 600
@@ -91,7 +101,10 @@ class LQProblem:
 
     ``A [n, n]``, ``B [n, m]``, ``Q [n, n]``, ``R [m, m]``, ``noise_cov [n, n]``,
     ``init_mean [n]``, ``init_cov [n, n]``; ``horizon`` steps; ``discount`` in (0, 1];
-    ``action_bound`` ``None`` (unbounded) or a positive float (symmetric box).
+    ``action_bound`` ``None`` (unbounded) or a positive float (symmetric box). ``preset`` is the
+    preset the values started from (``None`` for a system given by its matrices) and ``defaulted``
+    names the arguments of such a system that took the module's defaults (e.g.
+    ``("noise_cov", "horizon", "discount", "init_mean", "init_cov", "action_bound")``).
     """
 
     A: np.ndarray
@@ -104,6 +117,28 @@ class LQProblem:
     init_mean: np.ndarray
     init_cov: np.ndarray
     action_bound: float | None
+    preset: str | None = None
+    defaulted: tuple[str, ...] = ()
+
+    def summary(self) -> str:
+        """``preset=..., state_dim=n, action_dim=m, horizon=H, discount=g, ...``; a value that took the
+        no-preset default is marked ``[default]``."""
+
+        def mark(name: str, value: Any) -> str:
+            return f"{name}={value!r}" + (" [default]" if name in self.defaulted else "")
+
+        noise = "none" if not np.any(self.noise_cov) else f"cov trace {float(np.trace(self.noise_cov)):.3g}"
+        return ", ".join(
+            [
+                f"preset={self.preset!r}",
+                f"state_dim={self.state_dim}",
+                f"action_dim={self.action_dim}",
+                mark("horizon", self.horizon),
+                mark("discount", self.discount),
+                mark("action_bound", self.action_bound),
+                f"noise={noise}" + (" [default]" if "noise_cov" in self.defaulted else ""),
+            ]
+        )
 
     @property
     def state_dim(self) -> int:
@@ -135,9 +170,11 @@ def make_problem(**kwargs: Any) -> LQProblem:
     """Build an :class:`LQProblem` from the environment's keyword arguments.
 
     ``preset=None`` with no ``A`` means ``"scalar"``; ``preset=None`` with ``A`` means no preset
-    (then ``B``, ``Q``, ``R`` are required and the rest defaults to no noise, ``x_0 ~ N(0, I)``,
-    horizon 100, discount 1, unbounded action). With a preset, the other arguments override its
-    values. ``noise_std`` (isotropic standard deviation) and ``noise_cov`` are alternatives.
+    (then ``B``, ``Q``, ``R`` are required and the rest defaults to the textbook LQR setting: no
+    noise, ``x_0 ~ N(0, I)``, horizon :data:`DEFAULT_HORIZON` = 100, discount
+    :data:`DEFAULT_DISCOUNT` = 1, unbounded action; :attr:`LQProblem.defaulted` names those taken).
+    With a preset, the other arguments override its values. ``noise_std`` (isotropic standard
+    deviation) and ``noise_cov`` are alternatives.
     """
     reject_unknown(kwargs, _ARGUMENTS, where="LinearQuadraticEnv")
     # None means "not given" except for action_bound, where None is a value (unbounded).
@@ -145,21 +182,27 @@ def make_problem(**kwargs: Any) -> LQProblem:
     preset = given.pop("preset", None)
     if preset is None and "A" not in given:
         preset = "scalar"
+    defaulted: tuple[str, ...] = ()
     if preset is not None:
         values = linear_quadratic_preset(preset)
     else:
         missing = [k for k in ("B", "Q", "R") if k not in given]
         if missing:
-            raise ValueError(f"{missing[0]}: expected a matrix when A is given without a preset")
+            raise ValueError(
+                f"{missing[0]}: expected a matrix when A is given without a preset "
+                f"(or preset= one of {list(PRESETS)})"
+            )
         n = lq._matrix(given["A"], name="A").shape[0]
         values = dict(
             noise_cov=np.zeros((n, n)),
-            horizon=100,
-            discount=1.0,
+            horizon=DEFAULT_HORIZON,
+            discount=DEFAULT_DISCOUNT,
             init_mean=np.zeros(n),
             init_cov=np.eye(n),
             action_bound=None,
         )
+        unset = set(values) - set(given) - ({"noise_cov"} if "noise_std" in given else set())
+        defaulted = tuple(k for k in values if k in unset)
     noise_std = given.pop("noise_std", None)
     if noise_std is not None:
         if given.get("noise_cov") is not None:
@@ -184,7 +227,9 @@ def make_problem(**kwargs: Any) -> LQProblem:
         bound = float(bound)
         if not np.isfinite(bound) or bound <= 0:
             raise ValueError(f"action_bound: expected a positive finite number or None, got {bound}")
-    return LQProblem(A, B, Q, R, noise_cov, int(horizon), discount, init_mean, init_cov, bound)
+    return LQProblem(
+        A, B, Q, R, noise_cov, int(horizon), discount, init_mean, init_cov, bound, preset, defaulted
+    )
 
 
 def _spaces(problem: LQProblem) -> tuple[spaces.Box, spaces.Box]:
@@ -204,6 +249,14 @@ class _LQClosedForms:
     def discount(self) -> float:
         """The discount the closed forms use (the environment's rewards are undiscounted)."""
         return self.problem.discount
+
+    def __repr__(self) -> str:
+        head = type(self).__name__ + (f"<{self.spec.id}>" if getattr(self, "spec", None) else "")
+        copies = f"num_envs={self.num_envs}, " if isinstance(self, VectorEnv) else ""
+        return f"{head}({copies}{self.problem.summary()})"
+
+    def __str__(self) -> str:  # how gymnasium's wrappers show the environment: <Wrapper<env>>
+        return f"<{self!r}>"
 
     @property
     def horizon(self) -> int:
@@ -269,7 +322,9 @@ class LinearQuadraticEnv(_LQClosedForms, gym.Env):
     Keyword arguments (all optional; see :func:`make_problem` for how they combine):
     ``preset`` (``"scalar"`` or ``"cartpole"``), ``A``, ``B``, ``Q``, ``R``, ``noise_cov`` or
     ``noise_std``, ``horizon``, ``discount``, ``init_mean``, ``init_cov``, ``action_bound``
-    (``None``: ``Box(-inf, inf)``).
+    (``None``: ``Box(-inf, inf)``). A system given by ``A``, ``B``, ``Q``, ``R`` without a preset
+    has, unless given, horizon 100 and discount 1 (the undiscounted LQR cost), no noise,
+    ``x_0 ~ N(0, I)`` and an unbounded action; the ``repr`` marks such values ``[default]``.
 
     Observation: the state ``[n]`` (float64). Action: ``[m]`` (float64). ``info`` is empty.
     A state that overflows to inf raises ``FloatingPointError`` rather than returning it.
