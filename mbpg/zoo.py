@@ -105,6 +105,19 @@ HYPERPARAMS: dict[str, dict[str, dict[str, Any]]] = {
             "clip_range": 0.2,
         },
     },
+    # PGPE on CartPole-v1 with a linear threshold policy (scale-invariant in its 5 parameters): the
+    # settings of bench/episode_based_cartpole.py; the defaults solve 1 of seeds 0-2 within 3000
+    # episodes, these all 3 (tests/test_defaults.py).
+    "pgpe": {
+        "CartPole-v1": {
+            "learning_rate": 1.0,
+            "learning_rate_std": 0.1,
+            "initial_std": 1.0,
+            "num_samples": 5,
+            "symmetric": True,
+            "reward_normalization": "max",
+        },
+    },
     # A smaller PETS than the paper's, so a real Pendulum step costs tens of milliseconds.
     "pets": {
         "Pendulum-v1": {
@@ -214,6 +227,8 @@ def kohl_stone(env: gym.Env, seed: int, *, policy: Any = None, **overrides: Any)
 
 
 def pgpe(env: gym.Env, seed: int, *, policy: Any = None, **overrides: Any) -> Any:
+    """Symmetric PGPE on a linear deterministic policy; on CartPole-v1 with the settings of
+    :data:`HYPERPARAMS` (Sehnke et al.'s reward normalisation, Sec. 2.4), elsewhere PGPEConfig's."""
     from mbpg.learners import PGPE, PGPEConfig
 
     cfg = learner_config("pgpe", PGPEConfig, env, seed, **overrides)
