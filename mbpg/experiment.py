@@ -391,11 +391,11 @@ def read_job_file(
             f"of mbpg, or not a job result); {advice}"
         )
     try:
-        for name, kind in (("key", dict), ("sha256", str)):
+        for name, kind, what in (("key", dict, "an object"), ("sha256", str, "a string")):
             if name not in content:
                 raise ValueError(f"{name}: missing")
             if not isinstance(content[name], kind):
-                raise ValueError(f"{name}: expected a {kind.__name__}, got {_shown(content[name])}")
+                raise ValueError(f"{name}: expected {what}, got {_shown(content[name])}")
         if check is not None:
             check(content)
     except ValueError as exc:
@@ -426,12 +426,16 @@ def _check_compare_content(content: Mapping[str, Any]) -> None:
         raise ValueError("where: missing")
     if not isinstance(where, dict):
         raise ValueError(f"where: expected an object, got {_shown(where)}")
-    for name, kind in (("node", str), ("host", str), ("pid", int)):
+    for name, kind, what in (
+        ("node", str, "a string"),
+        ("host", str, "a string"),
+        ("pid", int, "an integer"),
+    ):
         value = where.get(name, _ABSENT)
         if value is _ABSENT:
             raise ValueError(f"where.{name}: missing")
         if not isinstance(value, kind) or isinstance(value, bool):
-            raise ValueError(f"where.{name}: expected a {kind.__name__}, got {_shown(value)}")
+            raise ValueError(f"where.{name}: expected {what}, got {_shown(value)}")
 
 
 def _check_saved_content(content: Mapping[str, Any]) -> None:
@@ -770,7 +774,11 @@ class Comparison:
                     "seeds": len(by_seed),
                     "final_return_mean": float(final.mean()) if len(final) else float("nan"),
                     "final_return_std": float(final.std()) if len(final) else float("nan"),
-                    "wall_time_mean": float(np.mean([c.wall_time[-1] for c in by_seed.values()])),
+                    "wall_time_mean": (
+                        float(np.mean([c.wall_time[-1] for c in by_seed.values()]))
+                        if by_seed
+                        else float("nan")
+                    ),
                 }
             )
         return rows
