@@ -12,14 +12,17 @@ supervised step ``pi_hat = argmin_pi E_{s ~ d_pi*} [l(s, pi)]`` over the expert'
 
 Two ways to fit (``BCConfig.method``):
 
-* ``"adam"`` (default): minibatch Adam, a seeded validation split over transitions, and early
-  stopping on the validation loss with the best parameters restored;
+* ``"adam"`` (default): minibatch Adam, a seeded validation split over transitions (10% unless
+  ``validation_fraction`` says otherwise), and early stopping on the validation loss with the best
+  parameters restored;
 * ``"lstsq"``: the closed-form (ridge) least-squares fit of a policy whose mean is linear in its
   features, :class:`~mbpg.policies.LinearGaussianPolicy` (``W``, and ``b`` when it has a bias) and
   :class:`~mbpg.policies.LinearFeedbackPolicy` (``K``, regressing on ``x - x_ref``):
   ``min_{W, b} sum_i ||a*_i - W phi(s_i) - b||^2 + ridge ||W||_F^2`` (the bias is not penalised),
   solved by an orthogonal factorisation of the design matrix (``numpy.linalg.lstsq``), not the
   normal equations, so an ill-conditioned state distribution loses no more digits than it must.
+  It has no early stopping, so by default it fits on every transition (an explicit
+  ``validation_fraction`` still holds some out and reports their loss).
   This is the maximum-likelihood mean of a linear Gaussian for any fixed ``sigma`` and the squared
   error minimiser of a linear feedback law, in one solve. On the cart-pole LQ problem (3 noise-free
   expert episodes, ``K`` up to 84 in size) it recovers ``K`` to ~1e-14, while Adam at learning rate
@@ -51,6 +54,8 @@ from mbpg.learners.base import check_finite, check_positive
 from mbpg.policies import LinearFeedbackPolicy, LinearGaussianPolicy
 
 METHODS = ("adam", "lstsq")
+#: The validation share of each method when ``BCConfig.validation_fraction`` is None.
+DEFAULT_VALIDATION_FRACTION = {"adam": 0.1, "lstsq": 0.0}
 
 
 @dataclass(frozen=True)
@@ -63,9 +68,11 @@ class BCConfig:
     """Transitions per minibatch (the last one of an epoch may be smaller)."""
     epochs: int = 100
     """Passes over the training transitions (at most; see ``patience``)."""
-    validation_fraction: float = 0.1
+    validation_fraction: float | None = None
     """Share of transitions held out (seeded) for the validation loss, in [0, 1); 0 trains on all
-    of them and disables early stopping."""
+    of them and disables early stopping. ``None``: the method's default
+    (:attr:`held_out_fraction`), 0.1 for ``"adam"`` (for early stopping) and 0 for ``"lstsq"``
+    (a closed-form fit with nothing to stop early)."""
     patience: int | None = 10
     """Stop after this many epochs without a new best validation loss, and restore the best
     parameters; None trains for all ``epochs`` (still restoring the best)."""
@@ -76,7 +83,8 @@ class BCConfig:
     method: str = "adam"
     """``"adam"`` (gradient steps, any policy) or ``"lstsq"`` (closed-form least squares, for
     LinearGaussianPolicy and LinearFeedbackPolicy only; ``learning_rate``, ``batch_size``,
-    ``epochs`` and ``patience`` do not apply to it, the validation split does)."""
+    ``epochs`` and ``patience`` do not apply to it; it uses every transition unless
+    ``validation_fraction`` is given)."""
     ridge: float = 0.0
     """Ridge penalty ``ridge ||W||_F^2`` of ``"lstsq"`` (>= 0; on the sum, not the mean, of the
     squared errors); must be 0 for ``"adam"``. With 0, data that do not determine ``W`` (fewer
@@ -99,9 +107,14 @@ class BCConfig:
             )
         check_positive(self, "learning_rate")
         check_positive(self, "batch_size", "epochs", integer=True)
-        if not 0.0 <= self.validation_fraction < 1.0:
+        if self.validation_fraction is not None and not (
+            isinstance(self.validation_fraction, (int, float))
+            and not isinstance(self.validation_fraction, bool)
+            and 0.0 <= self.validation_fraction < 1.0
+        ):
             raise ValueError(
-                f"BCConfig.validation_fraction: expected a value in [0, 1), got {self.validation_fraction!r}"
+                "BCConfig.validation_fraction: expected None (the method's default) or a value in "
+                f"[0, 1), got {self.validation_fraction!r}"
             )
         if self.patience is not None:
             check_positive(self, "patience", integer=True)
@@ -112,6 +125,14 @@ class BCConfig:
         if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)):
             raise ValueError(f"BCConfig.seed: expected an integer, got {self.seed!r}")
 
+    @property
+    def held_out_fraction(self) -> float:
+        """The validation share :meth:`BehaviourCloning.fit` uses: ``validation_fraction``, or where
+        it is ``None`` 0.1 for ``"adam"`` and 0 for ``"lstsq"``."""
+        if self.validation_fraction is not None:
+            return float(self.validation_fraction)
+        return DEFAULT_VALIDATION_FRACTION[self.method]
+
 
 @dataclass(frozen=True)
 class BCMetrics:
@@ -121,7 +142,7 @@ class BCMetrics:
       the epoch's minibatches;
     * ``validation_loss [epochs run]`` — the imitation loss (negative log-likelihood or squared
       error, without the entropy term) on the held-out transitions after each epoch; empty when
-      ``validation_fraction == 0``;
+      nothing is held out (``BCConfig.held_out_fraction == 0``, the default of ``"lstsq"``);
     * ``best_epoch`` — index of the epoch whose parameters the policy holds (the last one without
       validation); ``stopped_early`` — whether ``patience`` ended training before ``epochs``;
     * ``num_train``, ``num_validation`` — transitions in each split;
@@ -216,13 +237,14 @@ class BehaviourCloning:
         obs, act = self._tensors(demonstrations)
         M = len(demonstrations)
         gen = torch.Generator().manual_seed(int(cfg.seed))
-        n_val = round(cfg.validation_fraction * M) if cfg.validation_fraction > 0 else 0
-        if cfg.validation_fraction > 0:
+        fraction = cfg.held_out_fraction
+        n_val = round(fraction * M) if fraction > 0 else 0
+        if fraction > 0:
             n_val = max(1, n_val)
             if n_val >= M:
                 raise ValueError(
                     f"demonstrations: {M} transitions leave none for training with "
-                    f"validation_fraction={cfg.validation_fraction}; collect more or lower it"
+                    f"validation_fraction={fraction}; collect more or lower it"
                 )
         perm = torch.randperm(M, generator=gen)
         val_idx, train_idx = perm[:n_val], perm[n_val:]

@@ -15,7 +15,7 @@ from imitation.demonstrations import collect_demonstrations
 from mbpg.policies import GaussianMLPPolicy, LinearFeedbackPolicy, LinearGaussianPolicy
 
 LQ = "mbpg/LinearQuadratic-v0"
-LSTSQ = BCConfig(method="lstsq", validation_fraction=0.0)
+LSTSQ = BCConfig(method="lstsq")  # every transition: the default of the closed form
 
 
 def expert_demos(preset: str, episodes: int, seed: int = 0):
@@ -39,6 +39,20 @@ def test_lstsq_recovers_the_lqr_gain(preset, kind):
     assert max(metrics.residual_rms) < 1e-8 and metrics.best_epoch == 0 and len(metrics.train_loss) == 1
     if kind == "gaussian":  # sigma is left as it was
         np.testing.assert_allclose(policy.log_std.exp().detach().numpy(), 0.3)
+
+
+def test_lstsq_fits_on_every_transition_by_default_and_adam_holds_out_ten_percent():
+    env, K, demos = expert_demos("scalar", episodes=2)
+    policy = LinearFeedbackPolicy(env.observation_space, env.action_space)
+    metrics = BehaviourCloning(policy, BCConfig(method="lstsq")).fit(demos)
+    assert (metrics.num_train, metrics.num_validation, metrics.validation_loss) == (len(demos), 0, ())
+    assert BCConfig(method="lstsq").held_out_fraction == 0.0 and BCConfig().held_out_fraction == 0.1
+    adam = BehaviourCloning(policy, BCConfig(epochs=1)).fit(demos)
+    assert adam.num_validation == round(0.1 * len(demos)) and len(adam.validation_loss) == 1
+    held = BehaviourCloning(policy, BCConfig(method="lstsq", validation_fraction=0.2)).fit(demos)
+    assert held.num_validation == round(0.2 * len(demos)) and len(held.validation_loss) == 1
+    with pytest.raises(ValueError, match=r"BCConfig.validation_fraction: expected None .* got 1.0"):
+        BCConfig(method="lstsq", validation_fraction=1.0)
 
 
 def test_adam_does_not_recover_the_cartpole_gain_but_lstsq_does():
@@ -101,5 +115,5 @@ def test_lstsq_refuses_what_it_cannot_fit():
     with pytest.raises(ValueError, match="span 3 of the 4 directions"):
         BehaviourCloning(policy, LSTSQ).fit(one_state)
     np.testing.assert_array_equal(policy.feedback_gain, 0.0)  # untouched
-    BehaviourCloning(policy, BCConfig(method="lstsq", ridge=1e-6, validation_fraction=0.0)).fit(one_state)
+    BehaviourCloning(policy, BCConfig(method="lstsq", ridge=1e-6)).fit(one_state)
     assert np.all(np.isfinite(policy.feedback_gain))
