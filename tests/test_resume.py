@@ -290,3 +290,76 @@ def test_cadence_is_part_of_the_run_and_checkpoint_files_do_not_change_it(tmp_pa
     assert not all(
         torch.equal(p, q) for p, q in zip(a.policy.parameters(), c.policy.parameters(), strict=True)
     )
+
+
+def _forged(path: Path, payload: bytes) -> None:
+    """A checkpoint file around ``payload`` with a matching checksum (it passes every check but
+    the unpickling of the payload)."""
+    import hashlib
+
+    from mbpg.checkpoint import FORMAT, atomic_write
+
+    outer = {
+        "format": FORMAT,
+        "sha256": hashlib.sha256(payload).hexdigest(),
+        "payload": torch.frombuffer(bytearray(payload), dtype=torch.uint8),
+    }
+    atomic_write(path, lambda fh: torch.save(outer, fh))
+
+
+class _Touch:
+    """Unpickling this creates ``marker`` (if the unpickler runs what a pickle names)."""
+
+    def __init__(self, marker: str) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        return (open, (self.marker, "w"))
+
+
+@pytest.mark.parametrize("payload", ["garbage", "malicious"])
+def test_a_payload_that_fails_to_unpickle_falls_back_to_the_previous_checkpoint(tmp_path, payload):
+    import io
+
+    from mbpg.checkpoint import load_checkpoint, save_rotating_checkpoint
+
+    save_rotating_checkpoint(tmp_path, {"x": torch.tensor([1.0])})
+    save_rotating_checkpoint(tmp_path, {"x": torch.tensor([2.0])})
+    marker = tmp_path / "ran"
+    if payload == "garbage":
+        data = b"\x80\x04 not a pickle at all"
+    else:
+        buf = io.BytesIO()
+        torch.save({"x": _Touch(str(marker))}, buf)
+        data = buf.getvalue()
+    _forged(tmp_path / "latest.pt", data)
+    with pytest.raises(CheckpointError, match=r"latest\.pt: the checkpoint's payload cannot be loaded"):
+        load_checkpoint(tmp_path / "latest.pt")
+    with pytest.warns(
+        RuntimeWarning, match=r"(?s)latest\.pt: the checkpoint.s payload cannot be loaded.*previous"
+    ):
+        state, path = load_resumable_checkpoint(tmp_path)
+    assert path.name == "previous.pt" and torch.equal(state["x"], torch.tensor([1.0]))
+    assert not marker.exists()  # weights_only: the pickle's callable never ran
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX modes")
+@pytest.mark.parametrize("umask", [0o022, 0o002, 0o077])
+def test_atomic_writes_get_the_mode_of_an_ordinary_file(tmp_path, umask):
+    from mbpg.checkpoint import atomic_write, save_rotating_checkpoint
+
+    old = os.umask(umask)
+    try:
+        atomic_write(tmp_path / "a.txt", lambda fh: fh.write(b"new"))
+        with open(tmp_path / "ordinary.txt", "w") as fh:
+            fh.write("for comparison")
+        save_rotating_checkpoint(tmp_path / "ck", {"x": torch.zeros(1)})
+        save_rotating_checkpoint(tmp_path / "ck", {"x": torch.ones(1)})
+    finally:
+        os.umask(old)
+    expected = 0o666 & ~umask
+    assert (tmp_path / "ordinary.txt").stat().st_mode & 0o777 == expected
+    for path in (tmp_path / "a.txt", tmp_path / "ck" / "latest.pt", tmp_path / "ck" / "previous.pt"):
+        assert path.stat().st_mode & 0o777 == expected, (path, oct(path.stat().st_mode))
+    assert (tmp_path / "a.txt").read_bytes() == b"new"
+    assert not list(tmp_path.rglob("*.tmp"))  # no temporary file left beside them
