@@ -605,6 +605,7 @@ class RunFolder:
         self._lock.acquire()
         try:
             self._check_contents()
+            check_writable(self.path / "jobs")  # where every job writes its result
         except BaseException:
             self._lock.release()
             raise

@@ -83,9 +83,10 @@ class Curve:
         """The inverse of :meth:`to_dict`, every field checked: a ``ValueError`` names the first
         field that is missing or wrong (``steps[3]: expected an integer, got 100.7``).
 
-        ``steps`` and ``episodes`` are integers >= 0 (``steps`` non-decreasing), ``wall_time``
-        finite seconds >= 0, ``return_mean`` and ``return_std`` numbers (NaN and infinities are
-        kept: a diverged policy has them), all ``[P]`` lists of one length ``P >= 1``.
+        ``steps`` and ``episodes`` are integers >= 0 (``steps`` non-decreasing), ``wall_time``,
+        ``return_mean`` and ``return_std`` finite numbers (``wall_time`` and ``return_std`` >= 0:
+        :func:`mbpg.rollout.evaluate` refuses non-finite returns), all ``[P]`` lists of one length
+        ``P >= 1``.
         """
         if not isinstance(data, Mapping):
             raise ValueError(f"expected a mapping of {', '.join(CURVE_COLUMNS)}, got {type(data).__name__}")
@@ -109,11 +110,11 @@ class Curve:
                     ok = isinstance(v, int) and not isinstance(v, bool) and v >= 0
                     what = "an integer >= 0"
                 else:
-                    ok = isinstance(v, (int, float)) and not isinstance(v, bool)
-                    what = "a number"
-                    if name == "wall_time":
-                        ok = ok and math.isfinite(v) and v >= 0
-                        what = "finite seconds >= 0"
+                    ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                    what = "a finite number"
+                    if name in ("wall_time", "return_std"):
+                        ok = ok and v >= 0
+                        what = "a finite number >= 0"
                 if not ok:
                     raise ValueError(f"{name}[{i}]: expected {what}, got {_shown(v)}")
         steps = data["steps"]

@@ -139,6 +139,28 @@ def test_resume_with_another_factory_setting_is_refused_naming_the_field(tmp_pat
     assert again.jobs["rl"][0]["from_file"] and CALLS == []
 
 
+def test_an_imitate_refine_run_resumed_with_another_refiner_is_refused(tmp_path):
+    # The case end to end: a PPO run folder resumed with the td3 refiner.
+    from pipelines.imitate_refine import ImitateRefineConfig, run_imitate_refine
+
+    args = {
+        "budget": 512,
+        "seeds": (0,),
+        "eval_episodes": 1,
+        "config": ImitateRefineConfig(demo_episodes=1, bc_epochs=20),
+        "runner": "serial",
+        "progress": False,
+    }
+    first = run_imitate_refine(tmp_path, **args)
+    again = run_imitate_refine(tmp_path, **args, resume=True)
+    assert all(info["from_file"] for by_seed in again.comparison.jobs.values() for info in by_seed.values())
+    for entry, by_seed in first.comparison.curves.items():
+        assert np.array_equal(by_seed[0].return_mean, again.comparison.curves[entry][0].return_mean)
+    with pytest.raises(ValueError) as info:
+        run_imitate_refine(tmp_path, **args, resume=True, refiner="td3")
+    assert "factory.plan.refiner.name: 'ppo' there, 'td3' now" in one_line(info), one_line(info)
+
+
 def test_resume_with_other_jobs_is_refused_by_the_manifest(tmp_path):
     run(tmp_path)
     with pytest.raises(RunFolderError, match=r"run\.json: a resume with other jobs.*gpomdp__seed1"):
@@ -345,7 +367,11 @@ EDITS = {
         lambda d: d["curve"]["wall_time"].__setitem__(0, float("nan")),
         r"curve\.wall_time\[0\]",
     ),
-    "NaN return": (lambda d: d["curve"]["return_mean"].__setitem__(0, float("nan")), "edited or damaged"),
+    "NaN return": (
+        lambda d: d["curve"]["return_mean"].__setitem__(0, float("nan")),
+        r"curve\.return_mean\[0\]: expected a finite number, got nan",
+    ),
+    "negative std": (lambda d: d["curve"]["return_std"].__setitem__(0, -0.5), r"curve\.return_std\[0\]"),
     "edited return": (lambda d: d["curve"]["return_mean"].__setitem__(0, 0.0), "edited or damaged"),
     "edited key": (lambda d: d["key"].__setitem__("budget", 401), "edited or damaged"),
     "missing curve": (lambda d: d.pop("curve"), "curve: missing"),
