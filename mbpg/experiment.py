@@ -167,7 +167,8 @@ def describe(obj: Any) -> Any:
     "module.qualname"}``; a ``functools.partial`` as its function, ``__args__`` and keywords; a
     dataclass as its type and fields; arrays and tensors as dtype, shape and a SHA-256 of their bytes;
     a ``torch.nn.Module`` as its type and ``state_dict()``; random generators by their state; other
-    objects as their type and attributes (a repr with a memory address is left out).
+    objects as their type and attributes (a repr with a memory address is left out). A lambda or a
+    local function, which its name does not identify, adds a hash of its code and its closure.
     """
     return _describe(obj, 0, frozenset())
 
@@ -182,6 +183,11 @@ def _sha256(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
+def _code_digest(code: types.CodeType) -> str:
+    consts = [_code_digest(c) if isinstance(c, types.CodeType) else repr(c) for c in code.co_consts]
+    return _sha256(code.co_code + repr((consts, code.co_names)).encode())
+
+
 def _describe(obj: Any, depth: int, seen: frozenset[int]) -> Any:
     if obj is None or isinstance(obj, (bool, str)):
         return obj
@@ -194,6 +200,16 @@ def _describe(obj: Any, depth: int, seen: frozenset[int]) -> Any:
         return str(obj)
     if isinstance(obj, (bytes, bytearray)):
         return {"__bytes__": _sha256(bytes(obj))}
+    if isinstance(obj, types.FunctionType) and "<" in obj.__qualname__:
+        # A lambda or local function: its name does not tell two apart, its code and closure do.
+        code = obj.__code__
+        cells = [c.cell_contents if c.cell_contents is not obj else None for c in obj.__closure__ or ()]
+        return {
+            "__callable__": _qualname(obj),
+            "code": _code_digest(code),
+            "closure": _describe(cells, depth + 1, seen | {id(obj)}),
+            "defaults": _describe([obj.__defaults__, obj.__kwdefaults__], depth + 1, seen | {id(obj)}),
+        }
     if isinstance(obj, (type, types.FunctionType, types.BuiltinFunctionType)):
         return {"__callable__": _qualname(obj)}
     if isinstance(obj, types.ModuleType):
@@ -214,7 +230,9 @@ def _describe(obj: Any, depth: int, seen: frozenset[int]) -> Any:
     if isinstance(obj, types.MethodType):
         return {"__callable__": _qualname(obj.__func__), "__self__": sub(obj.__self__)}
     if isinstance(obj, Mapping):
-        items = sorted(((k if isinstance(k, str) else repr(k)), v) for k, v in obj.items())
+        items = sorted(
+            (((k if isinstance(k, str) else repr(k)), v) for k, v in obj.items()), key=lambda kv: kv[0]
+        )
         return {k: sub(v) for k, v in items}
     if isinstance(obj, (list, tuple)):
         return [sub(v) for v in obj]

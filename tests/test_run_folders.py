@@ -107,6 +107,38 @@ def test_describe_tells_factories_and_settings_apart():
     assert diff == ("plan.refiner", "ppo", "td3")
 
 
+def rich_factory():
+    """A factory whose keywords hold a dataclass config, a network, an array, a generator and a lambda."""
+    torch.manual_seed(0)
+    return functools.partial(
+        planned,
+        plan=Plan("ppo"),
+        config=LikelihoodRatioConfig(learning_rate=0.05, seed=3),
+        net=torch.nn.Sequential(torch.nn.Linear(3, 4), torch.nn.Tanh()),
+        gain=np.eye(2),
+        rng=np.random.default_rng(5),
+        scale=lambda x: [2 * v for v in x],
+        options={2: "b", "a": {1, 2}},
+    )
+
+
+def test_a_key_is_the_same_in_another_process():
+    # A resume is another process: the key must not depend on addresses, hash seeds or orders.
+    spec = JobSpec("e", rich_factory(), ENV, {"preset": "scalar"}, 1, 400, 200, 2, True)
+    code = (
+        "import json\nfrom mbpg.experiment import JobSpec\n"
+        "from tests.test_run_folders import ENV, rich_factory\n"
+        "spec = JobSpec('e', rich_factory(), ENV, {'preset': 'scalar'}, 1, 400, 200, 2, True)\n"
+        "print(json.dumps(spec.key()))\n"
+    )
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = {**os.environ, "PYTHONHASHSEED": "123", "OMP_NUM_THREADS": "1"}
+    out = subprocess.run([sys.executable, "-c", code], cwd=root, env=env, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout) == spec.key()
+    assert spec.key()["factory"]["config"]["learning_rate"] == 0.05
+
+
 def test_resume_with_another_factory_setting_is_refused_naming_the_field(tmp_path):
     run(tmp_path, {"rl": functools.partial(planned, plan=Plan("ppo"))})
     CALLS.clear()
