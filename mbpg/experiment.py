@@ -521,7 +521,12 @@ class _FolderLock:
     def acquire(self) -> None:
         if _fcntl is not None:
             path = self.folder / LOCK_FILE
-            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+            try:
+                fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+            except OSError as exc:
+                raise RunFolderError(
+                    f"out_dir: cannot open the lock file {path}: {exc.strerror or exc}"
+                ) from None
             try:
                 _fcntl.flock(fd, _fcntl.LOCK_EX | _fcntl.LOCK_NB)
             except OSError as exc:
@@ -1195,7 +1200,13 @@ def _saved_job(job_fn: Callable[[Any], Any], spec: Any) -> Any:
 
 
 def run_saved_jobs(
-    job_fn: Callable[[Any], Any], specs: Sequence[Any], *, resume: bool = False, **runner: Any
+    job_fn: Callable[[Any], Any],
+    specs: Sequence[Any],
+    *,
+    resume: bool = False,
+    out_dir: str | Path | None = None,
+    overwrite: bool = False,
+    **runner: Any,
 ) -> list[Any]:
     """:func:`run_jobs` for jobs whose results survive the run: each job writes its (JSON) result
     atomically to ``spec.result_path`` as it finishes; with ``resume=True`` a job whose file holds
@@ -1203,10 +1214,28 @@ def run_saved_jobs(
 
     ``runner`` holds :func:`run_jobs`' keywords; failures come back as :class:`JobFailure`. The
     folders of the result files are checked writable before any job starts (:func:`check_writable`).
+    With ``out_dir`` (the run folder holding the result files) the run also holds it as a
+    :class:`RunFolder`: locked, refused if it holds another run's results (unless ``resume`` or
+    ``overwrite``), its ``run.json`` listing every job's key (named by its result file).
     """
     specs = list(specs)
-    for folder in sorted({str(spec.result_path.parent) for spec in specs if spec.result_path is not None}):
-        check_writable(folder, "result_path")
+    if out_dir is None:
+        if overwrite:
+            raise ValueError("overwrite=True needs the out_dir of the run, got out_dir=None")
+        return _run_saved_jobs(job_fn, specs, resume, None, runner)
+    with RunFolder(out_dir, resume=resume, overwrite=overwrite) as folder:
+        return _run_saved_jobs(job_fn, specs, resume, folder, runner)
+
+
+def _run_saved_jobs(
+    job_fn: Callable[[Any], Any],
+    specs: list[Any],
+    resume: bool,
+    folder: RunFolder | None,
+    runner: dict[str, Any],
+) -> list[Any]:
+    for parent in sorted({str(spec.result_path.parent) for spec in specs if spec.result_path is not None}):
+        check_writable(parent, "result_path")
     out: list[Any] = [None] * len(specs)
     todo = []
     for i, spec in enumerate(specs):
@@ -1215,10 +1244,21 @@ def run_saved_jobs(
             todo.append(i)
         else:
             out[i] = saved["result"]
+    if folder is not None:
+        names = {_saved_job_name(spec, i): spec.key() for i, spec in enumerate(specs)}
+        folder.start(names, {"jobs": len(specs), "runner": runner.get("runner", "process")})
     results = run_jobs(functools.partial(_saved_job, job_fn), [specs[i] for i in todo], **runner)
     for i, result in zip(todo, results, strict=True):
         out[i] = result
+    if folder is not None:
+        failed = sum(isinstance(r, JobFailure) for r in results)
+        folder.finish("failed" if failed else "finished", failed_jobs=failed)
     return out
+
+
+def _saved_job_name(spec: Any, i: int) -> str:
+    path = spec.result_path
+    return path.stem if path is not None else f"job{i}"
 
 
 def compare(

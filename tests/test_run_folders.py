@@ -470,6 +470,31 @@ def test_saved_job_results_are_checked_whole(tmp_path):
         run_saved_jobs(_record, specs, runner="serial", progress=False, resume=True)
 
 
+def test_saved_jobs_with_an_out_dir_hold_it_as_a_run_folder(tmp_path):
+    def specs(n):
+        return [
+            SimpleNamespace(
+                entry="x", seed=s, result_path=tmp_path / "jobs" / f"x{s}.json", key=lambda: {"n": n}
+            )
+            for s in (0, 1)
+        ]
+
+    CALLS.clear()
+    kw = {"runner": "serial", "progress": False, "out_dir": tmp_path}
+    assert run_saved_jobs(_record, specs(1), **kw) == [{"value": 1.5}] * 2
+    manifest = json.loads((tmp_path / "run.json").read_text())
+    assert manifest["jobs"] == {"x0": {"n": 1}, "x1": {"n": 1}} and manifest["status"] == "finished"
+    with pytest.raises(RunFolderError, match="holds the results of an earlier run"):
+        run_saved_jobs(_record, specs(1), **kw)
+    assert run_saved_jobs(_record, specs(1), resume=True, **kw) == [{"value": 1.5}] * 2
+    with pytest.raises(ValueError, match=r"x0\.json: a job of another configuration \(n: 1 there, 2 now\)"):
+        run_saved_jobs(_record, specs(2), resume=True, **kw)
+    assert len(CALLS) == 2  # only the first run ran its jobs
+    with RunFolder(tmp_path, resume=True):
+        with pytest.raises(RunFolderError, match="in use by another run"):
+            run_saved_jobs(_record, specs(1), resume=True, **kw)
+
+
 # -- 7. output files have the mode of ordinary files ---------------------------------------------
 
 
