@@ -237,7 +237,10 @@ class Learner(Protocol):
     """Improves a policy from experience.
 
     ``policy`` is a :class:`Policy` at any time, so a learner can be evaluated mid-run.
-    ``callback(learner, metrics)`` is called after every update; returning ``False`` stops training.
+    ``callback(learner, metrics)`` is called after every update; returning ``False`` stops training
+    (:class:`mbpg.learners.base.EvalCallback` evaluates on a separate environment every so many
+    steps). ``load(path, config=...)`` refuses by default a checkpoint written with another config
+    (``config="checkpoint"`` takes the checkpoint's, ``"current"`` keeps the learner's).
     """
 
     @property
@@ -257,7 +260,7 @@ class Learner(Protocol):
 
     def save(self, path: str | Path) -> None: ...
 
-    def load(self, path: str | Path) -> None: ...
+    def load(self, path: str | Path, *, config: str = "check") -> None: ...
 
 
 @runtime_checkable

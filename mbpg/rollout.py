@@ -31,6 +31,7 @@ refuses a batch holding one before it updates (:func:`first_nonfinite_reward` lo
 from __future__ import annotations
 
 import copy
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -373,6 +374,15 @@ def _copies(env: gym.Env, num_envs: int) -> list[gym.Env]:
         ) from exc
 
 
+def _finite_one(a: np.ndarray) -> bool:
+    # One action of one dimension (the common single-env case): a tenth of the cost of isfinite().all().
+    return math.isfinite(a.item())
+
+
+def _finite_many(a: np.ndarray) -> bool:
+    return bool(np.isfinite(a).all())
+
+
 def _shift(out: tuple[np.ndarray, np.ndarray], start: int) -> tuple[np.ndarray, np.ndarray]:
     # Discrete(n, start): act() returns start.., as the environment wants them.
     return (out[0] + start if start else out[0]), out[1]
@@ -409,6 +419,7 @@ class Sampler:
         self._obs_shape = (self.num_envs, *space.shape) if isinstance(space, spaces.Box) else None
         space = self.action_space
         self._act_shape = (self.num_envs, *space.shape) if isinstance(space, spaces.Box) else (self.num_envs,)
+        self._finite = _finite_one if math.prod(self._act_shape) == 1 else _finite_many
         self.step_limit: int | None = None
         """At most this many steps for a ``steps=`` request (whole vector steps, so up to
         ``num_envs - 1`` more); ``None``: no cap. ``episodes=`` requests are not capped."""
@@ -525,7 +536,7 @@ class Sampler:
         done_count = np.zeros(self.num_envs, dtype=np.int64)
         active = quota > 0 if quota is not None else np.ones(self.num_envs, dtype=bool)
         low, high, start = self._low, self._high, self._start
-        act_shape = self._act_shape
+        act_shape, finite = self._act_shape, self._finite
         act = self._acting(policy, deterministic)
         single = self.num_envs == 1
         next_step_reset = self._next_step_reset
@@ -543,7 +554,7 @@ class Sampler:
                 break
             obs = self._obs
             action, logp = act(obs)
-            if action.shape != act_shape or (action.dtype.kind == "f" and not np.isfinite(action).all()):
+            if action.shape != act_shape or (action.dtype.kind == "f" and not finite(action)):
                 self._refuse_actions(policy, action, t)
             if low is not None:
                 env_action = np.clip(action, low, high)

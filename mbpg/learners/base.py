@@ -559,31 +559,25 @@ class BatchLearner(abc.ABC):
     def _load_state(self, state: dict[str, Any], path: str | Path, *, config: str = "check") -> None:
         if state.get("learner") != self.name:
             raise ValueError(f"{path}: a checkpoint of {state.get('learner')!r}, not of {self.name!r}")
-        if config == "check":
-            differing = config_differences(self.config, state["config"])
-            if differing:
-                shown = "; ".join(f"{k}: checkpoint {a!r}, this learner {b!r}" for k, a, b in differing)
-                raise ValueError(
-                    f"{path}: written with another {type(self.config).__name__} ({shown}); construct the "
-                    "learner with the checkpoint's config, or pass load(..., config='checkpoint') to take "
-                    "the checkpoint's values or config='current' to keep this learner's"
-                )
-        # A checkpoint refused part-way (mismatched loss terms, generator or shape) would leave the
-        # learner half loaded: it is put back as it was before the error is raised.
+        # A checkpoint refused part-way (mismatched loss terms, generator, shape or config) would
+        # leave the learner half loaded: it is put back as it was before the error is raised.
         before = copy.deepcopy(self._state())
         try:
-            self._apply_state(state, path, keep_config=config == "current")
+            self._apply_state(state, path, config=config)
         except Exception:
             self._apply_state(before, path)
             raise
         self._sampler = None
         self._loss_term_log = (-1, {})
 
-    def _apply_state(self, state: dict[str, Any], path: str | Path, *, keep_config: bool = False) -> None:
+    def _apply_state(self, state: dict[str, Any], path: str | Path, *, config: str = "checkpoint") -> None:
+        # The config is compared with the live one before it is replaced, and refused at the end,
+        # so that a structural mismatch (loss terms, shapes, generators) is what gets reported.
+        differing = config_differences(self.config, state["config"]) if config == "check" else []
         if "loss_terms" not in state["extra"]:  # checkpoints without terms hold none
             self.load_loss_terms_state(state.get("loss_terms"), path)
         self._policy.load_state_dict(state["policy"])
-        if not keep_config:
+        if config != "current":
             self.config = restore_config(self.config, state["config"])
         self.iteration, self.total_steps, self.total_episodes = (int(c) for c in state["counters"])
         self.load_extra_state(state["extra"])
@@ -595,6 +589,13 @@ class BatchLearner(abc.ABC):
                         f"{path}: holds the generator {key!r}, which this {self.name} learner does not have"
                     )
                 _restore_generator(live[key], saved, key)
+        if differing:
+            shown = "; ".join(f"{k}: checkpoint {a!r}, this learner {b!r}" for k, a, b in differing)
+            raise ValueError(
+                f"{path}: written with another {type(self.config).__name__} ({shown}); construct the "
+                "learner with the checkpoint's config, or pass load(..., config='checkpoint') to take "
+                "the checkpoint's values or config='current' to keep this learner's"
+            )
 
 
 class EvalCallback:
