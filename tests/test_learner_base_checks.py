@@ -1,6 +1,8 @@
 """The learner base class: seed checks, non-finite rewards, the budget, load's config, the bounded
 update log and the evaluation callback."""
 
+import dataclasses
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -21,7 +23,7 @@ from mbpg.learners import (
     PGPEConfig,
     PPOConfig,
 )
-from mbpg.learners.base import EvalCallback
+from mbpg.learners.base import EvalCallback, config_state
 from mbpg.policies import (
     DeterministicMLPPolicy,
     GaussianMLPPolicy,
@@ -251,3 +253,37 @@ def test_eval_callback_state_travels_in_checkpoints(tmp_path):
     for ev in (written, resumed):
         assert ev.curve.steps.tolist() == whole.curve.steps.tolist() == [400, 800, 1200, 1600]
         assert ev.curve.return_mean.tolist() == whole.curve.return_mean.tolist()
+
+
+@dataclasses.dataclass(frozen=True)
+class _SubConfig:
+    alpha: float = 1.0
+
+
+class _WithSubConfig(GPOMDP):
+    """GPOMDP keeping a further config in its extra state, as DynaPG keeps its inner learner's."""
+
+    def __init__(self, alpha, seed=0):
+        super().__init__(lq_policy(), LikelihoodRatioConfig(batch_episodes=4, seed=seed))
+        self.sub = _SubConfig(alpha)
+
+    def extra_state(self):
+        return {**super().extra_state(), "sub": config_state(self.sub)}
+
+    def load_extra_state(self, state):
+        super().load_extra_state(state)
+        self.sub = self.restored_config(self.sub, state["sub"], name="sub")
+
+
+def test_a_config_kept_in_the_extra_state_follows_the_load_option(tmp_path):
+    a = _WithSubConfig(alpha=2.0)
+    path = a.save(tmp_path / "a.pt")
+    b = _WithSubConfig(alpha=3.0, seed=4)
+    with pytest.raises(ValueError, match=r"seed: checkpoint 0, this learner 4; sub\.alpha: checkpoint 2\.0"):
+        b.load(path)
+    assert b.sub.alpha == 3.0 and b.config.seed == 4
+    b.load(path, config="current")
+    assert b.sub.alpha == 3.0 and b.config.seed == 4
+    b.load(path, config="checkpoint")
+    assert b.sub.alpha == 2.0 and b.config.seed == 0
+    _WithSubConfig(alpha=2.0).load(path)  # the same configs load

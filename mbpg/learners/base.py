@@ -514,7 +514,21 @@ class BatchLearner(abc.ABC):
         return {}
 
     def load_extra_state(self, state: dict[str, Any]) -> None:  # noqa: B027 (a hook; default: nothing)
-        """Restore what :meth:`extra_state` returned."""
+        """Restore what :meth:`extra_state` returned (a config kept there goes through
+        :meth:`restored_config`)."""
+
+    def restored_config(self, current: Any, saved: dict[str, Any], *, name: str) -> Any:
+        """A further config kept in the extra state (DynaPG's inner learner's, called ``name``), from
+        its checkpointed form ``saved`` (:func:`config_state`) as :meth:`load`'s ``config`` says:
+        ``current`` itself for ``"current"``, the checkpoint's values otherwise; with ``"check"``
+        its differing fields are refused with the learner's own, as ``<name>.<field>``."""
+        mode = getattr(self, "_config_on_load", "checkpoint")
+        if mode == "current":
+            return current
+        if mode == "check":
+            differing = config_differences(current, saved)
+            self._config_differing.extend((f"{name}.{k}", a, b) for k, a, b in differing)
+        return restore_config(current, saved)
 
     def _state(self, **more: Any) -> dict[str, Any]:
         extra = self.extra_state()
@@ -567,6 +581,8 @@ class BatchLearner(abc.ABC):
         except Exception:
             self._apply_state(before, path)
             raise
+        finally:
+            self._config_on_load, self._config_differing = "checkpoint", []
         self._sampler = None
         self._loss_term_log = (-1, {})
 
@@ -574,6 +590,7 @@ class BatchLearner(abc.ABC):
         # The config is compared with the live one before it is replaced, and refused at the end,
         # so that a structural mismatch (loss terms, shapes, generators) is what gets reported.
         differing = config_differences(self.config, state["config"]) if config == "check" else []
+        self._config_on_load, self._config_differing = config, differing
         if "loss_terms" not in state["extra"]:  # checkpoints without terms hold none
             self.load_loss_terms_state(state.get("loss_terms"), path)
         self._policy.load_state_dict(state["policy"])
