@@ -16,8 +16,16 @@ expert's value for *every* such reward. The algorithm (Sec. 3):
      projection of ``mu_E`` onto the line through ``mu_bar`` and ``mu_{i-1}``; ``mu_bar_0 = mu_0``),
      ``w_i = mu_E - mu_bar_{i-1}``, ``t_i = ||mu_E - mu_bar_{i-1}||``;
 
-3. stop when ``t_i <= epsilon``; else ``pi_i`` = an optimal policy for the reward ``w_i' phi``
+3. stop when ``t_i <= epsilon``, or when the closest mixture of ``mu_0 .. mu_{i-1}`` (see below)
+   is within ``epsilon`` of ``mu_E``; else ``pi_i`` = an optimal policy for the reward ``w_i' phi``
    (the pluggable inner solver), compute ``mu_i``, go to 2.
+
+The tolerance bounds what is returned: the mixture's distance ``||mu_E - sum_j lambda_j mu_j||``
+(Sec. 3: a mixture within ``epsilon`` is within ``epsilon`` of the expert's value for every
+``||w*|| <= 1``). ``ApprenticeshipResult.converged`` is true exactly when ``mixture_distance <=
+epsilon``. For max-margin the margin is that distance (duality, below); for projection the point
+``mu_bar`` is one mixture and the closest one can be nearer (``mixture_distance <= t``), so a run
+can meet the tolerance before its ``t`` does, and stops then.
 
 With an exact inner solver ``alpha`` lies in (0, 1] (``w' mu_i >= w' mu_E`` and the geometry force
 it), so ``mu_bar`` stays a convex combination of the ``mu_j``; an inexact solver can push it out,
@@ -518,8 +526,11 @@ class ApprenticeshipResult:
       (the projection method's ``||mu_E - mu_bar_i||`` is its own; reported in ``projection_distances``);
     * ``mixture_weights [n + 1]`` — the convex combination of all ``mu_j`` closest to ``mu_E``
       (``mixture_distance`` its distance); ``best_index`` — the single ``mu_j`` closest to ``mu_E``;
-    * ``converged`` (``t <= epsilon``), ``status``, ``inner_statuses``, ``inner_info``,
-      ``clipped_steps`` (projection steps whose ``alpha`` left [0, 1]).
+      with ``nonnegative_weights`` both distances are of the positive part ``||(mu_E - mu)^+||``,
+      which bounds the value gap for every reward ``w >= 0``, ``||w|| <= 1``;
+    * ``converged`` — ``mixture_distance <= epsilon``: the returned mixture meets the tolerance;
+      ``status``, ``inner_statuses``, ``inner_info``, ``clipped_steps`` (projection steps whose
+      ``alpha`` left [0, 1]).
     """
 
     method: str
@@ -651,9 +662,12 @@ class Apprenticeship:
         distances, proj_distances = [], []
         clipped = 0
 
-        def partial(status: str, converged: bool = False) -> ApprenticeshipResult:
+        def closest(M: np.ndarray) -> tuple[np.ndarray, float]:
+            return closest_mixture(M, mu_E, nonnegative_part=cfg.nonnegative_weights)
+
+        def partial(status: str) -> ApprenticeshipResult:
             M = np.array(mus).reshape(len(mus), K)
-            lam, dist = closest_mixture(M, mu_E) if len(mus) else (np.zeros(0), float("nan"))
+            lam, dist = closest(M) if len(mus) else (np.zeros(0), float("nan"))
             best = int(np.argmin(np.linalg.norm(M - mu_E, axis=1))) if len(mus) else -1
             return ApprenticeshipResult(
                 method=cfg.method,
@@ -667,7 +681,7 @@ class Apprenticeship:
                 mixture_weights=lam,
                 mixture_distance=dist,
                 best_index=best,
-                converged=converged,
+                converged=bool(dist <= cfg.epsilon),
                 status=status,
                 inner_statuses=list(statuses),
                 inner_info=list(infos),
@@ -679,7 +693,7 @@ class Apprenticeship:
             mus.append(solution.feature_expectations)
             statuses.append(solution.status)
             infos.append(dict(solution.info))
-            distances.append(closest_mixture(np.array(mus), mu_E)[1])
+            distances.append(closest(np.array(mus))[1])
 
         add(self._solve(w0, 0, partial))
         mu_bar = mus[0].copy()
@@ -700,16 +714,23 @@ class Apprenticeship:
                 t = float(np.linalg.norm(w))
             else:
                 w, t = max_margin_weights(np.array(mus), mu_E, nonnegative=cfg.nonnegative_weights)
-            # Step 3: stop, or the next policy.
-            if t <= cfg.epsilon or i > cfg.max_iterations:
-                converged = t <= cfg.epsilon
-                status = (
-                    f"converged: margin t={t:.4g} <= epsilon={cfg.epsilon:g} after {len(mus) - 1} iterations"
-                    if converged
-                    else f"not converged: margin t={t:.4g} > epsilon={cfg.epsilon:g} after "
-                    f"max_iterations={cfg.max_iterations}"
-                )
-                return dataclasses.replace(partial(status, converged), final_margin=t)
+            # Step 3: stop, or the next policy. The mixture of the mu_j so far is what is returned.
+            d = distances[-1]
+            if t <= cfg.epsilon or d <= cfg.epsilon or i > cfg.max_iterations:
+                done = f"after {len(mus) - 1} iterations (margin t={t:.4g})"
+                if d <= cfg.epsilon:
+                    status = f"converged: mixture distance {d:.4g} <= epsilon={cfg.epsilon:g} {done}"
+                elif t <= cfg.epsilon:
+                    status = (
+                        f"not converged: margin t={t:.4g} <= epsilon={cfg.epsilon:g} but the mixture's "
+                        f"distance {d:.4g} > epsilon {done}"
+                    )
+                else:
+                    status = (
+                        f"not converged: mixture distance {d:.4g} > epsilon={cfg.epsilon:g} "
+                        f"{done}, max_iterations={cfg.max_iterations}"
+                    )
+                return dataclasses.replace(partial(status), final_margin=t)
             norm = float(np.linalg.norm(w))
             w_unit = w / norm if norm > 0 else w
             weights.append(w_unit)

@@ -67,11 +67,37 @@ def test_projection_steps_match_hand_computation():
     np.testing.assert_allclose(result.margins[1:], [np.sqrt(2), 1.0])
     np.testing.assert_allclose(result.projection_distances, [np.sqrt(2), 1.0, np.sqrt(0.2)])
     assert result.final_margin == pytest.approx(np.sqrt(0.2))
-    assert result.policies == ["pi0", "pi1", "pi2"] and not result.converged
-    assert "not converged" in result.status and result.clipped_steps == 0
+    assert result.policies == ["pi0", "pi1", "pi2"] and result.clipped_steps == 0
     # The hull of (0,0), (2,0), (0,2) contains mu_E = (1, 1): the closest mixture reaches it.
     assert result.mixture_distance == pytest.approx(0.0, abs=1e-9)
     np.testing.assert_allclose(result.mixture_weights @ result.feature_expectations, [1.0, 1.0], atol=1e-9)
+    assert result.converged == (result.mixture_distance <= 0.0)  # epsilon = 0: only an exact hit
+
+
+def test_converged_exactly_when_the_returned_mixture_meets_the_tolerance():
+    # The hand case above: after pi_2 projection's t = sqrt(0.2), but the mixture reaches mu_E. With
+    # epsilon = 0.1 the run stops there, converged, although t > epsilon.
+    cfg = ApprenticeshipConfig(method="projection", epsilon=0.1, max_iterations=10)
+    solver = ScriptedSolver([(0, 0), (2, 0), (0, 2)])
+    result = Apprenticeship(solver, cfg).fit([1.0, 1.0], initial_weights=[1.0, 0.0])
+    assert result.iterations == 2 and len(solver.calls) == 3
+    assert result.final_margin == pytest.approx(np.sqrt(0.2)) and result.final_margin > cfg.epsilon
+    assert result.converged and result.mixture_distance <= cfg.epsilon
+    assert result.status.startswith("converged: mixture distance")
+    # Out of iterations: not converged, and the mixture indeed misses the tolerance.
+    short = dataclasses.replace(cfg, max_iterations=1)
+    result = Apprenticeship(ScriptedSolver([(0, 0), (2, 0)]), short).fit([1.0, 1.0], initial_weights=[1, 0])
+    assert not result.converged and result.mixture_distance == pytest.approx(1.0)
+    assert result.status.startswith("not converged: mixture distance 1 > epsilon=0.1")
+    # Both methods, over seeds, on the gridworld: the flag and the returned mixture agree.
+    env, model, expert, mu_E = small_world()
+    for method in ("projection", "max_margin"):
+        for epsilon in (1e-1, 1e-3):
+            cfg = ApprenticeshipConfig(method=method, epsilon=epsilon, max_iterations=15, seed=1)
+            result = Apprenticeship(TabularSolver(model, tolerance=1e-4), cfg).fit(mu_E)
+            mixture = result.mixture_weights @ result.feature_expectations
+            assert result.mixture_distance == pytest.approx(np.linalg.norm(mu_E - mixture), abs=1e-9)
+            assert result.converged == (result.mixture_distance <= epsilon), (method, epsilon, result.status)
 
 
 def test_max_margin_hand_case_and_duality_with_the_primal_qp():
