@@ -2,9 +2,11 @@
 
 An algorithm file subclasses :class:`BatchLearner` once and writes only its maths in ``update``
 (and, for step-based methods, how it samples in ``collect``). Everything around it — the sampler,
-step and episode counters, the progress bar, callbacks, the training curve, atomic checkpoints
-with a checksum, the guard that refuses a non-finite update, and the plumbing of
-:mod:`~mbpg.learners.loss_terms` (binding, logging, decay, checkpointing) — lives here, written once.
+step and episode counters, the budget, the progress bar, callbacks (:class:`EvalCallback` among
+them), the training curve and a bounded log of updates, atomic checkpoints with a checksum and a
+check of the config on load, the checks of the seed and of the rewards, the guard that refuses a
+non-finite update, and the plumbing of :mod:`~mbpg.learners.loss_terms` (binding, logging, decay,
+checkpointing) — lives here, written once.
 """
 
 from __future__ import annotations
