@@ -327,7 +327,7 @@ def test_a_payload_that_fails_to_unpickle_falls_back_to_the_previous_checkpoint(
     save_rotating_checkpoint(tmp_path, {"x": torch.tensor([2.0])})
     marker = tmp_path / "ran"
     if payload == "garbage":
-        data = b"\x80\x04 not a pickle at all"
+        data = b"not a pickle at all"
     else:
         buf = io.BytesIO()
         torch.save({"x": _Touch(str(marker))}, buf)

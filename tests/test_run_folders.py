@@ -347,6 +347,37 @@ def test_a_read_only_out_dir_is_refused_before_any_job(tmp_path):
         out.chmod(0o755)
 
 
+def test_a_folder_that_refuses_writes_is_refused_before_any_job(tmp_path, monkeypatch):
+    # What a read-only folder does to a process that is not root, simulated (tests may run as root).
+    def refuse(*args, **kwargs):
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr(experiment.tempfile, "mkstemp", refuse)
+    CALLS.clear()
+    with pytest.raises(RunFolderError) as info:
+        run(tmp_path)
+    assert one_line(info) == f"out_dir: cannot write in {tmp_path}: Permission denied"
+    assert CALLS == [] and not (tmp_path / "run.json").exists()
+
+
+def test_a_file_system_without_flock_falls_back_to_the_pid_file(tmp_path, monkeypatch):
+    import errno
+
+    class NoFlock:
+        LOCK_EX, LOCK_NB, LOCK_UN = 2, 4, 8
+
+        @staticmethod
+        def flock(fd, op):
+            raise OSError(errno.ENOLCK, "No locks available")
+
+    monkeypatch.setattr(experiment, "_fcntl", NoFlock)
+    with RunFolder(tmp_path):
+        assert (tmp_path / "run.lock.pid").is_file()
+        with pytest.raises(RunFolderError, match="in use by another run"):
+            RunFolder(tmp_path).open()
+    assert not (tmp_path / "run.lock.pid").exists()
+
+
 def _record(spec):
     CALLS.append((spec.entry, spec.seed))
     return {"value": 1.5}
