@@ -72,7 +72,8 @@ def save_checkpoint(path: str | Path, state: dict[str, Any]) -> Path:
 
 def load_checkpoint(path: str | Path) -> dict[str, Any]:
     """Read a checkpoint written by :func:`save_checkpoint`; raise :class:`CheckpointError` naming
-    the file and the reason if it is missing, truncated, corrupted or foreign."""
+    the file and the reason if it is missing, truncated, corrupted or foreign, or if its payload
+    cannot be unpickled with ``weights_only=True`` (every failure of the load is one)."""
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"{path}: no such checkpoint file")
