@@ -32,11 +32,19 @@ state-action visitation of the MaxEnt policy. Two ways to compute ``E_theta[f_ta
   with ``q(tau) = prod_t pi_q(a_t|s_t)`` and ``u`` a reference policy's density (Boularias: uniform;
   Finn: Lebesgue on the actions, ``log u = 0``, the default).
 
-Both maximise a concave objective (minus ``l2/2 ||theta||^2`` when ``MaxEntIRLConfig.l2 > 0``) by
-gradient ascent, Adam or L-BFGS (scipy), recording per iteration the gradient norm, the feature gap
-``||mu_E - E_theta[f]||_inf`` and the log-likelihood. A reward with a constant feature (or one-hot
-state features summing to 1 over a fixed horizon) is identified only up to that direction; ``l2`` picks
-the smallest such ``theta``.
+Both maximise a concave objective minus ``l2/2 ||theta||^2`` (``MaxEntIRLConfig.l2``, default
+1e-3) by gradient ascent, Adam or L-BFGS (scipy), recording per iteration the gradient norm, the
+feature gap ``||mu_E - E_theta[f]||_inf`` and the log-likelihood. A reward with a constant feature
+(or one-hot state features summing to 1 over a fixed horizon) is identified only up to that
+direction; ``l2`` picks the smallest such ``theta``.
+
+Without ``l2`` the objective has a maximiser only when ``mu_E`` lies inside the set of feature
+expectations that policies from ``p_0`` reach. The ``mu_E`` of a few demonstrations generally lies
+outside it (their starts and transitions are a sample, not ``p_0`` and ``P``), and then the objective
+rises without bound along a direction that separates ``mu_E`` from that set; a deterministic
+expert puts ``mu_E`` on its boundary, with the supremum at infinity. ``l2 > 0`` makes the objective
+strongly concave, so it has exactly one maximiser; a fit whose reward ``|theta' phi|`` still passes
+``MaxEntIRLConfig.max_reward`` stops with :class:`MaxEntIRLDivergenceError`.
 """
 
 from __future__ import annotations
@@ -59,6 +67,7 @@ from mbpg.learners.base import check_positive
 from planners.tabular import TabularModel, transition_matrix
 
 OPTIMIZERS = ("gradient", "adam", "lbfgs")
+_ULPS = 16  # soft value iteration's floor on a sweep's change, in float64 spacings of max |V|
 
 
 @dataclass(frozen=True)
@@ -74,20 +83,28 @@ class MaxEntIRLConfig:
     """Most optimiser iterations."""
     tolerance: float = 1e-6
     """Stop once the gradient's Euclidean norm (with the ``l2`` term) is at most this."""
-    l2: float = 0.0
-    """Weight of ``-l2/2 ||theta||^2`` in the objective (>= 0)."""
+    l2: float = 1e-3
+    """Weight of ``-l2/2 ||theta||^2`` in the objective (>= 0). The default keeps the objective
+    bounded (see the module docstring) and moves the fit's feature expectations by ``l2 theta``
+    (the stationarity condition ``mu_E - E_theta[f] = l2 theta``); 0 is the unregularised MaxEnt
+    objective of Ziebart 2008, which has a maximiser only when ``mu_E`` is interior."""
     value_tolerance: float = 1e-12
     """Discounted soft value iteration stops when ``V`` is within this of its fixed point (sup norm,
-    by the contraction bound ``gamma / (1 - gamma) max |V_new - V|``)."""
+    by the contraction bound ``gamma / (1 - gamma) max |V_new - V|``), or as close as float64
+    resolves ``V`` where that is coarser (see :func:`soft_value_iteration`)."""
     max_value_iterations: int = 100_000
     """Most sweeps of discounted soft value iteration (raises if not converged)."""
+    max_reward: float = 1e6
+    """Largest ``max |theta' phi|`` (per step; per trajectory for :class:`SampledMaxEntIRL`) an
+    iterate may reach; beyond it the fit stops with :class:`MaxEntIRLDivergenceError` (a diverging
+    objective, see the module docstring)."""
 
     def __post_init__(self) -> None:
         if self.optimizer not in OPTIMIZERS:
             raise ValueError(
                 f"MaxEntIRLConfig.optimizer: expected one of {OPTIMIZERS}, got {self.optimizer!r}"
             )
-        check_positive(self, "learning_rate", "tolerance", "value_tolerance")
+        check_positive(self, "learning_rate", "tolerance", "value_tolerance", "max_reward")
         check_positive(self, "iterations", "max_value_iterations", integer=True)
         if not (isinstance(self.l2, (int, float)) and np.isfinite(self.l2) and self.l2 >= 0):
             raise ValueError(f"MaxEntIRLConfig.l2: expected a finite value >= 0, got {self.l2!r}")
@@ -210,7 +227,9 @@ def soft_value_iteration(
 
     Finite horizon: ``V_T = 0`` and ``T`` backward sweeps. Discounted: sweeps from ``initial``
     (zeros) until the contraction bound ``gamma / (1 - gamma) max |V_new - V|`` on the distance to the
-    fixed point is at most ``tolerance``; ``RuntimeError`` if ``max_iterations`` run out.
+    fixed point is at most ``tolerance``, or the sweep changed ``V`` by at most 16 float64 spacings
+    of ``max |V|`` (rounding alone changes it by a few: an absolute tolerance below that spacing is
+    never met); ``RuntimeError`` if ``max_iterations`` run out.
     """
     S, A = mdp.num_states, mdp.num_actions
     r = np.asarray(reward, dtype=np.float64)
@@ -231,14 +250,20 @@ def soft_value_iteration(
     v = np.zeros(S) if initial is None else np.asarray(initial, dtype=np.float64).copy()
     for sweep in range(1, max_iterations + 1):
         q = r + gamma * mdp.expected_next(v)
-        new = logsumexp(q, axis=1)
+        top = q.max(axis=1)  # logsumexp over actions (q is finite), without scipy's per-call overhead
+        new = top + np.log(np.exp(q - top[:, None]).sum(axis=1))
         delta = np.abs(new - v).max()
         v = new
-        if delta * gamma / (1.0 - gamma) <= tolerance:
+        # No tighter than float64 resolves V: sweeps change V by rounding alone at a few ulps.
+        bound = max(
+            tolerance, _ULPS * np.finfo(np.float64).eps * float(np.abs(v).max()) * gamma / (1 - gamma)
+        )
+        if delta * gamma / (1.0 - gamma) <= bound:
             return SoftValues(q, v, np.exp(q - v[:, None]), sweep)
     raise RuntimeError(
-        f"soft_value_iteration: not converged after {max_iterations} sweeps (last change {delta:.3g} > "
-        f"tolerance {tolerance:.3g}); raise max_value_iterations or lower the discount"
+        f"soft_value_iteration: not converged after {max_iterations} sweeps (last change {delta:.3g}, "
+        f"needs gamma / (1 - gamma) * change <= {bound:.3g}); raise max_value_iterations or lower the "
+        "discount"
     )
 
 
@@ -295,25 +320,76 @@ class OptimisationTrace:
     feature_gap: tuple[float, ...]
     """``||mu_E - E_theta[f]||_inf``."""
     log_likelihood: tuple[float, ...]
-    """The objective without the ``l2`` term."""
+    """The objective without the ``l2`` term, ``theta' mu_E - sum_s p_0(s) V(s)``: the expert's
+    expected log-likelihood (<= 0) when ``mu_E`` is the feature expectation of a policy from ``p_0``;
+    the ``mu_E`` of a few demonstrations generally is not, and there it can exceed 0."""
+
+
+class MaxEntIRLDivergenceError(RuntimeError):
+    """The fit diverged: an iterate's reward passed ``MaxEntIRLConfig.max_reward`` or its objective
+    was not finite. ``theta [K]`` is that iterate, ``log_likelihood`` the objective (without ``l2``)
+    of the last finite iterate, ``evaluations`` how many points were evaluated, ``trace`` the
+    :class:`OptimisationTrace` so far."""
+
+    def __init__(
+        self, message: str, *, theta: np.ndarray, log_likelihood: float, evaluations: int, trace: Any
+    ) -> None:
+        super().__init__(message)
+        self.theta, self.log_likelihood = theta, log_likelihood
+        self.evaluations, self.trace = evaluations, trace
 
 
 def _maximise(
-    evaluate: Callable[[np.ndarray], tuple[float, np.ndarray]], theta0: np.ndarray, cfg: MaxEntIRLConfig
+    evaluate: Callable[[np.ndarray], tuple[float, np.ndarray]],
+    theta0: np.ndarray,
+    cfg: MaxEntIRLConfig,
+    reward_scale: Callable[[np.ndarray], float],
+    name: str,
 ) -> tuple[np.ndarray, OptimisationTrace, bool]:
-    """Maximise ``value(theta) - l2/2 ||theta||^2``; ``evaluate`` returns ``(value, mu_E - E_theta[f])``."""
+    """Maximise ``value(theta) - l2/2 ||theta||^2``; ``evaluate`` returns ``(value, mu_E - E_theta[f])``.
+
+    ``reward_scale(theta)`` is the largest ``|theta' phi|``: past ``cfg.max_reward`` (checked before
+    ``evaluate``, whose soft values grow with it), or a non-finite objective, raises
+    :class:`MaxEntIRLDivergenceError`.
+    """
     norms: list[float] = []
     gaps: list[float] = []
     values: list[float] = []
     cache: dict[bytes, tuple[float, np.ndarray]] = {}
     recorded: list[bytes] = []
+    evaluations = [0]
+    last_value = [float("nan")]
+
+    def diverged(theta: np.ndarray, why: str) -> MaxEntIRLDivergenceError:
+        value = last_value[0]
+        seen = f"; the last finite iterate's log-likelihood was {value:.3g}" if np.isfinite(value) else ""
+        if value > 0:
+            seen += " (> 0: the objective is rising without bound)"
+        return MaxEntIRLDivergenceError(
+            f"{name}: the fit diverges after {evaluations[0]} evaluations: {why}{seen}. With "
+            f"l2={cfg.l2:g} the objective has no maximiser for these expert feature expectations (a "
+            "few demonstrations, whose mu_E no policy from the start distribution matches, or a "
+            "deterministic expert): set MaxEntIRLConfig.l2 > 0 (the default is 1e-3)",
+            theta=theta.copy(),
+            log_likelihood=value,
+            evaluations=evaluations[0],
+            trace=trace(),
+        )
 
     def point(theta: np.ndarray) -> tuple[float, np.ndarray]:
         key = theta.tobytes()
         if key not in cache:
+            scale = float(reward_scale(theta)) if np.all(np.isfinite(theta)) else float("inf")
+            if not scale <= cfg.max_reward:
+                raise diverged(theta, f"max |theta' phi| = {scale:.3g} > max_reward={cfg.max_reward:g}")
             if len(cache) > 8:  # only the latest points are looked up again (L-BFGS's callback)
                 cache.clear()
-            cache[key] = evaluate(theta)
+            value, gap = evaluate(theta)
+            evaluations[0] += 1
+            if not (np.isfinite(value) and np.all(np.isfinite(gap))):
+                raise diverged(theta, f"the objective or its gradient is not finite (objective {value})")
+            last_value[0] = float(value)
+            cache[key] = value, gap
         return cache[key]
 
     def objective(theta: np.ndarray) -> tuple[float, np.ndarray]:
@@ -452,8 +528,13 @@ class MaxEntIRL:
 
         ``trajectories``: :class:`Demonstrations` on a Discrete observation (and action) space, or a
         sequence of state-index arrays (state features only) or ``(states, actions)`` pairs. With a
-        finite horizon every trajectory must have ``T`` steps; in the discounted case a trajectory
-        of ``L`` steps truncates the sum (a bias of order ``gamma^L``).
+        finite horizon every trajectory must have ``T`` steps. In the discounted case a trajectory of
+        ``L`` steps has its weights ``gamma^t`` scaled by ``(1 / (1 - gamma)) / sum_{t<L} gamma^t``,
+        so that it carries the model's discounted mass ``1 / (1 - gamma)`` (its observed steps stand
+        for the unobserved tail, a bias of order ``gamma^L`` either way): the plain truncated sum is
+        ``gamma^L / (1 - gamma)`` short of every policy's, and for features that sum to a constant
+        in every state (one-hot, macrocells) the objective then rises without bound as every
+        reward is lowered.
         """
         mdp = self.mdp
         if isinstance(trajectories, Demonstrations):
@@ -486,6 +567,8 @@ class MaxEntIRL:
                     f"trajectories[{i}]: expected {mdp.horizon} steps (the horizon), got {len(s)}"
                 )
             w = mdp.discount ** np.arange(len(s))
+            if mdp.horizon is None:
+                w = w / (w.sum() * (1.0 - mdp.discount))
             if mdp.state_features:
                 total += w @ mdp.features[s]
                 continue
@@ -541,7 +624,13 @@ class MaxEntIRL:
                 raise ValueError(f"expert_features: expected finite values of shape ({K},), got {mu_E!r}")
         theta0 = np.zeros(K) if theta0 is None else _theta(theta0, K)
         self._warm = None
-        theta, trace, converged = _maximise(lambda th: self.evaluate(th, mu_E)[:2], theta0, self.config)
+        theta, trace, converged = _maximise(
+            lambda th: self.evaluate(th, mu_E)[:2],
+            theta0,
+            self.config,
+            lambda th: float(np.abs(self.mdp._phi_sa @ th).max()),
+            self.name,
+        )
         _, gap, values, D = self.evaluate(theta, mu_E)
         return MaxEntIRLResult(
             theta=theta,
@@ -742,7 +831,9 @@ class SampledMaxEntIRL:
             return float(theta @ mu_E - (logsumexp(logits) - np.log(N))), mu_E - w @ F
 
         theta0 = np.zeros(K) if theta0 is None else _theta(theta0, K)
-        theta, trace, converged = _maximise(evaluate, theta0, self.config)
+        theta, trace, converged = _maximise(
+            evaluate, theta0, self.config, lambda th: float(np.abs(F @ th).max()), self.name
+        )
         w = softmax(F @ theta + offset)
         return SampledMaxEntIRLResult(
             theta=theta,

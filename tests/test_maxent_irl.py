@@ -14,6 +14,7 @@ from imitation.demonstrations import Demonstrations, SpaceSpec
 from imitation.maxent_irl import (
     MaxEntIRL,
     MaxEntIRLConfig,
+    MaxEntIRLDivergenceError,
     SampledMaxEntIRL,
     TabularMDP,
     expected_visitation,
@@ -221,7 +222,8 @@ THETA_TRUE = np.array([-0.5, 0.3, -1.0, 1.2])
 def test_recovers_theta_from_exact_feature_expectations(optimizer, lr, iterations, horizon, discount):
     mdp = chain(horizon=horizon, discount=discount)
     irl = MaxEntIRL(
-        mdp, MaxEntIRLConfig(optimizer=optimizer, learning_rate=lr, iterations=iterations, tolerance=1e-6)
+        mdp,
+        MaxEntIRLConfig(optimizer=optimizer, learning_rate=lr, iterations=iterations, tolerance=1e-6, l2=0.0),
     )
     truth = irl.evaluate(THETA_TRUE, np.zeros(4))
     mu_E = -truth[1]  # E_theta*[f]
@@ -248,7 +250,7 @@ def test_recovers_from_sampled_expert_trajectories_of_the_maxent_policy():
             actions.append(a)
             s = rng.choice(5, p=P[s, a])
         trajectories.append((np.array(states), np.array(actions)))
-    result = MaxEntIRL(mdp).fit(trajectories)
+    result = MaxEntIRL(mdp, MaxEntIRLConfig(l2=0.0)).fit(trajectories)  # mu_E interior: a maximiser
     # Feature expectations matched to the optimiser's tolerance; theta within sampling error.
     assert result.converged and result.trace.feature_gap[-1] < 1e-6
     np.testing.assert_allclose(result.feature_expectations, result.expert_feature_expectations, atol=1e-6)
@@ -375,7 +377,7 @@ def test_sampled_maxent_known_answer_on_a_finite_sample_set():
     rng = np.random.default_rng(0)
     samples = [(rng.normal(size=(3, 1)), rng.normal(size=(3, 1))) for _ in range(50)]
     expert = samples[:5]
-    irl = SampledMaxEntIRL(quadratic_features, discount=0.9, config=MaxEntIRLConfig(tolerance=1e-9))
+    irl = SampledMaxEntIRL(quadratic_features, discount=0.9, config=MaxEntIRLConfig(tolerance=1e-9, l2=0.0))
     result = irl.fit(expert, samples, np.zeros(50))
     F = irl.trajectory_features(samples)
     w = np.exp(F @ result.theta)
@@ -396,7 +398,7 @@ def test_plugs_into_the_apprenticeship_gridworld_model():
     u = env.unwrapped
     mdp = TabularMDP(u.transitions, u.features, u.start_distribution, discount=u.discount)
     theta_true = 5.0 * u.true_weights
-    irl = MaxEntIRL(mdp, MaxEntIRLConfig(tolerance=1e-7))
+    irl = MaxEntIRL(mdp, MaxEntIRLConfig(tolerance=1e-7, l2=0.0))
     _, minus_mu, truth, _ = irl.evaluate(theta_true, np.zeros(mdp.num_features))
     result = irl.fit(expert_features=-minus_mu)
     assert result.converged
@@ -410,7 +412,7 @@ def test_a_planners_tabular_model_is_taken_as_the_discounted_mdp():
 
     mdp = chain(horizon=None, discount=0.9)
     model = TabularModel.create(mdp.transitions, mdp.start, 0.9, features=mdp.features)
-    ours, ref = MaxEntIRL(model), MaxEntIRL(mdp)
+    ours, ref = MaxEntIRL(model, MaxEntIRLConfig(l2=0.0)), MaxEntIRL(mdp, MaxEntIRLConfig(l2=0.0))
     assert ours.mdp.horizon is None and ours.mdp.discount == 0.9
     zeros = np.zeros(4)
     target = -ref.evaluate(THETA_TRUE, zeros)[1]  # the feature expectations under THETA_TRUE
@@ -422,3 +424,46 @@ def test_a_planners_tabular_model_is_taken_as_the_discounted_mdp():
         MaxEntIRL(TabularModel.create(mdp.transitions, mdp.start, 0.9))
     with pytest.raises(TypeError, match="mdp: expected TabularMDP or planners.TabularModel, got dict"):
         MaxEntIRL({})
+
+
+# ------------------------------------------------------------------------------------ divergence guards
+
+
+def test_soft_value_iteration_is_exact_at_values_whose_float_spacing_exceeds_the_tolerance():
+    # V = (r + log A) / (1 - gamma) ~ -1e6, whose float64 spacing (1.2e-10) is far above 1e-12.
+    mdp = chain(horizon=None, discount=0.99)
+    values = soft_value_iteration(mdp, np.full(5, -1e4), tolerance=1e-12, max_iterations=20_000)
+    np.testing.assert_allclose(values.v, (-1e4 + np.log(2)) / 0.01, rtol=1e-12)
+    assert values.sweeps < 20_000 and np.allclose(values.policy, 0.5)
+
+
+def test_discounted_demonstrations_carry_the_models_discounted_mass():
+    # One-hot state features: every policy's feature expectations sum to 1 / (1 - gamma) = 10; a
+    # demonstration of L steps is scaled to that mass, not truncated at (1 - gamma^L) / (1 - gamma).
+    base = chain(horizon=None, discount=0.9)
+    mdp = TabularMDP(base.transitions, np.eye(5), base.start, discount=0.9)
+    mu_E = MaxEntIRL(mdp).expert_feature_expectations([np.array([0, 1, 2]), np.array([4])])
+    w = 0.9 ** np.arange(3) / (0.9 ** np.arange(3)).sum() * 10
+    np.testing.assert_allclose(mu_E, [w[0] / 2, w[1] / 2, w[2] / 2, 0.0, 10 / 2])
+    assert mu_E.sum() == pytest.approx(10.0)
+    finite = MaxEntIRL(chain(horizon=3)).expert_feature_expectations([np.array([0, 1, 2])])
+    np.testing.assert_allclose(finite, [1.0, 1.0, 0.0, 0.0])  # a fixed horizon: the plain sum
+
+
+def test_infeasible_expert_features_without_l2_stop_with_a_clear_error():
+    # mu_E with a negative visitation no policy has: theta' mu_E - log Z rises without bound.
+    mdp = chain(horizon=None, discount=0.9)
+    mu_E = np.array([1.0, 1.0, 1.0, -1.0])
+    with pytest.raises(MaxEntIRLDivergenceError, match=r"MaxEntIRL: the fit diverges .*max_reward=1e\+06"):
+        MaxEntIRL(mdp, MaxEntIRLConfig(l2=0.0)).fit(expert_features=mu_E)
+    regularised = MaxEntIRL(mdp).fit(expert_features=mu_E)  # the default l2: a maximiser exists
+    assert regularised.converged and np.all(np.isfinite(regularised.theta))
+    # The sampled variant: the expert's features outside the samples' hull.
+    rng = np.random.default_rng(0)
+    samples = [(rng.normal(size=(3, 1)), rng.normal(size=(3, 1))) for _ in range(20)]
+    expert = [(10.0 + obs, act) for obs, act in samples[:3]]
+    irl = SampledMaxEntIRL(quadratic_features, config=MaxEntIRLConfig(l2=0.0))
+    with pytest.raises(MaxEntIRLDivergenceError, match="SampledMaxEntIRL: the fit diverges"):
+        irl.fit(expert, samples, np.zeros(20))
+    with pytest.raises(ValueError, match="max_reward"):
+        MaxEntIRLConfig(max_reward=0.0)
