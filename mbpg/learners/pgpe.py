@@ -47,7 +47,13 @@ REWARD_NORMALIZATIONS = ("none", "max")
 
 @dataclass(frozen=True)
 class PGPEConfig:
-    """Configuration of :class:`PGPE`."""
+    """Configuration of :class:`PGPE`.
+
+    The defaults are generic (plain symmetric sampling, no reward normalisation). On CartPole-v1
+    with a linear threshold policy they solve 1 of seeds 0-2 within 3000 episodes; the zoo's
+    ``pgpe`` entry there uses ``learning_rate=1.0, num_samples=5, reward_normalization="max"``
+    (:data:`mbpg.zoo.HYPERPARAMS`), which solves all three.
+    """
 
     learning_rate: float = 0.2
     """``alpha_mu``, the step size of the mean (times ``sigma^2``: see the module docstring)."""
