@@ -83,8 +83,8 @@ def _gridworld_and_few_demonstrations(episodes: int = 3, steps: int = 10):
 
 
 def test_maxent_irl_defaults_converge_on_a_few_short_gridworld_demonstrations():
-    # Measured: 23 L-BFGS iterations, max |theta| 452, a few seconds; with l2 = 0 (the old default)
-    # L-BFGS drove |theta| to 1e15 and one fit did not return in minutes.
+    # Measured: 23 L-BFGS iterations, max |theta| 452, 0.4 s. With l2 = 0 (the old default) and the
+    # old truncated mu_E, an 8x8 gridworld with 5 demonstrations of 20 steps drove |theta| to 1.4e15.
     from imitation.maxent_irl import MaxEntIRL, MaxEntIRLConfig
 
     mdp, trajectories = _gridworld_and_few_demonstrations()
