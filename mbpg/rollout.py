@@ -375,7 +375,7 @@ def _copies(env: gym.Env, num_envs: int) -> list[gym.Env]:
 
 
 def _finite_one(a: np.ndarray) -> bool:
-    # One action of one dimension (the common single-env case): a tenth of the cost of isfinite().all().
+    # One number (one env, one action dimension): math.isfinite, far cheaper than a numpy reduction.
     return math.isfinite(a.item())
 
 
@@ -453,10 +453,11 @@ class Sampler:
         who = type(policy).__name__
         if action.shape != self._act_shape:
             space = self.action_space
-            one = f"shape {space.shape}" if isinstance(space, spaces.Box) else "an integer"
+            box = isinstance(space, spaces.Box)
+            one = f"an action of shape {space.shape}" if box else "an integer action"
             raise ValueError(
-                f"action from the policy {who}: expected shape {self._act_shape} (one action of {one} "
-                f"for each of the {self.num_envs} environments of {space}), got shape {action.shape}"
+                f"action from the policy {who}: expected shape {self._act_shape} ({one} for each of the "
+                f"{self.num_envs} environments, action space {space}), got shape {action.shape}"
             )
         bad = np.flatnonzero(~np.isfinite(action).reshape(self.num_envs, -1).all(axis=1))
         raise ValueError(
