@@ -1,6 +1,8 @@
 # Two targets do all the set-up on a fresh machine (see README.md):
 #   make demo   install into .venv, then run the main job
-#   make test   install into .venv (with the dev extra), then run the tests
+#   make test   install into .venv, then run the tests
+# Both install the same thing (the package with the $(EXTRAS) extra, once: the stamp file), so the
+# second of them does not install again.
 # torch goes in first and pinned: a bare `torch` requirement would pull a multi-GB CUDA build.
 PYTHON ?= python3
 VENV   ?= .venv
@@ -8,6 +10,7 @@ TORCH  ?= torch==2.13.0
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.mbpg-installed
 OUT    ?= runs/demo
+EXTRAS ?= dev
 
 .PHONY: demo test test-slow test-ray lint bench clean
 
@@ -15,7 +18,7 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet "$(TORCH)"
-	$(BIN)/python -m pip install --quiet -e ".[dev]"
+	$(BIN)/python -m pip install --quiet -e ".[$(EXTRAS)]"
 	touch $(STAMP)
 
 demo: $(STAMP)

@@ -7,17 +7,33 @@ model-based comparison at a small budget, each into its own folder under ``--out
 from __future__ import annotations
 
 import argparse
+import math
 import sys
-import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from mbpg.cli import add_core_commands, add_run_options, key_values
-from mbpg.experiment import RUNNERS
+from mbpg.cli import (
+    Distinct,
+    Parser,
+    add_core_commands,
+    add_env_kwarg,
+    add_resume_options,
+    add_run_options,
+    add_runner_options,
+    add_seeds,
+    default_out,
+    key_value,
+    plain,
+    positive_int,
+    run_command,
+    wrote,
+)
 
-#: mbpg.zoo.LOSS_TERM_ENTRIES and MODEL_BASED_ENTRIES, spelled out: importing the zoo here would load
-#: torch for --help (tests/test_cli.py checks that they agree).
+#: mbpg.zoo.LOSS_TERM_ENTRIES and MODEL_BASED_ENTRIES, spelled out (tests/test_cli.py checks that
+#: they agree).
 REFINERS = ("ppo", "a2c", "trpo", "ddpg", "td3")
+#: pipelines.model_based.DEFAULT_LEARNERS, likewise.
+DEFAULT_LEARNERS = ("pets", "dyna", "bptt", "ppo", "td3")
 MODEL_BASED_NAMES = (
     "pets",
     "pets-learned-reward",
@@ -29,14 +45,13 @@ MODEL_BASED_NAMES = (
 
 
 def _out(args: argparse.Namespace, name: str) -> Path:
-    return Path(args.out) if args.out else Path("runs") / f"{time.strftime('%Y%m%d-%H%M%S')}-{name}"
+    return Path(args.out) if args.out else default_out(name)
 
 
 def _common(p: argparse.ArgumentParser, *, seeds: Sequence[int], runner: str = "process") -> None:
     p.add_argument("--out", default=None, help="run folder (default runs/<time>-<pipeline>)")
-    p.add_argument("--seeds", nargs="+", type=int, default=list(seeds))
-    p.add_argument("--runner", choices=RUNNERS, default=runner)
-    p.add_argument("--workers", type=int, default=None)
+    add_seeds(p, seeds)
+    add_runner_options(p, runner=runner)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -46,9 +61,9 @@ def _mf_vs_mb(args: argparse.Namespace, out: Path) -> None:
     result = run_model_free_vs_model_based(
         out,
         env_id=args.env,
-        env_kwargs=key_values(args.env_kwarg, "--env-kwarg"),
+        env_kwargs=args.env_kwarg,
         entries=args.entries,
-        planner_options=key_values(args.planner_option, "--planner-option"),
+        planner_options=args.planner_option,
         mb_budget=args.mb_budget,
         mf_budget=args.mf_budget,
         threshold=args.threshold,
@@ -65,7 +80,7 @@ def _mf_vs_mb(args: argparse.Namespace, out: Path) -> None:
     )
     print(f"threshold {result.threshold:g}")
     print(format_table(result.rows))
-    print(f"wrote {result.paths['csv']}, {result.paths['summary']} and {result.paths['png']}")
+    print(wrote(out, [result.paths[k] for k in ("csv", "summary", "png") if k in result.paths]))
 
 
 def cmd_mf_vs_mb(args: argparse.Namespace) -> int:
@@ -92,20 +107,19 @@ def cmd_vanilla_natural(args: argparse.Namespace) -> int:
             f"{row['task']:<10} {row['method']:<7} return/optimum {row['return_fraction_of_optimum']:.3f}  "
             f"exploration {row['exploration']:.3g}  ({row['seeds']} seeds)"
         )
-    print(f"wrote {result.paths['csv']}, {result.paths['summary']} and {result.paths['png']}")
+    print(wrote(out, result.paths.values()))
     return 0
 
 
 def _imitate_refine(args: argparse.Namespace, out: Path, budget: int | None) -> None:
     from pipelines.imitate_refine import ImitateRefineConfig, run_imitate_refine
 
-    expert_options = key_values(args.expert_option, "--expert-option")
     result = run_imitate_refine(
         out,
         env_id=args.env,
-        env_kwargs=key_values(args.env_kwarg, "--env-kwarg"),
+        env_kwargs=args.env_kwarg,
         expert=args.expert,
-        expert_options=expert_options or None,
+        expert_options=args.expert_option or None,
         refiner=args.refiner,
         budget=budget,
         seeds=args.seeds,
@@ -119,7 +133,7 @@ def _imitate_refine(args: argparse.Namespace, out: Path, budget: int | None) -> 
         ray_address=args.ray_address,
     )
     print(result.table())
-    print(f"wrote {', '.join(str(p) for p in result.paths.values())}")
+    print(wrote(out, result.paths.values()))
 
 
 def cmd_imitate_refine(args: argparse.Namespace) -> int:
@@ -157,8 +171,19 @@ def cmd_alphago(args: argparse.Namespace) -> int:
             f"seed {r['seed']}: {r['player']} vs {r['opponent']}: {r['win_rate']:.3f} +- "
             f"{r['win_rate_se']:.3f} ({r['games']} games)"
         )
-    print(f"wrote {out / 'win_rates.csv'}; each seed's curves, networks and plot in {out}/seed<k>/")
+    print(f"{wrote(out, [out / 'win_rates.csv'])} (each seed's curves, networks and plot in seed<k>/)")
     return 0
+
+
+def finite_float(text: str) -> float:
+    """A finite number (``nan`` and ``inf`` would make every comparison with it false)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return value
 
 
 def _mf_vs_mb_options(
@@ -169,26 +194,68 @@ def _mf_vs_mb_options(
     eval_episodes: int,
     eval_points: int,
 ) -> None:
+    shown = {None: "the task's"}
     p.add_argument(
         "--mb-budget",
-        type=int,
+        type=positive_int,
         default=mb_budget,
-        help="real steps of each model-based run (default: the task's)",
+        help=f"real steps of each model-based run (default: {shown.get(mb_budget, mb_budget)})",
     )
     p.add_argument(
-        "--mf-budget", type=int, default=mf_budget, help="steps of each model-free run (default: the task's)"
+        "--mf-budget",
+        type=positive_int,
+        default=mf_budget,
+        help=f"steps of each model-free run (default: {shown.get(mf_budget, mf_budget)})",
     )
     p.add_argument(
         "--threshold",
-        type=float,
+        type=finite_float,
         default=None,
         help="the return whose real steps are counted (default: the task's, else the reference's final)",
     )
     p.add_argument("--reference", default="ppo", help="the model-free entry the ratios are taken against")
-    p.add_argument("--eval-episodes", type=int, default=eval_episodes)
-    p.add_argument("--eval-points", type=int, default=eval_points, help="evaluations over each budget")
     p.add_argument(
-        "--planner-option", action="append", default=[], metavar="KEY=VALUE", help="a keyword of the planners"
+        "--eval-episodes",
+        type=positive_int,
+        default=eval_episodes,
+        help=f"deterministic episodes per evaluation (default {eval_episodes})",
+    )
+    p.add_argument(
+        "--eval-points",
+        type=positive_int,
+        default=eval_points,
+        help=f"evaluations over each budget (default {eval_points})",
+    )
+    p.add_argument(
+        "--planner-option",
+        action="append",
+        type=key_value,
+        default=[],
+        metavar="KEY=VALUE",
+        help="a keyword of the planners (repeat for more)",
+    )
+
+
+def _mf_vs_mb_entries(p: argparse.ArgumentParser, default: Sequence[str] | None) -> None:
+    from mbpg import zoo
+    from pipelines.experts import EXPERT_NAMES
+
+    names = list(zoo.ENTRIES) + [n for n in EXPERT_NAMES if n not in zoo.ENTRIES]
+    model_free = [n for n in names if n not in MODEL_BASED_NAMES and n not in EXPERT_NAMES]
+    shown = "the task's planner, " + ", ".join(DEFAULT_LEARNERS) if default is None else " ".join(default)
+    p.add_argument(
+        "--entries",
+        nargs="+",
+        default=None if default is None else list(default),
+        choices=names,
+        action=Distinct,
+        metavar="NAME",
+        help=f"learners of the zoo and planners, each once (default {shown}); model-based: "
+        + ", ".join(MODEL_BASED_NAMES)
+        + "; planners: "
+        + ", ".join(EXPERT_NAMES)
+        + "; model-free: "
+        + ", ".join(model_free),
     )
 
 
@@ -196,104 +263,112 @@ def _env_options(p: argparse.ArgumentParser, default: str) -> None:
     p.add_argument(
         "--env", default=default, help=f"any gymnasium id with Box observations (default {default})"
     )
-    p.add_argument(
-        "--env-kwarg", action="append", default=[], metavar="KEY=VALUE", help="an option of the env"
-    )
+    add_env_kwarg(p)
 
 
 def _imitate_refine_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--expert",
         default=None,
-        help="lqr, mpc, mppi, cem, or PATH.npz of saved Demonstrations (default: the task's)",
+        help="lqr, mpc, mppi, cem, or PATH.npz of saved demonstrations (default: the task's)",
     )
     p.add_argument(
-        "--expert-option", action="append", default=[], metavar="KEY=VALUE", help="a keyword of the planner"
+        "--expert-option",
+        action="append",
+        type=key_value,
+        default=[],
+        metavar="KEY=VALUE",
+        help="a keyword of the planner (repeat for more)",
     )
-    # mbpg.zoo.LOSS_TERM_ENTRIES, spelled out: importing it here would load torch for --help.
     p.add_argument(
-        "--refiner", default="ppo", choices=REFINERS, help="the RL learner of both arms (from scratch too)"
+        "--refiner",
+        default="ppo",
+        choices=REFINERS,
+        help="the RL learner of both arms (from scratch too): " + ", ".join(REFINERS) + " (default ppo)",
     )
     p.add_argument(
-        "--demo-episodes", type=int, default=None, help="expert episodes per seed (default: the task's)"
+        "--demo-episodes",
+        type=positive_int,
+        default=None,
+        help="expert episodes per seed (default: the task's)",
     )
+
+
+def _sub(sub: argparse._SubParsersAction, name: str, help_: str) -> argparse.ArgumentParser:
+    return sub.add_parser(name, help=help_, description=help_)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="mbpg", description=__doc__)
+    parser = Parser(prog="mbpg", description=plain(__doc__))
     sub = parser.add_subparsers(dest="command", required=True)
     add_core_commands(sub)
 
-    p = sub.add_parser("mf-vs-mb", help="model-free against model-based learning on one plot, any task")
+    p = _sub(sub, "mf-vs-mb", "model-free against model-based learning on one plot, any task")
     _common(p, seeds=(0, 1, 2))
     _env_options(p, "Pendulum-v1")
     _mf_vs_mb_options(p, mb_budget=None, mf_budget=None, eval_episodes=5, eval_points=10)
-    p.add_argument(
-        "--entries",
-        nargs="+",
-        default=None,
-        metavar="NAME",
-        help="learners of the zoo and planners (default: the task's planner, pets, dyna, bptt, ppo, td3); "
-        "model-based: " + ", ".join(MODEL_BASED_NAMES) + "; planners: lqr, mpc, mppi, cem; "
-        "model-free: any other name of `mbpg compare`",
-    )
+    _mf_vs_mb_entries(p, None)
     add_run_options(p)
     p.set_defaults(fn=cmd_mf_vs_mb)
 
-    p = sub.add_parser("vanilla-natural", help="GPOMDP against NAC on the scalar LQ and two-state MDPs")
+    p = _sub(sub, "vanilla-natural", "GPOMDP against NAC on the scalar LQ and two-state MDPs")
     _common(p, seeds=(0, 1, 2))
-    p.add_argument("--iterations", type=int, default=30, help="batches of 1,000 steps")
-    p.add_argument("--resume", action="store_true", help="skip the jobs finished in --out")
-    p.add_argument("--ray-address", default=None, help="with --runner ray: the cluster to connect to")
+    p.add_argument("--iterations", type=positive_int, default=30, help="batches of 1,000 steps (default 30)")
+    add_resume_options(p)
     p.set_defaults(fn=cmd_vanilla_natural)
 
-    p = sub.add_parser("imitate-refine", help="expert demonstrations, behaviour cloning, then RL, any task")
+    p = _sub(sub, "imitate-refine", "expert demonstrations, behaviour cloning, then RL, any task")
     _common(p, seeds=(0, 1, 2))
     _env_options(p, "InvertedPendulum-v5")
     _imitate_refine_options(p)
-    p.add_argument("--budget", type=int, default=None, help="refiner steps per job (default: the task's)")
-    p.add_argument("--eval-episodes", dest="ir_eval_episodes", type=int, default=None)
+    p.add_argument(
+        "--budget", type=positive_int, default=None, help="refiner steps per job (default: the task's)"
+    )
+    p.add_argument(
+        "--eval-episodes",
+        dest="ir_eval_episodes",
+        type=positive_int,
+        default=None,
+        help="episodes per evaluation (default: the task's)",
+    )
     add_run_options(p)
     p.set_defaults(fn=cmd_imitate_refine)
 
-    p = sub.add_parser("demo", help="the main job: imitate-then-refine and model-free vs model-based")
-    p.add_argument("--out", default="runs/demo")
-    p.add_argument("--seeds", nargs="+", type=int, default=[0, 1])
-    p.add_argument("--runner", choices=RUNNERS, default="process")
-    p.add_argument("--workers", type=int, default=None)
+    p = _sub(sub, "demo", "the main job: imitate-then-refine and model-free vs model-based")
+    p.add_argument(
+        "--out", default="runs/demo", help="run folder, one subfolder per pipeline (default runs/demo)"
+    )
+    add_seeds(p, (0, 1))
+    add_runner_options(p, runner="process")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     _env_options(p, "Pendulum-v1")
     _imitate_refine_options(p)
-    p.add_argument("--budget", type=int, default=None, help="RL steps of the imitate-then-refine jobs")
     p.add_argument(
-        "--ir-eval-episodes", type=int, default=None, help="episodes per evaluation of imitate-then-refine"
+        "--budget", type=positive_int, default=None, help="RL steps of the imitate-then-refine jobs"
+    )
+    p.add_argument(
+        "--ir-eval-episodes",
+        type=positive_int,
+        default=None,
+        help="episodes per evaluation of imitate-then-refine",
     )
     # PETS plans at every step of its evaluations too, which dominate the demo's time: few, short ones.
     _mf_vs_mb_options(p, mb_budget=600, mf_budget=40_960, eval_episodes=2, eval_points=2)
-    p.set_defaults(entries=["mpc", "pets", "ppo"])
+    _mf_vs_mb_entries(p, ("mpc", "pets", "ppo"))
     add_run_options(p)
     p.set_defaults(fn=cmd_demo)
 
-    p = sub.add_parser(
-        "alphago", help="Connect Four: SL policy, REINFORCE self-play, value net, PUCT against UCT"
-    )
+    p = _sub(sub, "alphago", "Connect Four: SL policy, REINFORCE self-play, value net, PUCT against UCT")
     _common(p, seeds=(0,))
     p.add_argument("--quick", action="store_true", help="a few minutes a seed instead of about twenty")
-    p.add_argument("--resume", action="store_true", help="skip the seeds finished in --out")
-    p.add_argument("--ray-address", default=None, help="with --runner ray: the cluster to connect to")
+    add_resume_options(p)
     p.set_defaults(fn=cmd_alphago)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    try:
-        return args.fn(args)
-    except (ValueError, TypeError) as exc:
-        # The pipelines check what they are given before any job starts: one line, no traceback.
-        message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        parser.exit(2, f"mbpg: error: {message}\n")
+    """Run the command line; a mistake is one line, ``mbpg: error: ...`` (:func:`mbpg.cli.run_command`)."""
+    return run_command(build_parser(), argv)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -49,15 +49,23 @@ def test_compare_writes_csv_and_png(tmp_path, capsys):
     rows = list(csv.DictReader(open(out / "curves.csv")))
     assert {r["entry"] for r in rows} == {"gpomdp", "lqr"}
     assert (out / "curves.png").stat().st_size > 1000
-    assert "final_return_mean" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "final_return_mean" in printed
+    # The "wrote" line names every file at the top of the run folder, and its folders.
+    (wrote,) = [line for line in printed.splitlines() if line.startswith("wrote ")]
+    for path in out.iterdir():
+        assert (f"{path}/" if path.is_dir() else str(path)) in wrote, (path, wrote)
+    assert str(out / "summary.json") in wrote
 
 
-def test_unknown_entry_and_bad_env_kwarg_are_refused():
-    with pytest.raises(ValueError, match="entry: expected one of"):
+def test_unknown_entry_and_bad_env_kwarg_are_refused(capsys):
+    with pytest.raises(SystemExit) as exc:
         main(
             ["compare", "--env", "mbpg/LinearQuadratic-v0", "--entries", "nope", "--budget", "10", "--quiet"]
         )
-    with pytest.raises(SystemExit, match="KEY=VALUE"):
+    assert exc.value.code == 2
+    assert "mbpg: error: argument --entries: invalid choice: 'nope'" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
         main(
             [
                 "compare",
@@ -72,6 +80,8 @@ def test_unknown_entry_and_bad_env_kwarg_are_refused():
                 "--quiet",
             ]
         )
+    assert exc.value.code == 2
+    assert "mbpg: error: argument --env-kwarg: expected KEY=VALUE, got 'preset'" in capsys.readouterr().err
 
 
 @pytest.mark.slow
@@ -97,15 +107,18 @@ def test_demo_runs_end_to_end_as_a_console_script(tmp_path):
     [
         (
             ["imitate-refine", "--env", "NoSuchEnv-v0", "--expert", "mppi"],
-            "env_id: cannot make 'NoSuchEnv-v0'",
+            "--env: cannot make 'NoSuchEnv-v0'",
         ),
         (["imitate-refine", "--env", "Pendulum-v1", "--expert", "lqr"], "'lqr' needs a linear-quadratic"),
         (["imitate-refine", "--expert", "nosuch.npz"], "is not a file of demonstrations"),
         (["imitate-refine", "--env-kwarg", "bogus"], "--env-kwarg: expected KEY=VALUE"),
         (["imitate-refine", "--budget", "-3"], "budget: expected a positive integer"),
-        (["mf-vs-mb", "--entries", "ppo", "nope"], "entries: expected names among"),
-        (["mf-vs-mb", "--seeds", "0", "0"], "seeds: expected each seed once"),
-        (["imitate-refine", "--seeds", "-1"], "seeds: expected integers >= 0, got [-1]"),
+        (["mf-vs-mb", "--entries", "ppo", "nope"], "argument --entries: invalid choice: 'nope'"),
+        (["mf-vs-mb", "--seeds", "0", "0"], "argument --seeds: expected each value once"),
+        (
+            ["imitate-refine", "--seeds", "-1"],
+            "argument --seeds: expected a seed, an integer in [0, 2**32 - 1]",
+        ),
         (["mf-vs-mb", "--env", "HalfCheetah-v5", "--entries", "mpc", "ppo"], "cannot run on HalfCheetah-v5"),
     ],
 )
@@ -126,3 +139,12 @@ def test_cli_choices_agree_with_the_zoo():
     from pipelines.cli import MODEL_BASED_NAMES, REFINERS
 
     assert REFINERS == zoo.LOSS_TERM_ENTRIES and MODEL_BASED_NAMES == zoo.MODEL_BASED_ENTRIES
+
+
+def test_cli_constants_agree_with_the_library():
+    from mbpg import cli, experiment
+    from pipelines import cli as pipelines_cli
+    from pipelines import model_based
+
+    assert cli.RUNNERS == experiment.RUNNERS
+    assert pipelines_cli.DEFAULT_LEARNERS == model_based.DEFAULT_LEARNERS
