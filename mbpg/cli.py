@@ -275,8 +275,9 @@ def run_command(parser: argparse.ArgumentParser, argv: Sequence[str] | None = No
 
 
 def wrote(out: str | Path, paths: Iterable[str | Path] = ()) -> str:
-    """``wrote A, B and C; folders D/ and E/``: ``paths`` in their order, then every other file and
-    folder at the top of ``out`` (nothing written is left unnamed)."""
+    """``wrote A, B and C; folder D/ (x, y/)``: ``paths`` in their order, then every other file at
+    the top of ``out``, then its folders with what they hold (a count where more than
+    :data:`LISTED`), so that nothing written is left unnamed."""
     out = Path(out)
     named = [Path(p) for p in paths if Path(p).is_file()]
     entries = sorted(out.iterdir()) if out.is_dir() else []
@@ -286,10 +287,21 @@ def wrote(out: str | Path, paths: Iterable[str | Path] = ()) -> str:
     def _and(items: list[str]) -> str:
         return items[0] if len(items) == 1 else ", ".join(items[:-1]) + " and " + items[-1]
 
+    def _held(folder: Path) -> str:
+        inside = sorted(f"{p.name}/" if p.is_dir() else p.name for p in folder.iterdir())
+        if not inside:
+            return "empty"
+        return ", ".join(inside) if len(inside) <= LISTED else f"{len(inside)} files"
+
     line = "wrote " + (_and([str(p) for p in files]) if files else f"nothing at the top of {out}")
     if folders:
-        line += "; folder" + ("s " if len(folders) > 1 else " ") + _and([f"{p}/" for p in folders])
+        line += "; folder" + ("s " if len(folders) > 1 else " ")
+        line += _and([f"{p}/ ({_held(p)})" for p in folders])
     return line
+
+
+#: The most names :func:`wrote` lists of a folder's content.
+LISTED = 6
 
 
 # --- the commands ----------------------------------------------------------------------------------------

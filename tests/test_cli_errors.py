@@ -283,7 +283,19 @@ def test_wrote_names_every_file_and_folder(tmp_path):
     (tmp_path / "jobs").mkdir()
     line = cli.wrote(tmp_path, [tmp_path / "curves.csv", tmp_path / "summary.json", tmp_path / "curves.png"])
     files = ", ".join(str(tmp_path / n) for n in ("curves.csv", "summary.json", "curves.png"))
-    assert line == f"wrote {files} and {tmp_path / 'run.json'}; folder {tmp_path / 'jobs'}/"
+    assert line == f"wrote {files} and {tmp_path / 'run.json'}; folder {tmp_path / 'jobs'}/ (empty)"
+    for seed in range(3):
+        (tmp_path / "jobs" / f"ppo__seed{seed}.json").write_text("")
+    assert cli.wrote(tmp_path).endswith(
+        f"; folder {tmp_path / 'jobs'}/ (ppo__seed0.json, ppo__seed1.json, ppo__seed2.json)"
+    )
+    (tmp_path / "model_free").mkdir()
+    for seed in range(7):
+        (tmp_path / "model_free" / f"ppo__seed{seed}.json").write_text("")
+    assert cli.wrote(tmp_path).endswith(
+        f"s {tmp_path / 'jobs'}/ (ppo__seed0.json, ppo__seed1.json, ppo__seed2.json) and "
+        f"{tmp_path / 'model_free'}/ (7 files)"
+    )
 
 
 def test_the_license_is_an_spdx_expression():
