@@ -11,7 +11,7 @@ from gymnasium import spaces
 
 import mbpg  # noqa: F401  (registers the environments)
 from imitation.demonstrations import Demonstrations, SpaceSpec
-from mbpg.learners import GPOMDP, DDPGConfig, LikelihoodRatioConfig, TD3Config
+from mbpg.learners import GPOMDP, PPO, DDPGConfig, LikelihoodRatioConfig, PPOConfig, TD3Config
 from mbpg.policies import (
     CategoricalMLPPolicy,
     DeterministicMLPPolicy,
@@ -180,18 +180,23 @@ class ScaleReward(gym.RewardWrapper):
         return self.scale * reward
 
 
-def _first_returns(env, num_envs):
+def _first_returns(env, num_envs, kind):
     policy = LinearGaussianPolicy(gym.make(LQ).observation_space, gym.make(LQ).action_space)
-    learner = GPOMDP(policy, LikelihoodRatioConfig(batch_episodes=4, num_envs=num_envs, seed=1))
-    result = learner.learn(env, total_steps=1, progress=False)
+    if kind == "episodes":
+        learner = GPOMDP(policy, LikelihoodRatioConfig(batch_episodes=4, num_envs=num_envs, seed=1))
+    else:
+        learner = PPO(policy, PPOConfig(n_steps=128, batch_size=64, num_envs=num_envs, seed=1))
+    result = learner.learn(env, total_steps=128 * num_envs if kind == "steps" else 1, progress=False)
     return result.updates[0].episode_return_mean
 
 
+@pytest.mark.parametrize("kind", ["episodes", "steps"])
 @pytest.mark.parametrize("num_envs", [2, 6])
-def test_a_reward_wrapper_is_kept_with_several_environments(num_envs):
+def test_a_reward_wrapper_is_kept_with_several_environments(num_envs, kind):
     # Both wrapped (scale 1 and 10), so both are copied: the same environments, the same seeds.
-    plain = _first_returns(ScaleReward(gym.make(LQ), 1.0), num_envs)
-    scaled = _first_returns(ScaleReward(gym.make(LQ), 10.0), num_envs)
+    plain = _first_returns(ScaleReward(gym.make(LQ), 1.0), num_envs, kind)
+    scaled = _first_returns(ScaleReward(gym.make(LQ), 10.0), num_envs, kind)
+    assert np.isfinite(plain)
     np.testing.assert_allclose(scaled, 10.0 * plain, rtol=1e-12)
     vec = make_vector_env(ScaleReward(gym.make(LQ), 10.0), num_envs=num_envs)
     assert vec.num_envs == num_envs and all(
