@@ -331,11 +331,29 @@ def cmd_envs(args: argparse.Namespace) -> int:
     return 0
 
 
+def check_entries(entries: dict[str, Any], env_id: str, env_kwargs: dict[str, Any], seed: int) -> None:
+    """Build every entry once on the env, so that one which cannot run there (lqr on Pendulum-v1)
+    is refused before any job starts, with ``ValueError`` naming ``--entries``."""
+    import gymnasium as gym
+
+    env = gym.make(env_id, **env_kwargs)
+    try:
+        for name, factory in entries.items():
+            try:
+                factory(env, seed)
+            except (ValueError, TypeError) as exc:
+                first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+                raise ValueError(f"--entries: {name} cannot run on {env_id}: {first}") from None
+    finally:
+        env.close()
+
+
 def cmd_compare(args: argparse.Namespace) -> int:
     from mbpg import zoo
     from mbpg.experiment import compare
 
     entries = {name: zoo.get(name) for name in args.entries}
+    check_entries(entries, args.env, args.env_kwarg, args.seeds[0])
     out = Path(args.out) if args.out else default_out("compare")
     comparison = compare(
         entries,

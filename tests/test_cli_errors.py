@@ -53,6 +53,11 @@ SPECIFIC = {
             "unexpected keyword argument 'bogus'",
         ),
         (["--env-kwarg", "preset"], "argument --env-kwarg: expected KEY=VALUE, got 'preset'"),
+        (
+            ["--env", "Pendulum-v1", "--entries", "lqr"],
+            "--entries: lqr cannot run on Pendulum-v1: lqr_optimal: needs a linear-quadratic environment",
+        ),
+        (["--resume"], "--resume: needs --out, the run folder to resume"),
         (["--budget", "-3"], "argument --budget: expected a positive integer, got '-3'"),
         (["--budget", "0"], "argument --budget: expected a positive integer, got '0'"),
         (["--budget", "1.5"], "argument --budget: expected a positive integer, got '1.5'"),
@@ -71,6 +76,7 @@ SPECIFIC = {
         (["--expert", "nosuch"], "expert: expected one of ('lqr', 'mpc', 'mppi', 'cem'), a path to a .npz"),
         (["--expert-option", "h"], "argument --expert-option: expected KEY=VALUE, got 'h'"),
         (["--checkpoint-every", "0"], "argument --checkpoint-every: expected a positive integer, got '0'"),
+        (["--resume"], "--resume: needs --out, the run folder to resume"),
     ],
     "mf-vs-mb": [
         (["--entries", "nosuch"], "argument --entries: invalid choice: 'nosuch' (choose from 'random', "),
@@ -85,6 +91,7 @@ SPECIFIC = {
         (["--threshold", "nan"], "argument --threshold: expected a finite number, got 'nan'"),
         (["--planner-option", "h"], "argument --planner-option: expected KEY=VALUE, got 'h'"),
         (["--reference", "nosuch"], "reference: expected a model-free entry among ['mpc', 'pets', "),
+        (["--resume"], "--resume: needs --out, the run folder to resume"),
         (["--checkpoint-every", "0"], "argument --checkpoint-every: expected a positive integer, got '0'"),
     ],
     "demo": [
@@ -222,15 +229,19 @@ def test_the_real_scripts_print_one_line(tmp_path, module, argv, message):
     assert "Traceback" not in proc.stderr and not out.exists()
 
 
-def _failing_entry(env, seed):
-    raise ValueError("a mistake inside the job")
-
-
 def test_an_error_inside_a_job_is_shown_as_it_is(tmp_path, monkeypatch):
     from mbpg import zoo
     from mbpg.experiment import JobsFailed
 
-    monkeypatch.setitem(zoo.ENTRIES, "failing", _failing_entry)
+    calls = []
+
+    def failing_entry(env, seed):  # built once before the jobs start, then fails in its job
+        calls.append(seed)
+        if len(calls) > 1:
+            raise ValueError("a mistake inside the job")
+        return zoo.lqr_optimal(env, seed)
+
+    monkeypatch.setitem(zoo.ENTRIES, "failing", failing_entry)
     argv = [*LQ, "--entries", "failing", "--seeds", "0", "--runner", "serial", "--quiet"]
     with pytest.raises(JobsFailed, match="a mistake inside the job"):
         main(["compare", *argv, "--out", str(tmp_path / "out")])
