@@ -1,5 +1,7 @@
 """PPO, A2C and TRPO: known answers on the first update, refusal of non-finite updates, checkpoints."""
 
+import dataclasses
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -80,8 +82,6 @@ def test_trpo_step_respects_the_kl_bound():
 def test_non_finite_loss_is_refused_with_parameters_unchanged(make, monkeypatch):
     policy = cartpole_policy()
     learner = make(policy)
-    if isinstance(learner, (A2C, PPO)):  # the patched logits reach the autograd path only (numpy: below)
-        learner.numpy_update = False
     learner.learn("CartPole-v1", total_steps=64, progress=False)
     before, critic_before = params(policy), params(learner.critic)
     original = policy.logits
@@ -94,7 +94,6 @@ def test_non_finite_loss_is_refused_with_parameters_unchanged(make, monkeypatch)
 
 
 @pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")  # inf - inf in GAE
-@pytest.mark.parametrize("numpy_update", [True, False])
 @pytest.mark.parametrize(
     "make, iteration",
     [
@@ -102,11 +101,9 @@ def test_non_finite_loss_is_refused_with_parameters_unchanged(make, monkeypatch)
         (lambda p: PPO(p, PPOConfig(n_steps=64, batch_size=32, n_epochs=1)), 1),
     ],
 )
-def test_an_overflowing_value_loss_is_refused_on_either_path(make, iteration, numpy_update):
+def test_an_overflowing_value_loss_is_refused(make, iteration):
     policy = cartpole_policy()
     learner = make(policy)
-    assert learner.numpy_update  # mbpg's MLP policy on Box observations: the numpy gradient
-    learner.numpy_update = numpy_update
     learner.learn("CartPole-v1", total_steps=64, progress=False)
     with torch.no_grad():  # a diverged critic: values of order 1e38, squared errors overflow
         learner.critic.net[-1].weight.fill_(1e38)
@@ -134,68 +131,126 @@ def _a2c_case(case):
     return "Pendulum-v1", policy, dict(num_envs=2, n_steps=16, ent_coef=0.01)
 
 
-@pytest.mark.parametrize("case", ["cartpole", "cartpole-64", "pendulum", "pendulum-fixed-std"])
-def test_a2c_numpy_gradient_equals_autograd_over_several_updates(case):
-    import copy
+def _reference_gradients(learner, loss):
+    """d loss / d (policy, critic parameters), flattened, by autograd on the tensor ``loss``."""
+    params_ = list(learner.policy.parameters()) + list(learner.critic.parameters())
+    grads = torch.autograd.grad(loss, params_, allow_unused=True)
+    pairs = zip(params_, grads, strict=True)
+    return torch.cat([(torch.zeros_like(p) if g is None else g).reshape(-1) for p, g in pairs])
 
+
+def _grad_after_update(learner):
+    params_ = list(learner.policy.parameters()) + list(learner.critic.parameters())
+    return torch.cat([(torch.zeros_like(p) if p.grad is None else p.grad).reshape(-1) for p in params_])
+
+
+def _reference_log_prob_entropy(policy, obs, actions):
+    """Through torch.distributions, not the policies' fused log_prob_and_entropy."""
+    dist = policy.distribution(obs)
+    return dist.log_prob(actions), dist.entropy()
+
+
+@pytest.mark.parametrize("case", ["cartpole", "cartpole-64", "pendulum", "pendulum-fixed-std"])
+def test_a2c_gradient_is_that_of_its_loss(case):
+    """The gradient A2C steps with is d/dtheta of L = -mean(log pi A) + c_v mean((V - R)^2) / 2
+    - c_e mean(H), written here from the paper through torch.distributions (no clipping: a large
+    max_grad_norm), on batches with invalid reset rows (CartPole's 8 envs)."""
     env_id, policy, kwargs = _a2c_case(case)
-    ours = A2C(policy, A2CConfig(**kwargs))
-    ref = copy.deepcopy(ours)
-    assert ours.numpy_update and ref.numpy_update
-    ref.numpy_update = False
+    learner = A2C(policy, A2CConfig(max_grad_norm=1e9, **kwargs))
+    cfg = learner.config
     sampler = Sampler(env_id, num_envs=kwargs["num_envs"], seed=0)
-    tol = 1e-10 if case.endswith("64") else 1e-5
     saw_invalid = False
-    for _ in range(12):  # both learners update on the batches the first collects
-        batch = ours.collect(sampler)
+    for _ in range(6):
+        batch = learner.collect(sampler)
         saw_invalid |= not batch.valid.all()
-        a, b = ours.update(batch), ref.update(batch)
-        for key in ("policy_loss", "value_loss", "entropy"):
-            assert a[key] == pytest.approx(b[key], rel=tol, abs=tol), key
-        np.testing.assert_allclose(params(ours.policy), params(ref.policy), atol=10 * tol)
-        np.testing.assert_allclose(params(ours.critic), params(ref.critic), atol=10 * tol)
+        v = batch.valid
+        T, N = batch.rewards.shape
+        values, next_values = (
+            learner.critic(torch.as_tensor(x.reshape(T * N, -1))).detach().double().numpy().reshape(T, N)
+            for x in (batch.obs, batch.next_obs)
+        )
+        adv, ret = est.gae(
+            batch.rewards,
+            values,
+            next_values,
+            batch.terminated,
+            batch.truncated,
+            discount=cfg.discount,
+            gae_lambda=cfg.gae_lambda,
+        )
+        a = adv[v]
+        if cfg.normalize_advantage:
+            a = (a - a.mean()) / (a.std(ddof=1) + 1e-8)
+        obs, actions = torch.as_tensor(batch.obs[v]), torch.as_tensor(batch.actions[v])
+        logp, ent = _reference_log_prob_entropy(learner.policy, obs, actions)
+        a_t, r_t = torch.as_tensor(a, dtype=logp.dtype), torch.as_tensor(ret[v], dtype=logp.dtype)
+        vf = 0.5 * (learner.critic(obs) - r_t).square().mean()
+        expected = _reference_gradients(
+            learner, -(logp * a_t).mean() + cfg.vf_coef * vf - cfg.ent_coef * ent.mean()
+        )
+        learner.update(batch)
+        tol = 1e-9 if case.endswith("64") else 2e-5
+        np.testing.assert_allclose(_grad_after_update(learner), expected, rtol=tol, atol=tol)
     assert saw_invalid == case.startswith("cartpole")
-    for pa, pb in zip(ours.optimizer.state.values(), ref.optimizer.state.values(), strict=True):
-        np.testing.assert_allclose(pa["square_avg"], pb["square_avg"], rtol=1e-4, atol=1e-12)
 
 
 @pytest.mark.parametrize(
     "case, kwargs",
     [
         ("cartpole", dict(ent_coef=0.01)),
-        ("cartpole-64", dict(clip_range_vf=0.2, normalize_observation=True, normalize_reward=True)),
+        ("cartpole-64", dict(clip_range_vf=0.2)),
         ("pendulum", dict(ent_coef=0.01, clip_range_vf=0.5)),
         ("pendulum-fixed-std", dict(clip_range=None)),
     ],
 )
-def test_ppo_numpy_gradient_equals_autograd_over_several_updates(case, kwargs):
-    import copy
-
+def test_ppo_gradient_is_that_of_the_clipped_objective(case, kwargs):
+    """With one minibatch per epoch, PPO's gradient is d/dtheta of Eq. 9 of the PPO paper (clipped
+    surrogate, value loss with optional clipping, entropy bonus), written here through
+    torch.distributions, at the parameters of that step, on ratios away from 1."""
     env_id, policy, _ = _a2c_case(case)
-    cfg = PPOConfig(n_steps=128, batch_size=32, n_epochs=4, num_envs=2, learning_rate=3e-3, **kwargs)
-    ours = PPO(policy, cfg)
-    ref = copy.deepcopy(ours)
-    assert ours.numpy_update and ref.numpy_update
-    ref.numpy_update = False
-    sampler = Sampler(env_id, num_envs=2, seed=0)
+    cfg = PPOConfig(
+        n_steps=64, batch_size=128, n_epochs=3, num_envs=2, learning_rate=3e-2, max_grad_norm=1e9, **kwargs
+    )
+    learner = PPO(policy, cfg)
+    batch = learner.collect(Sampler(env_id, num_envs=2, seed=0))
+    # The first n_epochs - 1 epochs, then the reference gradient at the parameters of the last one
+    # (an update recomputes the advantages with its critic; the old log-probs are the batch's).
+    learner.config = dataclasses.replace(cfg, n_epochs=cfg.n_epochs - 1)
+    learner.update(batch)
+    learner.config = dataclasses.replace(cfg, n_epochs=1)
+    adv, ret, values = gae_from_critic(
+        learner.critic, batch, discount=cfg.discount, gae_lambda=cfg.gae_lambda
+    )
+    v = batch.valid
+    obs, actions = torch.as_tensor(batch.obs[v]), torch.as_tensor(batch.actions[v])
+    dtype = next(learner.policy.parameters()).dtype
+    logp_old, r_t, v_old = (torch.as_tensor(x[v], dtype=dtype) for x in (batch.log_probs, ret, values))
+    a = torch.as_tensor(adv[v], dtype=dtype)
+    a = (a - a.mean()) / (a.std() + 1e-8)
+    logp, ent = _reference_log_prob_entropy(learner.policy, obs, actions)
+    assert (logp - logp_old).abs().max() > 1e-3  # off-policy by now: the ratio is not 1
+    ratio = (logp - logp_old).exp()
+    if cfg.clip_range is None:
+        pg = -(ratio * a).mean()
+    else:
+        pg = -torch.min(ratio * a, ratio.clamp(1 - cfg.clip_range, 1 + cfg.clip_range) * a).mean()
+    value = learner.critic(obs)
+    if cfg.clip_range_vf is None:
+        vf = 0.5 * (value - r_t).square().mean()
+    else:
+        v_clip = v_old + (value - v_old).clamp(-cfg.clip_range_vf, cfg.clip_range_vf)
+        vf = 0.5 * torch.max((value - r_t).square(), (v_clip - r_t).square()).mean()
+    expected = _reference_gradients(learner, pg + cfg.vf_coef * vf - cfg.ent_coef * ent.mean())
+    out = learner.update(batch)
     tol = 1e-9 if case.endswith("64") else 2e-5
-    clipped = 0.0
-    for _ in range(4):  # both learners update on the batches the first collects
-        batch = ours.collect(sampler)
-        a, b = ours.update(batch), ref.update(batch)
-        for key in ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction"):
-            assert a[key] == pytest.approx(b[key], rel=tol, abs=tol), key
-        clipped += a["clip_fraction"]
-        np.testing.assert_allclose(params(ours.policy), params(ref.policy), atol=10 * tol)
-        np.testing.assert_allclose(params(ours.critic), params(ref.critic), atol=10 * tol)
-    assert clipped > 0 or cfg.clip_range is None  # the clipped branch of the surrogate was exercised
+    np.testing.assert_allclose(_grad_after_update(learner), expected, rtol=tol, atol=tol)
+    assert out["clip_fraction"] > 0 or cfg.clip_range is None  # the clipped branch was exercised
 
 
-def test_a2c_uses_autograd_where_no_numpy_mirror_exists():
+def test_a2c_learns_with_any_stochastic_policy():
     env = gym.make("CartPole-v1")
     gelu = CategoricalMLPPolicy(env.observation_space, env.action_space, activation="gelu")
     learner = A2C(gelu, A2CConfig(n_steps=8))
-    assert not learner.numpy_update
     res = learner.learn("CartPole-v1", total_steps=32, progress=False)
     assert np.isfinite(res.updates[-1].values["policy_loss"])
 
@@ -270,53 +325,3 @@ def test_ppo_observation_normalisation_lives_in_the_policy_and_its_checkpoint(tm
     other.load(tmp_path / "ck.pt")
     assert torch.equal(other.policy.obs_normalizer.mean, norm.mean)
     assert other.reward_scaler.stats.count == learner.reward_scaler.stats.count
-
-
-def test_flat_rmsprop_steps_bitwise_like_torch_rmsprop_across_a_state_reload():
-    import copy
-
-    from mbpg.learners.a2c import FlatRMSprop
-
-    gen = torch.Generator().manual_seed(0)
-    shapes = [(8, 4), (8,), (2, 8), (2,)]
-    ours = [torch.nn.Parameter(torch.randn(*s, generator=gen)) for s in shapes]
-    ref = [torch.nn.Parameter(p.detach().clone()) for p in ours]
-    opt = FlatRMSprop(ours, lr=7e-3, alpha=0.99, eps=1e-5)
-    ref_opt = torch.optim.RMSprop(ref, lr=7e-3, alpha=0.99, eps=1e-5, foreach=True)
-    for k in range(8):
-        for a, b in zip(ours, ref, strict=True):
-            a.grad = torch.randn(a.shape, generator=gen)
-            b.grad = a.grad.clone()
-        opt.step()
-        ref_opt.step()
-        if k == 4:  # a reload copies the state: the flat vectors are rebuilt from it
-            opt.load_state_dict(copy.deepcopy(opt.state_dict()))
-    for a, b in zip(ours, ref, strict=True):
-        assert torch.equal(a, b)
-        assert torch.equal(opt.state[a]["square_avg"], ref_opt.state[b]["square_avg"])
-        assert torch.equal(opt.state[a]["step"], ref_opt.state[b]["step"])
-
-
-def test_ppo_direct_adam_step_is_active_and_equals_optimizer_step():
-    from mbpg.learners import ppo as ppo_module
-
-    # Checked bitwise against Adam.step() at import; on this torch it must be on (else PPO is slow).
-    assert ppo_module._DIRECT_ADAM_OK
-    gen = torch.Generator().manual_seed(1)
-    ours = [
-        torch.nn.Parameter(torch.randn(5, 3, generator=gen)),
-        torch.nn.Parameter(torch.randn(3, generator=gen)),
-    ]
-    ref = [torch.nn.Parameter(p.detach().clone()) for p in ours]
-    opt = torch.optim.Adam(ours, lr=3e-3, eps=1e-5, **ppo_module._FAST_ADAM)
-    ref_opt = torch.optim.Adam(ref, lr=3e-3, eps=1e-5, **ppo_module._FAST_ADAM)
-    stepper = ppo_module._AdamStep(opt, ours)
-    for _ in range(4):
-        for a, b in zip(ours, ref, strict=True):
-            a.grad = torch.randn(a.shape, generator=gen)
-            b.grad = a.grad.clone()
-        stepper.step()
-        ref_opt.step()
-    for a, b in zip(ours, ref, strict=True):
-        assert torch.equal(a, b)
-    assert stepper.state_lists is not None  # the direct path was taken after the first step

@@ -381,7 +381,7 @@ def test_training_continues_identically_after_a_load(kind, tmp_path):
     original.learn(env, total_steps=100, progress=False)
     original.save(tmp_path / "ck.pt")
     _, restored = make(5)
-    restored.load(tmp_path / "ck.pt")
+    restored.load(tmp_path / "ck.pt", config="checkpoint")
     original.learn(make(0)[0], total_steps=100, progress=False)
     restored.learn(make(0)[0], total_steps=100, progress=False)
     for p, q in zip(original.policy.parameters(), restored.policy.parameters(), strict=True):

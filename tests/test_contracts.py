@@ -180,7 +180,7 @@ def test_learner_contract(name, tmp_path):
     assert calls and isinstance(calls[0], mbpg.UpdateMetrics)
     learner.save(tmp_path / "ck.pt")
     other = LEARNERS[name](env, 1)
-    other.load(tmp_path / "ck.pt")
+    other.load(tmp_path / "ck.pt", config="checkpoint")
     for p, q in zip(_learned_tensors(learner), _learned_tensors(other), strict=True):
         assert torch.equal(p, q)
     assert isinstance(learner.policy.act(env.observation_space.sample()), np.ndarray)
@@ -332,7 +332,7 @@ def test_training_continues_identically_after_a_load(name, tmp_path):
     original.learn(fresh_env(), total_steps=300, progress=False)
     original.save(tmp_path / "ck.pt")
     restored = LEARNERS[name](fresh_env(), 5)  # another seed and sizes: everything must come from the file
-    restored.load(tmp_path / "ck.pt")
+    restored.load(tmp_path / "ck.pt", config="checkpoint")
     original.learn(fresh_env(), total_steps=300, progress=False)
     restored.learn(fresh_env(), total_steps=300, progress=False)
     for p, q in zip(_learned_tensors(original), _learned_tensors(restored), strict=True):

@@ -227,7 +227,7 @@ def test_training_continues_identically_after_a_load(tmp_path):
     original.learn(fresh_env(), total_steps=80, progress=False)
     original.save(tmp_path / "ck.pt")
     restored = make(seed=5, gradient_steps=1)  # another seed and UTD: everything comes from the file
-    restored.load(tmp_path / "ck.pt")
+    restored.load(tmp_path / "ck.pt", config="checkpoint")
     assert restored.inner.config.gradient_steps == 2 and restored.config.seed == 0
     original.learn(fresh_env(), total_steps=40, progress=False)
     restored.learn(fresh_env(), total_steps=40, progress=False)
@@ -318,7 +318,7 @@ def test_learned_reward_and_termination_run_and_resume(tmp_path):
     assert np.all(np.isfinite(learner.model_buffer.rewards[: learner.model_buffer.size]))
     learner.save(tmp_path / "ck.pt")
     restored = build(seed=5)
-    restored.load(tmp_path / "ck.pt")
+    restored.load(tmp_path / "ck.pt", config="checkpoint")
     learner.learn(gym.make("test/BoundedDrift-v0"), total_steps=60, progress=False)
     restored.learn(gym.make("test/BoundedDrift-v0"), total_steps=60, progress=False)
     assert torch.equal(flat_parameters(learner.policy), flat_parameters(restored.policy))

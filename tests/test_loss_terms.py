@@ -33,7 +33,6 @@ from mbpg.learners import (
     TD3Config,
     TRPOConfig,
 )
-from mbpg.learners import ppo as ppo_module
 from mbpg.learners import trpo as trpo_module
 from mbpg.learners.ddpg import DDPG
 from mbpg.learners.loss_terms import DPG_FIELDS, STOCHASTIC_FIELDS
@@ -233,7 +232,6 @@ def test_kl_anchor_decays_after_every_ppo_update_and_logs_its_value():
     cfg = PPOConfig(**{**vars(CFG), "n_epochs": 1})
     term = KLAnchor(cartpole_policy(seed=1), coef=2.0, decay=0.5)
     learner = PPO(cartpole_policy(), cfg, loss_terms=[term])
-    assert not learner.numpy_update  # with a loss term, autograd
     res = learner.learn("CartPole-v1", total_steps=384, progress=False)
     assert [u.values["loss_term/kl_anchor/coef"] for u in res.updates] == [2.0, 1.0, 0.5]
     assert all(u.values["loss_term/kl_anchor"] > 0 for u in res.updates)
@@ -259,7 +257,6 @@ def test_squared_distance_anchor_decays_after_every_actor_step():
 
 def test_ppo_with_a_zero_weight_term_trains_bitwise_as_without():
     plain = PPO(cartpole_policy(), CFG)
-    plain.numpy_update = False  # a learner with terms uses autograd
     anchor = cartpole_policy(5)
     anchored = PPO(cartpole_policy(), CFG, loss_terms=[KLAnchor(anchor, coef=0.0)])
     constant = PPO(cartpole_policy(), CFG, loss_terms=[Constant()])
@@ -289,11 +286,9 @@ def _make(kind, terms):
     if kind == "PPO":
         cfg = PPOConfig(n_steps=64, batch_size=32, n_epochs=1, max_grad_norm=1e9)  # no clipping
         learner = PPO(cartpole_policy(), cfg, loss_terms=terms)
-        learner.numpy_update = False
-        return learner, "CartPole-v1", ppo_module._AdamStep
+        return learner, "CartPole-v1", learner.optimizer
     if kind == "A2C":
         learner = A2C(cartpole_policy(), A2CConfig(n_steps=16, max_grad_norm=1e9), loss_terms=terms)
-        learner.numpy_update = False
         return learner, "CartPole-v1", learner.optimizer
     cfg = DDPGConfig(batch_size=16, critic_hidden_sizes=(16,), learning_starts=0)
     learner = DDPG(pendulum_actor(), cfg, loss_terms=terms)
@@ -482,7 +477,7 @@ def test_terms_state_is_saved_and_loaded(kind, tmp_path):
         with torch.no_grad():
             for p in term.anchor.parameters() if hasattr(term, "anchor") else ():
                 p.add_(1.0)
-    other.load(tmp_path / "ck.pt")
+    other.load(tmp_path / "ck.pt", config="checkpoint")
     for x, y in zip(learner.loss_terms, other.loss_terms, strict=True):
         assert x.coef == y.coef < 0.4  # decayed, and restored
         if hasattr(x, "anchor"):

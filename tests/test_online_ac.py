@@ -318,7 +318,7 @@ def test_same_seed_gives_identical_parameters(kind, tmp_path):
     # A checkpoint restores the critic too.
     a.save(tmp_path / "l.pt")
     fresh = make_learner(kind)
-    fresh.load(tmp_path / "l.pt")
+    fresh.load(tmp_path / "l.pt", config="checkpoint")
     torch.testing.assert_close(flat_parameters(_value(fresh)), flat_parameters(_value(a)), rtol=0, atol=0)
 
 

@@ -514,7 +514,7 @@ def test_rollout_actor_follows_the_observation_normaliser_and_refuses_what_it_ca
 @pytest.mark.parametrize(
     "activation, dtype, rtol", [("tanh", torch.float32, 1e-5), ("relu", torch.float64, 1e-12)]
 )
-def test_numpy_mlp_forward_and_backward_equal_autograd(activation, dtype, rtol):
+def test_numpy_mlp_forward_equals_torch(activation, dtype, rtol):
     from mbpg.policies._common import ACTIVATIONS, NumpyMLP, mlp
 
     torch.manual_seed(0)
@@ -523,15 +523,9 @@ def test_numpy_mlp_forward_and_backward_equal_autograd(activation, dtype, rtol):
         for p in net.parameters():
             p.add_(0.3 * torch.randn_like(p))  # non-zero biases, so their gradients are tested too
     x = torch.randn(40, 5, dtype=dtype)
-    dout = torch.randn(40, 3, dtype=dtype)
-    (net(x) * dout).sum().backward()
     mirror = NumpyMLP.of(net)
-    out = mirror.forward(x.numpy().copy(), keep=True)
+    out = mirror.forward(x.numpy().copy())
     np.testing.assert_allclose(out, net(x).detach().numpy(), rtol=rtol, atol=rtol)
-    grads = [np.zeros_like(a) for a in mirror.params]
-    mirror.backward(dout.numpy(), grads)
-    for g, p in zip(grads, net.parameters(), strict=True):
-        np.testing.assert_allclose(g, p.grad.numpy(), rtol=rtol, atol=10 * rtol)
     with torch.no_grad():  # views: a write to the weights is seen by the mirror
         net[0].weight.mul_(2.0)
     np.testing.assert_allclose(

@@ -66,6 +66,7 @@ from mbpg.learners.base import (
     NonFiniteUpdateError,
     check_finite,
     check_positive,
+    check_seed,
     check_unit_interval,
 )
 from mbpg.models.learned import EnsembleModel, Transitions
@@ -316,6 +317,7 @@ class BackpropThroughModel(BatchLearner):
         config = config or self.default_config()
         if not isinstance(config, BackpropThroughModelConfig):
             raise TypeError(f"config: expected a BackpropThroughModelConfig, got {type(config).__name__}")
+        check_seed(config)  # before the seed makes any generator
         if not isinstance(policy, (DeterministicPolicy, StochasticPolicy)) or not isinstance(
             policy.action_space, spaces.Box
         ):

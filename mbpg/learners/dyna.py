@@ -53,7 +53,7 @@ from mbpg.learners._model_based import (
     transitions_from_state,
     transitions_state,
 )
-from mbpg.learners.base import BatchLearner, check_positive, check_unit_interval, config_state, restore_config
+from mbpg.learners.base import BatchLearner, check_positive, check_seed, check_unit_interval, config_state
 from mbpg.learners.ddpg import DDPG, ReplayBuffer
 from mbpg.models.learned import Transitions
 from mbpg.rollout import Batch
@@ -321,6 +321,7 @@ class DynaPG(BatchLearner):
         config = config or self.default_config()
         if not isinstance(config, DynaPGConfig):
             raise TypeError(f"config: expected a DynaPGConfig, got {type(config).__name__}")
+        check_seed(config)  # before the seed makes any generator
         if not isinstance(inner, DDPG):
             raise TypeError(
                 f"inner: DynaPG trains an off-policy replay learner, DDPG or TD3 (mbpg.learners.ddpg), "
@@ -488,7 +489,7 @@ class DynaPG(BatchLearner):
         inner, cfg = self.inner, self.config
         # Everything comes from the file, the inner learner's configuration too; buffers of another
         # capacity are rebuilt before they are filled.
-        inner.config = restore_config(inner.config, state["inner_config"])
+        inner.config = self.restored_config(inner.config, state["inner_config"], name="inner")
         real = inner.buffer.real
         if real.capacity != min(inner.config.buffer_size, 10_000_000):
             real = ReplayBuffer(

@@ -47,7 +47,7 @@ from mbpg.learners._model_based import (
     transitions_from_state,
     transitions_state,
 )
-from mbpg.learners.base import BatchLearner, check_positive
+from mbpg.learners.base import BatchLearner, check_positive, check_seed
 from mbpg.models.learned import Transitions
 from mbpg.rollout import Batch
 
@@ -262,6 +262,7 @@ class PETS(BatchLearner):
         config = config or self.default_config()
         if not isinstance(config, PETSConfig):
             raise TypeError(f"config: expected a PETSConfig, got {type(config).__name__}")
+        check_seed(config)  # before the seed makes any generator
         if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1:
             raise TypeError(f"observation_space: expected a 1-d Box, got {observation_space!r}")
         if (

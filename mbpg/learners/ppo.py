@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -34,7 +33,6 @@ import numpy as np
 import torch
 
 from mbpg.interfaces import StochasticPolicy
-from mbpg.learners._numpy_ac import NumpyActorCritic
 from mbpg.learners.base import (
     BatchLearner,
     NonFiniteUpdateError,
@@ -48,9 +46,9 @@ from mbpg.normalization import ReturnScaler, attach_observation_normalizer
 from mbpg.rollout import Batch
 
 
-def _fast_adam_options() -> dict[str, bool]:
-    # Adam in one fused kernel (torch >= 2.4 on CPU): ~0.34 ms against 0.51 ms (foreach) a step for
-    # the 64-64 networks here; older builds fall back to the multi-tensor form.
+def fast_adam_options() -> dict[str, bool]:
+    """Keywords of ``torch.optim.Adam`` for its fastest public implementation here: ``fused=True``
+    (one kernel for all parameters; torch >= 2.4 on CPU), else ``foreach=True``."""
     try:
         torch.optim.Adam([torch.zeros(1, requires_grad=True)], fused=True)
         return {"fused": True}
@@ -58,100 +56,7 @@ def _fast_adam_options() -> dict[str, bool]:
         return {"foreach": True}
 
 
-_FAST_ADAM = _fast_adam_options()
-
-
-class _AdamStep:
-    """``optimizer.step()`` of a fused CPU Adam with one parameter group, minus its Python overhead.
-
-    ``Adam.step`` rebuilds its lists of state tensors and regroups them by device on every call,
-    which costs several times the fused kernel for the small networks here. This calls the same
-    kernel (``torch._fused_adam_``, after the same step increment) on lists gathered once per
-    update, so the arithmetic is the same; anything else — foreach Adam, several groups, a state
-    not yet created, amsgrad — goes through ``optimizer.step()``. Whether the direct call matches
-    ``step()`` bit for bit is checked once at import (:data:`_DIRECT_ADAM_OK`); if not, it is off.
-    """
-
-    def __init__(self, optimizer: torch.optim.Optimizer, params: list[torch.nn.Parameter]) -> None:
-        self.optimizer = optimizer
-        self.params = params
-        self.state_lists: tuple[list[torch.Tensor], ...] | None = None
-        group = optimizer.param_groups[0] if len(optimizer.param_groups) == 1 else {}
-        self.direct = (
-            _DIRECT_ADAM_OK
-            and group.get("fused") is True
-            and not group.get("amsgrad", True)
-            and not group.get("decoupled_weight_decay", False)
-            and not group.get("maximize", True)
-            and not isinstance(group.get("lr"), torch.Tensor)
-            and len(group["params"]) == len(params)
-        )
-
-    def step(self) -> None:
-        if not self.direct:
-            self.optimizer.step()
-            return
-        if self.state_lists is None:
-            states = [self.optimizer.state.get(p) for p in self.params]
-            if any(not st or "exp_avg" not in st for st in states):
-                self.optimizer.step()  # the first step creates the state
-                return
-            self.state_lists = tuple([st[k] for st in states] for k in ("exp_avg", "exp_avg_sq", "step"))
-        grads = [p.grad for p in self.params]
-        if any(g is None for g in grads):
-            self.optimizer.step()  # step() skips parameters without a gradient
-            return
-        exp_avgs, exp_avg_sqs, steps = self.state_lists
-        group = self.optimizer.param_groups[0]
-        beta1, beta2 = group["betas"]
-        torch._foreach_add_(steps, 1)
-        torch._fused_adam_(
-            self.params,
-            grads,
-            exp_avgs,
-            exp_avg_sqs,
-            [],
-            steps,
-            amsgrad=False,
-            lr=group["lr"],
-            beta1=beta1,
-            beta2=beta2,
-            weight_decay=group["weight_decay"],
-            eps=group["eps"],
-            maximize=False,
-            grad_scale=None,
-            found_inf=None,
-        )
-
-
-def _check_direct_adam() -> bool:
-    if _FAST_ADAM.get("fused") is not True:
-        return False
-    try:
-        pairs = []
-        for _ in range(2):
-            gen = torch.Generator().manual_seed(0)
-            ps = [
-                torch.nn.Parameter(torch.randn(3, 2, generator=gen)),
-                torch.nn.Parameter(torch.randn(2, generator=gen)),
-            ]
-            opt = torch.optim.Adam(ps, lr=1e-2, eps=1e-5, fused=True)
-            pairs.append((ps, opt))
-        (ps_a, opt_a), (ps_b, opt_b) = pairs
-        stepper = _AdamStep.__new__(_AdamStep)
-        stepper.optimizer, stepper.params, stepper.state_lists, stepper.direct = opt_b, ps_b, None, True
-        for k in range(3):
-            for pa, pb in zip(ps_a, ps_b, strict=True):
-                pa.grad = torch.full_like(pa, 0.3 * k - 0.4)
-                pb.grad = pa.grad.clone()
-            opt_a.step()
-            stepper.step()
-        return all(torch.equal(a, b) for a, b in zip(ps_a, ps_b, strict=True))
-    except (RuntimeError, TypeError, AttributeError):
-        return False
-
-
-_DIRECT_ADAM_OK = _check_direct_adam()
+_FAST_ADAM = fast_adam_options()
 
 
 @dataclass(frozen=True)
@@ -241,27 +146,8 @@ def _minibatch_means(x: torch.Tensor, batch_size: int) -> torch.Tensor:
     return torch.cat(parts)
 
 
-def _clip_grad_norm(params: list[torch.nn.Parameter], max_norm: float) -> torch.Tensor:
-    """Scale the gradients to global norm at most ``max_norm``; returns the norm before clipping.
-
-    What ``clip_grad_norm_(foreach=True)`` computes, without its per-call regrouping of the tensors
-    by device and dtype (all on one device and dtype here) and without its synchronising
-    non-finite check: the caller checks the returned norms once per epoch.
-    """
-    grads = [p.grad for p in params if p.grad is not None]
-    total = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads)))
-    torch._foreach_mul_(grads, (max_norm / (total + 1e-6)).clamp(max=1.0))
-    return total
-
-
 class PPO(BatchLearner):
     """PPO-clip on any :class:`StochasticPolicy`, with its own MLP critic.
-
-    ``numpy_update`` is True where the minibatch gradients are computed in numpy
-    (:class:`~mbpg.learners._numpy_ac.NumpyActorCritic`: mbpg's MLP policies on Box observations,
-    without loss terms); set it False to use autograd, which every other policy uses. With any loss
-    term the update uses autograd (the terms' gradients come from autograd), whatever
-    ``numpy_update`` says.
 
     ``loss_terms`` (:class:`~mbpg.learners.loss_terms.LossTerm`, bound here) are added to the loss of
     every minibatch; their context holds the policy's distribution on the minibatch observations.
@@ -298,10 +184,6 @@ class PPO(BatchLearner):
             **_FAST_ADAM,
         )
         self.generator = torch.Generator().manual_seed(config.seed)
-        self._numpy = NumpyActorCritic.build(
-            policy, self.critic, list(policy.parameters()) + list(self.critic.parameters())
-        )
-        self.numpy_update = self._numpy is not None and not self.loss_terms
 
     def collect(self, sampler: Any) -> Batch:
         return sampler.sample(self._policy, steps=self.config.batch_steps)
@@ -319,22 +201,14 @@ class PPO(BatchLearner):
             self.critic, batch, discount=cfg.discount, gae_lambda=cfg.gae_lambda
         )
         v = batch.valid
-        nac = self._numpy if self.numpy_update and not self.loss_terms else None
         # Everything in the networks' dtype once, not per minibatch: the minibatch data are
-        # (observations or the networks' input features, actions, old log-probs, returns, old values).
+        # (observations, actions, old log-probs, returns, old values).
         dtype = next(self._policy.parameters()).dtype
-        if nac is not None:
-            data = (
-                nac.features(batch.obs[v]),
-                batch.actions[v],
-                *(x[v].astype(nac.dtype) for x in (batch.log_probs, ret, values)),
-            )
-        else:
-            data = (
-                torch.as_tensor(batch.obs[v]),
-                torch.as_tensor(batch.actions[v]),
-                *(torch.as_tensor(x[v], dtype=dtype) for x in (batch.log_probs, ret, values)),
-            )
+        data = (
+            torch.as_tensor(batch.obs[v]),
+            torch.as_tensor(batch.actions[v]),
+            *(torch.as_tensor(x[v], dtype=dtype) for x in (batch.log_probs, ret, values)),
+        )
         adv_t = torch.as_tensor(adv[v], dtype=dtype)
         if cfg.anneal_lr:
             frac = max(0.0, 1.0 - self.total_steps / self.target_steps)
@@ -352,7 +226,6 @@ class PPO(BatchLearner):
         # made at the epoch's end (no tensor operations and no conversion per minibatch for them).
         stats: list[torch.Tensor] = []
         clip = cfg.clip_range if cfg.clip_range is not None else float("inf")
-        adam = _AdamStep(self.optimizer, params)
         first_ratio_dev = first_clip = float("nan")
         try:
             for _ in range(cfg.n_epochs):
@@ -360,12 +233,7 @@ class PPO(BatchLearner):
                 # Gathered once per epoch; each minibatch is then a contiguous slice (a view). The
                 # same rows as indexing with perm[start:end] minibatch by minibatch.
                 adv_e = _minibatch_advantages(adv_t[perm], cfg.batch_size, cfg.normalize_advantage)
-                if nac is not None:
-                    epoch_np = [x[perm.numpy()] for x in data]
-                    scalars, log_ratio_all = self._numpy_epoch(nac, epoch_np, adv_e, adam)
-                else:
-                    epoch_data = [x[perm] for x in data]
-                    scalars, log_ratio_all = self._autograd_epoch(epoch_data, adv_e, params, adam)
+                scalars, log_ratio_all = self._epoch([x[perm] for x in data], adv_e, params)
                 with torch.no_grad():
                     d = log_ratio_all.exp() - 1
                     if np.isnan(first_ratio_dev):  # the first minibatch is on-policy: ratio 1, no clipping
@@ -404,14 +272,10 @@ class PPO(BatchLearner):
             "explained_variance": explained,
         }
 
-    def _autograd_epoch(
-        self,
-        data: list[torch.Tensor],
-        adv_e: list[torch.Tensor],
-        params: list[torch.nn.Parameter],
-        adam: _AdamStep,
+    def _epoch(
+        self, data: list[torch.Tensor], adv_e: list[torch.Tensor], params: list[torch.nn.Parameter]
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """One epoch of minibatch steps by autograd on the shuffled ``data``; returns the figures
+        """One epoch of minibatch steps on the shuffled ``data``; returns the figures
         ``[n_minibatches, 5]`` (pg, vf, entropy, loss with the loss terms, gradient norm) and the
         log-ratios ``[M]``."""
         cfg = self.config
@@ -454,70 +318,13 @@ class PPO(BatchLearner):
             for p in params:  # zero_grad(set_to_none=True), without its per-call overhead
                 p.grad = None
             loss.backward()
-            grad_norm = _clip_grad_norm(params, cfg.max_grad_norm)
-            adam.step()
+            # No synchronising non-finite check per minibatch: the caller checks the norms per epoch.
+            grad_norm = torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm, foreach=True)
+            self.optimizer.step()
             scalars += (pg_loss, vf_loss, entropy, loss, grad_norm.to(loss.dtype))
             log_ratios.append(log_ratio)
         with torch.no_grad():
             return torch.stack(scalars).view(-1, 5), torch.cat(log_ratios)
-
-    def _numpy_epoch(
-        self,
-        nac: NumpyActorCritic,
-        data: list[np.ndarray],
-        adv_e: list[torch.Tensor],
-        adam: _AdamStep,
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """:meth:`_autograd_epoch` without loss terms, with the gradients by :class:`NumpyActorCritic`
-        (see its module for the derivatives). Autograd splits ``torch.min``/``max``'s gradient evenly
-        between tied sides, and the sides tie inside the clip ranges, so the gradient there is the
-        full one."""
-        cfg = self.config
-        x_e, act_e, logp_old_e, ret_e, v_old_e = data
-        dt = nac.dtype
-        scalars: list[float] = []
-        log_ratios: list[np.ndarray] = []
-        nac.attach()
-        with np.errstate(all="ignore"):  # non-finite figures are caught by the caller, by name
-            for k, start in enumerate(range(0, len(x_e), cfg.batch_size)):
-                sl = slice(start, start + cfg.batch_size)
-                a = adv_e[k].numpy()
-                n = len(a)
-                logp, ent = nac.log_prob_entropy(x_e[sl], act_e[sl])
-                log_ratio = logp - logp_old_e[sl]
-                ratio = np.exp(log_ratio)
-                if cfg.clip_range is None:
-                    surrogate, active = ratio * a, True
-                else:
-                    clipped = np.clip(ratio, 1 - cfg.clip_range, 1 + cfg.clip_range)
-                    surrogate = np.minimum(ratio * a, clipped * a)
-                    active = ratio * a <= clipped * a  # the unclipped term is the minimum (or ties)
-                nac.policy_backward(-(a * ratio * active) / dt.type(n), -cfg.ent_coef / n)
-                value = nac.values(x_e[sl])
-                err = value - ret_e[sl]
-                if cfg.clip_range_vf is None:
-                    sq, dv = err * err, err
-                else:
-                    old = v_old_e[sl]
-                    inside = np.abs(value - old) <= cfg.clip_range_vf
-                    err_c = old + np.clip(value - old, -cfg.clip_range_vf, cfg.clip_range_vf) - ret_e[sl]
-                    sq = np.maximum(err * err, err_c * err_c)
-                    # Inside the clip range the two terms tie and err_c is err: the full gradient.
-                    dv = np.where(err * err > err_c * err_c, err, err_c * inside)
-                nac.value_backward(dt.type(cfg.vf_coef) * dv / dt.type(n))
-                pg_loss, vf_loss, entropy = (
-                    -float(surrogate.mean()),
-                    0.5 * float(sq.mean()),
-                    float(ent.mean()),
-                )
-                loss = pg_loss + cfg.vf_coef * vf_loss - cfg.ent_coef * entropy
-                grad_norm = nac.clip_grad_norm(cfg.max_grad_norm)
-                if math.isfinite(grad_norm):  # else the caller refuses the update at the epoch's end
-                    adam.step()
-                scalars += (pg_loss, vf_loss, entropy, loss, grad_norm)
-                log_ratios.append(log_ratio)
-        figures = torch.tensor(scalars, dtype=torch.float64).view(-1, 5)
-        return figures, torch.from_numpy(np.concatenate(log_ratios))
 
     def extra_state(self) -> dict[str, Any]:
         state = {

@@ -303,10 +303,10 @@ class CategoricalHead:
 # in blocks, so seeded rollouts stay reproducible. Sampled actions follow the same distribution as
 # ``sample``; stored log-probabilities agree with ``log_prob`` to float rounding (~1e-7).
 
-# Activations a numpy pass mirrors: the function (in place) and its derivative from the output.
+# Activations a numpy pass mirrors (in place).
 _NUMPY_ACTIVATIONS = {
-    nn.Tanh: (lambda x: np.tanh(x, out=x), lambda y: 1.0 - y * y),
-    nn.ReLU: (lambda x: np.maximum(x, 0.0, out=x), lambda y: y > 0),
+    nn.Tanh: lambda x: np.tanh(x, out=x),
+    nn.ReLU: lambda x: np.maximum(x, 0.0, out=x),
 }
 # Rows of noise drawn from the generator at a time: the first block small (an A2C batch is a few
 # steps), doubling up to the last size for long batches.
@@ -314,20 +314,17 @@ _NOISE_BLOCKS = (8, 16, 32, 64, 128, 256)
 
 
 class NumpyMLP:
-    """The forward and backward pass of an :func:`mlp` (Linear layers with Tanh or ReLU between) in
-    numpy, on views of its weights: an optimiser step or ``load_state_dict`` writes into the same
-    memory, so the views stay current while the parameters are not replaced.
+    """The forward pass of an :func:`mlp` (Linear layers with Tanh or ReLU between) in numpy, on
+    views of its weights: an optimiser step or ``load_state_dict`` writes into the same memory, so
+    the views stay current while the parameters are not replaced.
 
-    Used where a handful of rows go through a small network and torch's per-operation dispatch
-    costs more than the arithmetic: rollout steps, and A2C's gradient. ``backward`` gives the
-    gradient of ``sum(dout * forward(x))`` for the last ``forward(..., keep=True)``, as autograd does
-    up to float rounding (``tests/test_policies.py``).
+    Used by the rollout actors, where a handful of rows go through a small network under no_grad and
+    torch's per-operation dispatch costs more than the arithmetic. Its output equals ``net(x)`` up
+    to float rounding (``tests/test_policies.py``). Gradients always come from autograd.
     """
 
     def __init__(self, layers: list[tuple[np.ndarray, np.ndarray, Any]]) -> None:
-        self.layers = layers  # [(W [out, in], b [out], (activation, derivative) or None)]
-        self._inputs: list[np.ndarray] = []
-        self._outputs: list[np.ndarray] = []
+        self.layers = layers  # [(W [out, in], b [out], activation or None)]
 
     @classmethod
     def of(cls, net: nn.Sequential) -> NumpyMLP | None:
@@ -341,8 +338,8 @@ class NumpyMLP:
                 return None
             if act is not None and type(act) not in _NUMPY_ACTIVATIONS:
                 return None
-            functions = None if act is None else _NUMPY_ACTIVATIONS[type(act)]
-            layers.append((m.weight.detach().numpy(), m.bias.detach().numpy(), functions))
+            function = None if act is None else _NUMPY_ACTIVATIONS[type(act)]
+            layers.append((m.weight.detach().numpy(), m.bias.detach().numpy(), function))
         if not layers or layers[-1][2] is not None:  # an mlp ends with a Linear layer
             return None
         return cls(layers)
@@ -352,32 +349,14 @@ class NumpyMLP:
         """The views ``[W_1, b_1, W_2, ...]`` in the order of ``net.parameters()``."""
         return [a for w, b, _ in self.layers for a in (w, b)]
 
-    def forward(self, x: np.ndarray, *, keep: bool = False) -> np.ndarray:
-        """``net(x)`` for ``x [B, in]``; ``keep`` stores what :meth:`backward` needs."""
-        if keep:
-            self._inputs, self._outputs = [], []
+    def forward(self, x: np.ndarray) -> np.ndarray:
+        """``net(x)`` for ``x [B, in]``."""
         for w, b, act in self.layers:
-            if keep:
-                self._inputs.append(x)
             x = x @ w.T
             x += b
             if act is not None:
-                x = act[0](x)
-                if keep:
-                    self._outputs.append(x)
+                x = act(x)
         return x
-
-    def backward(self, dout: np.ndarray, grads: list[np.ndarray]) -> None:
-        """Write d sum(dout * out) / d params into ``grads`` (arrays shaped as :attr:`params`)."""
-        dh = dout
-        last = len(self.layers) - 1
-        for i in range(last, -1, -1):
-            w, _, _ = self.layers[i]
-            np.matmul(dh.T, self._inputs[i], out=grads[2 * i])
-            np.sum(dh, axis=0, out=grads[2 * i + 1])
-            if i > 0:
-                dh = dh @ w
-                dh *= self.layers[i - 1][2][1](self._outputs[i - 1])
 
 
 def _numpy_normalizer(normalizer: Any, dtype: np.dtype) -> Any:
