@@ -80,6 +80,8 @@ def _mf_vs_mb(args: argparse.Namespace, out: Path) -> None:
     )
     print(f"threshold {result.threshold:g}")
     print(format_table(result.rows))
+    if result.note:
+        print(f"note: {result.note}")
     print(wrote(out, [result.paths[k] for k in ("csv", "summary", "png") if k in result.paths]))
 
 

@@ -80,6 +80,8 @@ class MFvsMBResult:
     rows: tuple[dict[str, Any], ...]
     paths: Mapping[str, Path]
     threshold: float
+    note: str | None = None
+    """Set where the threshold says nothing: learners whose untrained policy already reaches it."""
 
     def row(self, entry: str) -> dict[str, Any]:
         for r in self.rows:
@@ -196,11 +198,20 @@ def run_model_free_vs_model_based(
     if threshold is None:
         threshold = float(np.median(comparison.final_returns(reference)))
     rows = tuple(_summary_rows(comparison, threshold, reference, mb_budget, mf_budget))
+    untrained = [r["entry"] for r in rows if r["group"] != PLANNER and r["median_steps_to_threshold"] == 0]
+    note = None
+    if untrained:
+        note = (
+            f"the untrained policies of {', '.join(untrained)} already reach the threshold {threshold:g}, so "
+            "steps to it say nothing about learning (no ratio for them); set a threshold above the "
+            "untrained return (threshold=, --threshold)"
+        )
     paths = comparison.save(out, plot=False)
     summary = {
         "env_id": env_id,
         "env_kwargs": env_kwargs,
         "threshold": threshold,
+        "threshold_note": note,
         "reference": reference,
         "mb_budget": mb_budget,
         "mf_budget": mf_budget,
@@ -215,7 +226,7 @@ def run_model_free_vs_model_based(
         xscale="symlog",
         hlines={f"threshold {threshold:g}": threshold},
     )
-    return MFvsMBResult(comparison, rows, paths, threshold)
+    return MFvsMBResult(comparison, rows, paths, threshold, note)
 
 
 def _check_entries(
@@ -252,8 +263,9 @@ def _summary_rows(
         # A planner is not learning: its "steps to threshold" is 0 if it is good enough; no ratio.
         median = float(np.median(hits)) if hits else None
         ratio = None
-        if group == MODEL_BASED and median is not None:
-            ratio = ref_steps / max(median, 1.0)
+        # Reached at step 0 (before learning) or by a reference reaching it at step 0: no ratio.
+        if group == MODEL_BASED and median is not None and median > 0 and ref_steps > 0:
+            ratio = ref_steps / median
         walls = [c.wall_time[-1] for c in by_seed.values()]
         budget = mb_budget if group == MODEL_BASED else mf_budget
         rows.append(

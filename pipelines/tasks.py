@@ -69,6 +69,8 @@ TASKS: dict[str, TaskSettings] = {
         mb_budget=2_000,
         threshold=-300.0,
     ),
+    # The untrained policies' near-zero actions score about 0 per 1000 steps (random actions about
+    # -300), so the reference's final return is no threshold early on: 500 needs a forward gait.
     "HalfCheetah-v5": TaskSettings(
         expert="mppi",
         expert_options={"horizon": 10, "num_samples": 64},
@@ -77,6 +79,7 @@ TASKS: dict[str, TaskSettings] = {
         eval_episodes=3,
         mf_budget=200_000,
         mb_budget=10_000,
+        threshold=500.0,
     ),
     "Swimmer-v5": TaskSettings(expert="mppi", demo_episodes=5, refine_budget=200_000, eval_episodes=3),
     "Hopper-v5": TaskSettings(expert="mppi", demo_episodes=5, refine_budget=200_000, eval_episodes=3),

@@ -80,6 +80,29 @@ def test_model_free_vs_model_based_writes_one_plot_and_a_table(tmp_path):
     # each budget group keeps its own resumable run folder
     assert (tmp_path / "model_based" / "curves.csv").exists() and (tmp_path / "model_free").is_dir()
     assert result.threshold == -300.0  # Pendulum-v1's row of pipelines.tasks.TASKS
+    assert result.note is None
+
+
+def test_a_threshold_the_untrained_policies_reach_is_said_and_gives_no_ratio(tmp_path):
+    # HalfCheetah's near-zero untrained actions score about 0, the reference's final return after
+    # a few steps: every learner "reaches" it at step 0. The table must not report a ratio of 0.
+    result = run_model_free_vs_model_based(
+        tmp_path,
+        entries=("random", "pets", "ppo"),
+        mb_budget=220,
+        mf_budget=256,
+        threshold=-1e9,
+        entry_config={"pets": {"initial_steps": 200, "steps_per_fit": 200, "fit_epochs": 1}},
+        seeds=(0,),
+        eval_episodes=1,
+        eval_points=1,
+        runner="serial",
+        progress=False,
+    )
+    rows = {r["entry"]: r for r in result.rows}
+    assert rows["pets"]["median_steps_to_threshold"] == 0 and rows["pets"]["ratio_vs_reference"] is None
+    assert "already reach the threshold -1e+09" in result.note and "pets" in result.note
+    assert json.loads(result.paths["summary"].read_text())["threshold_note"] == result.note
 
 
 SMALL_PETS = {
