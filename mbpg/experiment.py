@@ -1039,8 +1039,10 @@ def run_jobs(
     workers: int | None = None,
     ray_address: str | None = None,
     progress: bool = True,
+    progress_label: str = "jobs",
 ) -> list[Any]:
     """``[job_fn(spec) for spec in specs]`` on a runner; a job that fails gives a :class:`JobFailure`.
+    ``progress`` shows a bar of the finished jobs, labelled ``progress_label``.
 
     ``specs`` are any objects with ``entry`` and ``seed`` attributes (named in failures); for the
     process and ray runners ``job_fn`` and the specs must be picklable and importable where the
@@ -1064,7 +1066,7 @@ def run_jobs(
     specs = list(specs)
     from tqdm.auto import tqdm
 
-    bar = tqdm(total=len(specs), desc="jobs", disable=not progress, unit="job")
+    bar = tqdm(total=len(specs), desc=progress_label, disable=not progress, unit="job")
     try:
         if runner == "serial":
             out = []
@@ -1279,8 +1281,10 @@ def compare(
     resume: bool = False,
     ray_address: str | None = None,
     overwrite: bool = False,
+    progress_label: str = "jobs",
 ) -> Comparison:
-    """Run every entry on every seed and collect their evaluation curves.
+    """Run every entry on every seed and collect their evaluation curves (``progress``: a bar of the
+    finished jobs labelled ``progress_label``).
 
     ``budget`` environment steps per learner; evaluation (``eval_episodes`` episodes) at the start,
     every ``eval_every`` steps (default: a tenth of the budget) and at the end. With ``out_dir``
@@ -1353,13 +1357,12 @@ def compare(
     if runner == "process":  # refused here, before the out folder is touched
         _check_picklable(compare_job, specs)
         check_main_guard()
+    run = (runner, workers, ray_address, progress, progress_label)
     if out_dir is None:
-        return _compare(specs, entries, env_id, budget, config, None, runner, workers, ray_address, progress)
+        return _compare(specs, entries, env_id, budget, config, None, *run)
     asked = {"entries": list(entries), "env_id": env_id, "budget": budget, **config, "workers": workers}
     with RunFolder(out_dir, resume=resume, overwrite=overwrite) as folder:
-        return _compare(
-            specs, entries, env_id, budget, config, (folder, asked), runner, workers, ray_address, progress
-        )
+        return _compare(specs, entries, env_id, budget, config, (folder, asked), *run)
 
 
 def _compare(
@@ -1373,6 +1376,7 @@ def _compare(
     workers: int | None,
     ray_address: str | None,
     progress: bool,
+    progress_label: str = "jobs",
 ) -> Comparison:
     """:func:`compare` once its arguments are checked and its out folder (if any) is held."""
     done: dict[int, Any] = {}
@@ -1392,6 +1396,7 @@ def _compare(
         workers=workers,
         ray_address=ray_address,
         progress=progress,
+        progress_label=progress_label,
     )
     results: dict[int, Any] = {**done, **dict(zip(todo, ran, strict=True))}
     curves: dict[str, dict[int, Curve]] = {name: {} for name in entries}

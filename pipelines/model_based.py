@@ -184,6 +184,7 @@ def run_model_free_vs_model_based(
             workers=workers,
             out_dir=out / folder,
             progress=progress,
+            progress_label=folder.replace("_", "-"),
             checkpoint_every=checkpoint_every,
             resume=resume,
             ray_address=ray_address,

@@ -51,7 +51,16 @@ def check_loss_terms(out: str) -> None:
     assert "loss_term/kl_anchor" in out, out
 
 
-CHECKS = [check_gpomdp, check_compare, check_imitate_refine, check_loss_terms]
+def check_eval_callback(out: str) -> None:
+    rows = [line.split() for line in out.splitlines() if line.strip()]
+    steps, returns = [int(r[0]) for r in rows], [float(r[1]) for r in rows]
+    assert steps == sorted(steps) and len(steps) >= 2, out
+    # PPO stops at the first evaluation that reaches 475, else runs the whole budget.
+    assert returns[-1] >= 475.0 or steps[-1] == 60_000, out
+    assert all(r < 475.0 for r in returns[:-1]), out
+
+
+CHECKS = [check_gpomdp, check_compare, check_imitate_refine, check_loss_terms, check_eval_callback]
 
 
 def test_every_example_has_a_check():

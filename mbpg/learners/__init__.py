@@ -34,7 +34,7 @@ TRPO, DDPG and TD3 through their ``loss_terms=`` keyword.
 """
 
 from mbpg.learners.a2c import A2C, A2CConfig
-from mbpg.learners.base import BatchLearner, NonFiniteUpdateError
+from mbpg.learners.base import BatchLearner, EvalCallback, NonFiniteUpdateError
 from mbpg.learners.bptt import BackpropThroughModel, BackpropThroughModelConfig, imagined_return
 from mbpg.learners.copdac import COPDACQ, COPDACQConfig
 from mbpg.learners.ddpg import DDPG, TD3, DDPGConfig, TD3Config
@@ -70,6 +70,7 @@ GPOMDPConfig = LikelihoodRatioConfig
 SeparableNESConfig = NESConfig
 
 __all__ = [
+    "EvalCallback",
     "BackpropThroughModel",
     "BackpropThroughModelConfig",
     "DynaPG",
