@@ -281,7 +281,9 @@ def wrote(out: str | Path, paths: Iterable[str | Path] = ()) -> str:
     out = Path(out)
     named = [Path(p) for p in paths if Path(p).is_file()]
     entries = sorted(out.iterdir()) if out.is_dir() else []
-    files = named + [p for p in entries if p.is_file() and p not in named and not p.name.startswith(".")]
+    # run.lock only holds the folder's lock while a run writes it: not a result.
+    others = [p for p in entries if p.is_file() and p not in named and p.name != "run.lock"]
+    files = named + [p for p in others if not p.name.startswith(".")]
     folders = [p for p in entries if p.is_dir() and p not in named]
 
     def _and(items: list[str]) -> str:

@@ -1003,6 +1003,7 @@ def run_alphago_seeds(
         alphago_job,
         jobs,
         resume=resume,
+        out_dir=out_dir,
         runner=runner,
         workers=workers,
         ray_address=ray_address,

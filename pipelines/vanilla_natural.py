@@ -203,6 +203,7 @@ def run_vanilla_vs_natural(
         vanilla_natural_job,
         jobs,
         resume=resume,
+        out_dir=out_dir,
         runner=runner,
         workers=workers,
         progress=progress,
