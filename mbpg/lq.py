@@ -33,48 +33,7 @@ from typing import Any
 import numpy as np
 import scipy.linalg
 
-_SYMMETRY_TOL = 1e-9
-
-
-def _matrix(value: Any, *, name: str, shape: tuple[int, int] | None = None) -> np.ndarray:
-    """``value`` as a finite float64 matrix (scalars become ``[1, 1]``), shape-checked."""
-    arr = np.asarray(value, dtype=np.float64)
-    if arr.ndim == 0:
-        arr = arr.reshape(1, 1)
-    if arr.ndim != 2:
-        raise ValueError(f"{name}: expected a matrix (2-d array), got shape {arr.shape}")
-    if shape is not None and arr.shape != shape:
-        raise ValueError(f"{name}: expected shape {shape}, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name}: expected finite values, got {arr!r}")
-    return arr
-
-
-def _symmetric(arr: np.ndarray, *, name: str, definite: bool) -> np.ndarray:
-    """Check that ``arr`` is symmetric positive semi-definite (or definite) and symmetrise it."""
-    if arr.shape[0] != arr.shape[1]:
-        raise ValueError(f"{name}: expected a square matrix, got shape {arr.shape}")
-    scale = max(1.0, float(np.max(np.abs(arr))))
-    if np.max(np.abs(arr - arr.T)) > _SYMMETRY_TOL * scale:
-        raise ValueError(f"{name}: expected a symmetric matrix, got {arr!r}")
-    arr = 0.5 * (arr + arr.T)
-    smallest = float(np.min(np.linalg.eigvalsh(arr)))
-    if definite and smallest <= 0.0:
-        raise ValueError(
-            f"{name}: expected a positive definite matrix, got smallest eigenvalue {smallest:.3g}"
-        )
-    if not definite and smallest < -_SYMMETRY_TOL * scale:
-        raise ValueError(
-            f"{name}: expected a positive semi-definite matrix, got smallest eigenvalue {smallest:.3g}"
-        )
-    return arr
-
-
-def _discount(discount: float) -> float:
-    discount = float(discount)
-    if not 0.0 < discount <= 1.0:
-        raise ValueError(f"discount: expected a number in (0, 1], got {discount}")
-    return discount
+from mbpg.validation import check_covariance, check_discount, check_matrix, check_mean, check_symmetric
 
 
 def check_system(A: Any, B: Any, Q: Any, R: Any) -> tuple[np.ndarray, ...]:
@@ -83,16 +42,16 @@ def check_system(A: Any, B: Any, Q: Any, R: Any) -> tuple[np.ndarray, ...]:
     ``A [n, n]``, ``B [n, m]``, ``Q [n, n]`` symmetric PSD, ``R [m, m]`` symmetric PD, all finite;
     scalars are read as ``[1, 1]`` matrices.
     """
-    A = _matrix(A, name="A")
+    A = check_matrix(A, name="A")
     n = A.shape[0]
     if A.shape != (n, n):
         raise ValueError(f"A: expected a square matrix, got shape {A.shape}")
-    B = _matrix(B, name="B")
+    B = check_matrix(B, name="B")
     if B.shape[0] != n:
         raise ValueError(f"B: expected {n} rows (the state dimension of A), got shape {B.shape}")
     m = B.shape[1]
-    Q = _symmetric(_matrix(Q, name="Q", shape=(n, n)), name="Q", definite=False)
-    R = _symmetric(_matrix(R, name="R", shape=(m, m)), name="R", definite=True)
+    Q = check_symmetric(Q, name="Q", shape=(n, n), definite=False)
+    R = check_symmetric(R, name="R", shape=(m, m), definite=True)
     return A, B, Q, R
 
 
@@ -111,7 +70,7 @@ def dlqr(A: Any, B: Any, Q: Any, R: Any, *, discount: float = 1.0) -> tuple[np.n
     exists (``(sqrt(gamma) A, B)`` not stabilisable).
     """
     A, B, Q, R = check_system(A, B, Q, R)
-    root = np.sqrt(_discount(discount))
+    root = np.sqrt(check_discount(discount))
     # Imported here, not at module level: python-control pulls in matplotlib and scipy.signal,
     # about 1 s of every `import mbpg`.
     import control
@@ -139,12 +98,12 @@ def lyapunov_value(A_cl: Any, M: Any, *, discount: float = 1.0) -> np.ndarray:
     ``scipy.linalg.solve_discrete_lyapunov``. Raises ``ValueError`` when
     ``sqrt(gamma) A_cl`` is not stable (spectral radius >= 1): the discounted sum then diverges.
     """
-    A_cl = _matrix(A_cl, name="A_cl")
+    A_cl = check_matrix(A_cl, name="A_cl")
     n = A_cl.shape[0]
     if A_cl.shape != (n, n):
         raise ValueError(f"A_cl: expected a square matrix, got shape {A_cl.shape}")
-    M = _symmetric(_matrix(M, name="M", shape=(n, n)), name="M", definite=False)
-    scaled = np.sqrt(_discount(discount)) * A_cl
+    M = check_symmetric(M, name="M", shape=(n, n), definite=False)
+    scaled = np.sqrt(check_discount(discount)) * A_cl
     radius = spectral_radius(scaled)
     if radius >= 1.0:
         raise ValueError(
@@ -175,24 +134,7 @@ def action_noise_cov(sigma: Any, action_dim: int) -> np.ndarray:
         if np.any(std < 0):
             raise ValueError(f"sigma: expected non-negative standard deviations, got {std!r}")
         return np.diag(std**2)
-    return _symmetric(
-        _matrix(arr, name="sigma", shape=(action_dim, action_dim)), name="sigma", definite=False
-    )
-
-
-def _optional_cov(value: Any, dim: int, *, name: str) -> np.ndarray:
-    if value is None:
-        return np.zeros((dim, dim))
-    return _symmetric(_matrix(value, name=name, shape=(dim, dim)), name=name, definite=False)
-
-
-def _optional_mean(value: Any, dim: int, *, name: str) -> np.ndarray:
-    if value is None:
-        return np.zeros(dim)
-    arr = np.asarray(value, dtype=np.float64).reshape(-1)
-    if arr.shape != (dim,) or not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name}: expected {dim} finite numbers, got {value!r}")
-    return arr
+    return check_symmetric(arr, name="sigma", shape=(action_dim, action_dim), definite=False)
 
 
 def linear_policy_cost(
@@ -232,12 +174,12 @@ def linear_policy_cost(
     """
     A, B, Q, R = check_system(A, B, Q, R)
     n, m = B.shape
-    K = _matrix(K, name="K", shape=(m, n))
-    gamma = _discount(discount)
+    K = check_matrix(K, name="K", shape=(m, n))
+    gamma = check_discount(discount)
     sigma_u = action_noise_cov(sigma, m)
-    sigma_w = _optional_cov(noise_cov, n, name="noise_cov")
-    mean0 = _optional_mean(init_mean, n, name="init_mean")
-    second0 = _optional_cov(init_cov, n, name="init_cov") + np.outer(mean0, mean0)
+    sigma_w = check_covariance(noise_cov, n, name="noise_cov")
+    mean0 = check_mean(init_mean, n, name="init_mean")
+    second0 = check_covariance(init_cov, n, name="init_cov") + np.outer(mean0, mean0)
     A_cl = A - B @ K
     M = Q + K.T @ R @ K
     injected = B @ sigma_u @ B.T + sigma_w
@@ -281,12 +223,12 @@ def optimal_cost(
     ``P [n, n]`` from :func:`dlqr`; ``S_0 = init_cov + init_mean init_mean'``. For a fixed start
     ``x_0`` pass ``init_mean=x_0`` and no ``init_cov``: the first term is then ``x_0' P x_0``.
     """
-    P = _matrix(P, name="P")
+    P = check_matrix(P, name="P")
     n = P.shape[0]
-    gamma = _discount(discount)
-    mean0 = _optional_mean(init_mean, n, name="init_mean")
-    second0 = _optional_cov(init_cov, n, name="init_cov") + np.outer(mean0, mean0)
-    sigma_w = _optional_cov(noise_cov, n, name="noise_cov")
+    gamma = check_discount(discount)
+    mean0 = check_mean(init_mean, n, name="init_mean")
+    second0 = check_covariance(init_cov, n, name="init_cov") + np.outer(mean0, mean0)
+    sigma_w = check_covariance(noise_cov, n, name="noise_cov")
     cost = float(np.sum(P * second0))
     if np.any(sigma_w != 0.0):
         if gamma == 1.0:
@@ -400,16 +342,16 @@ def _problem(A, B, Q, R, K, sigma, noise_cov, discount, init_mean, init_cov, hor
     """Validated ``(A, B, Q, R, K, std, gamma, Sigma_w, S_0, horizon)``; ``Q, R = None``: state
     statistics only (Fisher, KL), for which the cost matrices and the discount do not matter."""
     if Q is None:
-        A_arr = _matrix(A, name="A")
-        Q, R = np.zeros((A_arr.shape[0],) * 2), np.eye(_matrix(B, name="B").shape[1])
+        A_arr = check_matrix(A, name="A")
+        Q, R = np.zeros((A_arr.shape[0],) * 2), np.eye(check_matrix(B, name="B").shape[1])
     A, B, Q, R = check_system(A, B, Q, R)
     n, m = B.shape
-    K = _matrix(K, name="K", shape=(m, n))
+    K = check_matrix(K, name="K", shape=(m, n))
     std = _std_vector(sigma, m)
-    gamma = _discount(discount)
-    sigma_w = _optional_cov(noise_cov, n, name="noise_cov")
-    mean0 = _optional_mean(init_mean, n, name="init_mean")
-    second0 = _optional_cov(init_cov, n, name="init_cov") + np.outer(mean0, mean0)
+    gamma = check_discount(discount)
+    sigma_w = check_covariance(noise_cov, n, name="noise_cov")
+    mean0 = check_mean(init_mean, n, name="init_mean")
+    second0 = check_covariance(init_cov, n, name="init_cov") + np.outer(mean0, mean0)
     if horizon is not None:
         if isinstance(horizon, bool) or int(horizon) != horizon or horizon < 1:
             raise ValueError(f"horizon: expected a positive integer or None, got {horizon!r}")
@@ -417,13 +359,6 @@ def _problem(A, B, Q, R, K, sigma, noise_cov, discount, init_mean, init_cov, hor
     elif gamma == 1.0:
         raise ValueError("discount: with discount=1 and action noise the infinite-horizon cost is infinite")
     return A, B, Q, R, K, std, gamma, sigma_w, second0, horizon
-
-
-def _weight_discount(value: float) -> float:
-    rho = float(value)
-    if not 0.0 < rho <= 1.0:
-        raise ValueError(f"weight_discount: expected a number in (0, 1], got {value}")
-    return rho
 
 
 def linear_policy_gradient(
@@ -488,7 +423,7 @@ def linear_policy_fisher(
     A, B, Q, R, K, std, _, sigma_w, second0, horizon = _problem(
         A, B, None, None, K, sigma, noise_cov, 0.5, init_mean, init_cov, horizon
     )
-    rho = _weight_discount(weight_discount)
+    rho = check_discount(weight_discount, name="weight_discount")
     # The cost matrices and the discount (of the value matrices) do not enter the state sums.
     sum_S, _, _, total = _weighted_moments(
         A, B, Q, R, K, np.diag(std**2), sigma_w, second0, 0.5, rho, horizon
@@ -604,9 +539,9 @@ def linear_policy_kl(
     A, B, Q, R, K, std, _, sigma_w, second0, horizon = _problem(
         A, B, None, None, K, sigma, noise_cov, 0.5, init_mean, init_cov, horizon
     )
-    K_new = _matrix(K_new, name="K_new", shape=K.shape)
+    K_new = check_matrix(K_new, name="K_new", shape=K.shape)
     std_new = _std_vector(sigma_new, B.shape[1])
-    rho = _weight_discount(weight_discount)
+    rho = check_discount(weight_discount, name="weight_discount")
     sum_S, _, _, total = _weighted_moments(
         A, B, Q, R, K, np.diag(std**2), sigma_w, second0, 0.5, rho, horizon
     )

@@ -44,6 +44,7 @@ from gymnasium import spaces
 from mbpg import lq
 from mbpg.results import PlanResult
 from mbpg.spaces import check_observation
+from mbpg.validation import check_discount, check_matrix, check_symmetric
 
 # Relative tolerance of the PBH rank tests and of "on the stability boundary".
 _PBH_TOL = 1e-9
@@ -152,7 +153,7 @@ def _vector(value: Any, dim: int, *, name: str) -> np.ndarray:
 
 
 def _psd(value: Any, n: int, *, name: str) -> np.ndarray:
-    return lq._symmetric(lq._matrix(value, name=name, shape=(n, n)), name=name, definite=False)
+    return check_symmetric(value, name=name, shape=(n, n), definite=False)
 
 
 def _check_horizon(horizon: Any, *, name: str = "horizon") -> int:
@@ -308,7 +309,7 @@ class LQR(_StateFeedback):
         model: Any = None,
     ) -> None:
         A, B, Q, R = lq.check_system(A, B, Q, R)
-        discount = lq._discount(discount)
+        discount = check_discount(discount)
         self.continuous = bool(continuous)
         if self.continuous and discount != 1.0:
             raise ValueError(
@@ -605,7 +606,7 @@ class FiniteHorizonLQR(_StateFeedback):
             raise ValueError(f"past_horizon: expected one of {list(PAST_HORIZON)}, got {past_horizon!r}")
         self.past_horizon = past_horizon
         self.horizon = horizon
-        self.discount = gamma = lq._discount(discount)
+        self.discount = gamma = check_discount(discount)
         checked = []
         for t in range(horizon):
             at_t = [seq[t] if len(seq) > 1 else seq[0] for seq in (As, Bs, Qs, Rs)]
@@ -763,8 +764,8 @@ class QuadraticCost:
         u_ref: Any = None,
         periodic: tuple[int, ...] = (),
     ) -> None:
-        Q = lq._matrix(Q, name="Q")
-        R = lq._matrix(R, name="R")
+        Q = check_matrix(Q, name="Q")
+        R = check_matrix(R, name="R")
         n, m = Q.shape[0], R.shape[0]
         _, _, self.Q, self.R = lq.check_system(np.zeros((n, n)), np.zeros((n, m)), Q, R)
         Q_final = self.Q if Q_final is None else Q_final

@@ -69,6 +69,7 @@ from torch import nn
 
 from mbpg import lq
 from mbpg.results import PlanResult
+from mbpg.validation import check_symmetric
 from planners._rows import first_actions_by_row, observation_state
 
 SHIFTED_PLAN, LQR_ACTION, ZERO_ACTION = "shifted_plan", "lqr", "zero"
@@ -325,8 +326,8 @@ class MPC:
             raise ValueError("Q, R: expected both weight matrices or neither, got only one")
         self.Q = self.R = None
         if Q is not None:
-            self.Q = lq._symmetric(lq._matrix(Q, name="Q", shape=(n, n)), name="Q", definite=False)
-            self.R = lq._symmetric(lq._matrix(R, name="R", shape=(m, m)), name="R", definite=True)
+            self.Q = check_symmetric(Q, name="Q", shape=(n, n), definite=False)
+            self.R = check_symmetric(R, name="R", shape=(m, m), definite=True)
         if stage_cost is None and self.Q is None:
             raise ValueError("stage_cost: expected a function (x, u) -> cost, or Q and R, got neither")
 
@@ -412,13 +413,7 @@ class MPC:
         elif callable(terminal_cost):
             terminal = terminal_cost
         else:
-            P = casadi.DM(
-                lq._symmetric(
-                    lq._matrix(terminal_cost, name="terminal_cost", shape=(n, n)),
-                    name="terminal_cost",
-                    definite=False,
-                )
-            )
+            P = casadi.DM(check_symmetric(terminal_cost, name="terminal_cost", shape=(n, n), definite=False))
 
             def terminal(x):
                 return casadi.bilin(P, x - xr, x - xr)

@@ -50,6 +50,7 @@ from mbpg.models.cartpole import NAC_ACTION_COST, NAC_STATE_COST, CartPoleModel
 from mbpg.models.linear import LinearModel
 from mbpg.models.model_env import covariance_root
 from mbpg.spaces import check_action, reject_unknown
+from mbpg.validation import check_covariance, check_discount, check_matrix, check_mean
 
 PRESETS = ("scalar", "cartpole")
 #: Horizon and discount of a system given by its matrices without a preset (see the module docstring).
@@ -192,7 +193,7 @@ def make_problem(**kwargs: Any) -> LQProblem:
                 f"{missing[0]}: expected a matrix when A is given without a preset "
                 f"(or preset= one of {list(PRESETS)})"
             )
-        n = lq._matrix(given["A"], name="A").shape[0]
+        n = check_matrix(given["A"], name="A").shape[0]
         values = dict(
             noise_cov=np.zeros((n, n)),
             horizon=DEFAULT_HORIZON,
@@ -215,13 +216,13 @@ def make_problem(**kwargs: Any) -> LQProblem:
     n = A.shape[0]
     if noise_std is not None:
         values["noise_cov"] = noise_std**2 * np.eye(n)
-    noise_cov = lq._optional_cov(values["noise_cov"], n, name="noise_cov")
+    noise_cov = check_covariance(values["noise_cov"], n, name="noise_cov")
     horizon = values["horizon"]
     if isinstance(horizon, bool) or int(horizon) != horizon or horizon < 1:
         raise ValueError(f"horizon: expected a positive integer, got {horizon!r}")
-    discount = lq._discount(values["discount"])
-    init_mean = lq._optional_mean(values["init_mean"], n, name="init_mean")
-    init_cov = lq._optional_cov(values["init_cov"], n, name="init_cov")
+    discount = check_discount(values["discount"])
+    init_mean = check_mean(values["init_mean"], n, name="init_mean")
+    init_cov = check_covariance(values["init_cov"], n, name="init_cov")
     bound = values["action_bound"]
     if bound is not None:
         bound = float(bound)

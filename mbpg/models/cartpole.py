@@ -58,15 +58,15 @@ class CartPoleModel:
         Q: Any = NAC_STATE_COST,
         R: Any = NAC_ACTION_COST,
     ) -> None:
-        from mbpg import lq
+        from mbpg.validation import check_symmetric
 
         self.pole_length = positive_number(pole_length, name="pole_length")
         self.pole_mass = positive_number(pole_mass, name="pole_mass")
         self.cart_mass = positive_number(cart_mass, name="cart_mass")
         self.gravity = positive_number(gravity, name="gravity")
         self.timestep = positive_number(timestep, name="timestep")
-        self.Q = lq._symmetric(lq._matrix(Q, name="Q", shape=(4, 4)), name="Q", definite=False)
-        self.R = lq._symmetric(lq._matrix(R, name="R", shape=(1, 1)), name="R", definite=True)
+        self.Q = check_symmetric(Q, name="Q", shape=(4, 4), definite=False)
+        self.R = check_symmetric(R, name="R", shape=(1, 1), definite=True)
 
     def __repr__(self) -> str:
         return (

@@ -13,6 +13,7 @@ import numpy as np
 import torch
 
 from mbpg import lq
+from mbpg.validation import check_covariance, check_matrix
 
 
 def as_batch(value: Any, dim: int, *, name: str) -> tuple[Any, bool]:
@@ -65,11 +66,11 @@ class LinearModel:
     """
 
     def __init__(self, A: Any, B: Any, *, Q: Any = None, R: Any = None, noise_cov: Any = None) -> None:
-        A = lq._matrix(A, name="A")
+        A = check_matrix(A, name="A")
         self.state_dim = A.shape[0]
         if A.shape != (self.state_dim, self.state_dim):
             raise ValueError(f"A: expected a square matrix, got shape {A.shape}")
-        B = lq._matrix(B, name="B")
+        B = check_matrix(B, name="B")
         if B.shape[0] != self.state_dim:
             raise ValueError(f"B: expected {self.state_dim} rows, got shape {B.shape}")
         self.action_dim = B.shape[1]
@@ -83,7 +84,7 @@ class LinearModel:
             self.reward = self._quadratic_reward
         self.noise_cov = None
         if noise_cov is not None:
-            self.noise_cov = lq._optional_cov(noise_cov, self.state_dim, name="noise_cov")
+            self.noise_cov = check_covariance(noise_cov, self.state_dim, name="noise_cov")
 
     def __repr__(self) -> str:
         return f"LinearModel(state_dim={self.state_dim}, action_dim={self.action_dim})"

@@ -13,8 +13,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from mbpg import lq
 from mbpg.spaces import check_action, reject_unknown
+from mbpg.validation import check_covariance, check_mean
 
 DIVERGENCE_MODES = ("raise", "truncate")
 
@@ -114,8 +114,8 @@ class ModelEnv(gym.Env):
         if start_fn is not None and (init_mean is not None or init_cov is not None):
             raise ValueError("start_fn: expected either start_fn or init_mean/init_cov, got both")
         if start_fn is None:
-            mean = lq._optional_mean(init_mean, n, name="init_mean")
-            cov = np.eye(n) if init_cov is None else lq._optional_cov(init_cov, n, name="init_cov")
+            mean = check_mean(init_mean, n, name="init_mean")
+            cov = np.eye(n) if init_cov is None else check_covariance(init_cov, n, name="init_cov")
             start_fn = gaussian_sampler(mean, cov)
         self.start_fn = start_fn
         if int(horizon) != horizon or horizon < 1:
@@ -123,7 +123,7 @@ class ModelEnv(gym.Env):
         self.horizon = int(horizon)
         self.termination_fn = termination_fn
         self._noise_root = (
-            None if noise_cov is None else covariance_root(lq._optional_cov(noise_cov, n, name="noise_cov"))
+            None if noise_cov is None else covariance_root(check_covariance(noise_cov, n, name="noise_cov"))
         )
         self._observe = getattr(model, "observe", None)
         if action_space is None:
