@@ -18,21 +18,6 @@ from mbpg.interfaces import StochasticPolicy
 from mbpg.rollout import Episodes
 
 
-def _log_prob_sum(policy: StochasticPolicy) -> Any:
-    names = [n for n, _ in policy.named_parameters()]
-
-    def f(params: tuple[torch.Tensor, ...], obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        return functional_call(
-            policy,
-            dict(zip(names, params, strict=True)),
-            (obs[None], action[None]),
-            kwargs=None,
-            strict=False,
-        )
-
-    return names, f
-
-
 class _LogProb(torch.nn.Module):
     # functional_call needs a module whose forward is the function to differentiate.
     def __init__(self, policy: StochasticPolicy) -> None:
