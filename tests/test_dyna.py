@@ -12,10 +12,11 @@ import pytest
 import torch
 
 from mbpg.learners.base import flat_parameters
-from mbpg.learners.ddpg import TD3, ReplayBuffer, TD3Config
-from mbpg.learners.dyna import DynaPG, DynaPGConfig, MixedReplay, branched_rollouts
+from mbpg.learners.ddpg import TD3, TD3Config
+from mbpg.learners.dyna import DynaPG, DynaPGConfig, branched_rollouts
 from mbpg.learners.pets import pendulum_observation_reward
 from mbpg.learners.ppo import PPO, PPOConfig
+from mbpg.learners.replay import MixedReplay, ReplayBuffer
 from mbpg.policies import DeterministicMLPPolicy, GaussianMLPPolicy
 from mbpg.rollout import evaluate
 from tests.toy_envs import BoundedDriftEnv

@@ -39,6 +39,7 @@ from mbpg.learners.base import (
 )
 from mbpg.learners.critics import QNetwork
 from mbpg.learners.loss_terms import DPG_FIELDS, LossTerm
+from mbpg.learners.replay import ReplayBuffer
 from mbpg.rollout import Batch
 
 NOISES = ("gaussian", "ornstein-uhlenbeck")
@@ -133,71 +134,6 @@ class TD3Config(DDPGConfig):
     twin_critics: bool = True
     policy_delay: int = 2
     target_policy_noise: float = 0.2
-
-
-class ReplayBuffer:
-    """A ring buffer of transitions (numpy): ``obs, actions, rewards, next_obs, terminated``."""
-
-    def __init__(self, capacity: int, obs_shape: tuple[int, ...], act_dim: int) -> None:
-        self.capacity = capacity
-        self.obs = np.zeros((capacity, *obs_shape), dtype=np.float32)
-        self.next_obs = np.zeros((capacity, *obs_shape), dtype=np.float32)
-        self.actions = np.zeros((capacity, act_dim), dtype=np.float32)
-        self.rewards = np.zeros(capacity, dtype=np.float32)
-        self.terminated = np.zeros(capacity, dtype=np.float32)
-        self.size = 0
-        self.pos = 0
-
-    def add(
-        self,
-        obs: np.ndarray,
-        actions: np.ndarray,
-        rewards: np.ndarray,
-        next_obs: np.ndarray,
-        terminated: np.ndarray,
-    ) -> None:
-        """Append ``M`` transitions (leading axis); past ``capacity`` the oldest are overwritten."""
-        count = len(rewards)
-        if count == 0:
-            return
-        if count > self.capacity:  # only the newest rows fit
-            obs, actions, rewards, next_obs, terminated = (
-                x[-self.capacity :] for x in (obs, actions, rewards, next_obs, terminated)
-            )
-            self.pos = (self.pos + count - self.capacity) % self.capacity
-            count = self.capacity
-        idx = (self.pos + np.arange(count)) % self.capacity
-        self.obs[idx] = obs
-        self.actions[idx] = actions
-        self.rewards[idx] = rewards
-        self.next_obs[idx] = next_obs
-        self.terminated[idx] = terminated
-        self.pos = int((self.pos + count) % self.capacity)
-        self.size = min(self.size + count, self.capacity)
-
-    def sample(self, batch_size: int, rng: np.random.Generator) -> tuple[torch.Tensor, ...]:
-        idx = rng.integers(0, self.size, size=batch_size)
-        return tuple(
-            torch.as_tensor(x[idx])
-            for x in (self.obs, self.actions, self.rewards, self.next_obs, self.terminated)
-        )
-
-    def state(self) -> dict[str, Any]:
-        n = self.size
-        return {
-            "obs": torch.as_tensor(self.obs[:n]),
-            "actions": torch.as_tensor(self.actions[:n]),
-            "rewards": torch.as_tensor(self.rewards[:n]),
-            "next_obs": torch.as_tensor(self.next_obs[:n]),
-            "terminated": torch.as_tensor(self.terminated[:n]),
-            "pos": self.pos,
-        }
-
-    def load_state(self, state: dict[str, Any]) -> None:
-        n = len(state["rewards"])
-        for name in ("obs", "actions", "rewards", "next_obs", "terminated"):
-            getattr(self, name)[:n] = state[name].numpy()
-        self.size, self.pos = n, int(state["pos"])
 
 
 class _Explorer:

@@ -54,7 +54,8 @@ from mbpg.learners._model_based import (
     transitions_state,
 )
 from mbpg.learners.base import BatchLearner, check_positive, check_seed, check_unit_interval, config_state
-from mbpg.learners.ddpg import DDPG, ReplayBuffer
+from mbpg.learners.ddpg import DDPG
+from mbpg.learners.replay import MixedReplay, ReplayBuffer
 from mbpg.models.learned import Transitions
 from mbpg.rollout import Batch
 
@@ -237,42 +238,6 @@ def branched_rollouts(
         n, m = obs.shape[1], int(getattr(model, "action_dim", 0))
         cat = [np.zeros((0, n)), np.zeros((0, m)), np.zeros(0), np.zeros((0, n)), np.zeros(0, dtype=bool)]
     return ModelRollouts(*cat, started=len(starts), diverged=diverged)
-
-
-class MixedReplay:
-    """The inner learner's replay buffer under DynaPG: real transitions are added to ``real``;
-    minibatches are ``round(real_ratio * B)`` real rows and the rest model rows (all real while
-    the model buffer is empty). ``size`` is the real size, so the inner learner's warm-up checks
-    count real data."""
-
-    def __init__(self, real: ReplayBuffer, model: ReplayBuffer, real_ratio: float) -> None:
-        self.real, self.model, self.real_ratio = real, model, float(real_ratio)
-
-    @property
-    def size(self) -> int:
-        return self.real.size
-
-    def add(self, obs, actions, rewards, next_obs, terminated) -> None:
-        self.real.add(obs, actions, rewards, next_obs, terminated)
-
-    def sample(self, batch_size: int, rng: np.random.Generator) -> tuple[torch.Tensor, ...]:
-        if self.model.size == 0:
-            return self.real.sample(batch_size, rng)
-        num_real = int(round(self.real_ratio * batch_size))
-        if num_real == 0:
-            return self.model.sample(batch_size, rng)
-        if num_real == batch_size:
-            return self.real.sample(batch_size, rng)
-        real = self.real.sample(num_real, rng)
-        model = self.model.sample(batch_size - num_real, rng)
-        return tuple(torch.cat([a, b]) for a, b in zip(real, model, strict=True))
-
-    def state(self) -> dict[str, Any]:
-        return {"real": self.real.state(), "model": self.model.state()}
-
-    def load_state(self, state: dict[str, Any]) -> None:
-        self.real.load_state(state["real"])
-        self.model.load_state(state["model"])
 
 
 class DynaPG(BatchLearner):
