@@ -695,6 +695,17 @@ class EnsembleModel(nn.Module):
         ``sigmoid(logit)``. numpy in, float64 numpy out; torch in, torch out (differentiable)."""
         return self._rows_by_member(state, action, members, sample, extras=True)
 
+    def _interleaved_members(self, rows: int) -> torch.Tensor:
+        """``arange(rows) % E`` ``[rows]``, kept for the last few row counts (a planner asks for the
+        same one at every step of its horizon)."""
+        cache = self.__dict__.setdefault("_interleaved_cache", {})
+        members = cache.get(rows)
+        if members is None:
+            if len(cache) >= 8:
+                cache.clear()
+            members = cache[rows] = torch.arange(rows) % self.ensemble_size
+        return members
+
     def _rows_by_member(
         self, state: Any, action: Any, members: Any, sample: bool | None, *, extras: bool
     ) -> tuple[Any, Any, Any]:
@@ -707,15 +718,15 @@ class EnsembleModel(nn.Module):
                 f"members: expected integers of shape ({x.shape[0]},), got {idx.dtype} {tuple(idx.shape)}"
             )
         idx = idx.long()
-        if x.shape[0] and (idx.min() < 0 or idx.max() >= self.ensemble_size):
-            raise ValueError(
-                f"members: expected indices in [0, {self.ensemble_size}), got [{idx.min()}, {idx.max()}]"
-            )
         sample = self.sample_members if sample is None else bool(sample)
         E, B = self.ensemble_size, len(idx)
         # Trajectory sampling assigns row i to member i % E (PETS's particles): the rows grouped by
         # member are then a reshape, the same rows in the same order as the sort below gives.
-        interleaved = B > 0 and B % E == 0 and torch.equal(idx, torch.arange(B) % E)
+        interleaved = B > 0 and B % E == 0 and torch.equal(idx, self._interleaved_members(B))
+        if not interleaved and B and (idx.min() < 0 or idx.max() >= self.ensemble_size):
+            raise ValueError(
+                f"members: expected indices in [0, {self.ensemble_size}), got [{idx.min()}, {idx.max()}]"
+            )
         if not interleaved:
             counts = torch.bincount(idx, minlength=E)
             starts = torch.cumsum(counts, 0) - counts
