@@ -49,6 +49,7 @@ from mbpg.learners._model_based import (
 )
 from mbpg.learners.base import BatchLearner, check_positive, check_seed
 from mbpg.models.learned import Transitions
+from mbpg.models.pendulum import pendulum_reward
 from mbpg.rollout import Batch
 
 PENDULUM_MAX_TORQUE = 2.0
@@ -57,25 +58,20 @@ PENDULUM_MAX_TORQUE = 2.0
 def pendulum_observation_reward(obs: Any, action: Any, next_obs: Any = None) -> Any:
     """Pendulum-v1's reward from the observation ``(cos th, sin th, th_dot)``: ``[B]``.
 
-    ``-(atan2(sin, cos)^2 + 0.1 th_dot^2 + 0.001 u^2)`` with ``u`` clipped to +-2, which equals
-    gymnasium's ``-(angle_normalize(th)^2 + ...)`` (atan2 returns the angle in [-pi, pi]).
+    :func:`mbpg.models.pendulum.pendulum_reward` (``-(angle_normalize(th)^2 + 0.1 th_dot^2 +
+    0.001 u^2)`` with ``u`` clipped to +-2) of the angle ``th = atan2(sin, cos)``.
     ``obs [B, 3]``, ``action [B, 1]``; ``next_obs [B, 3]`` is taken for the model-based learners'
     ``reward_fn(obs, action, next_obs)`` signature and not used (the reward is of the state before
     the step). numpy in, numpy out; torch in, torch out.
     """
     if isinstance(obs, torch.Tensor):
         u = torch.as_tensor(action, dtype=obs.dtype).reshape(obs.shape[0], -1)[:, 0]
-        u = u.clamp(-PENDULUM_MAX_TORQUE, PENDULUM_MAX_TORQUE)
         theta = torch.atan2(obs[:, 1], obs[:, 0])
     else:
         obs = np.asarray(obs, dtype=np.float64)
-        u = np.clip(
-            np.asarray(action, dtype=np.float64).reshape(obs.shape[0], -1)[:, 0],
-            -PENDULUM_MAX_TORQUE,
-            PENDULUM_MAX_TORQUE,
-        )
+        u = np.asarray(action, dtype=np.float64).reshape(obs.shape[0], -1)[:, 0]
         theta = np.arctan2(obs[:, 1], obs[:, 0])
-    return -(theta**2 + 0.1 * obs[:, 2] ** 2 + 0.001 * u**2)
+    return pendulum_reward(theta, obs[:, 2], u, max_torque=PENDULUM_MAX_TORQUE)
 
 
 @dataclass(frozen=True)

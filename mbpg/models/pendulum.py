@@ -37,6 +37,22 @@ def angle_normalize(x: Any) -> Any:
     return ((x + np.pi) % (2 * np.pi)) - np.pi
 
 
+def pendulum_reward(theta: Any, theta_dot: Any, torque: Any, *, max_torque: float = 2.0) -> Any:
+    """Pendulum-v1's reward ``-(angle_normalize(theta)^2 + 0.1 theta_dot^2 + 0.001 u^2)``.
+
+    ``u = clip(torque, -max_torque, max_torque)``, as gymnasium computes it, of the state *before*
+    the step. Elementwise over ``theta``, ``theta_dot``, ``torque`` of one shape (e.g. ``[B]``):
+    numpy in, numpy out; torch in, torch out (differentiable; the clip has zero gradient where it is
+    active). The one implementation of this reward: :meth:`PendulumModel.reward` (on states) and
+    :func:`mbpg.learners.pets.pendulum_observation_reward` (on observations) both call it.
+    """
+    if isinstance(torque, torch.Tensor):
+        u = torch.clamp(torque, -max_torque, max_torque)
+    else:
+        u = np.clip(torque, -max_torque, max_torque)
+    return -(angle_normalize(theta) ** 2 + 0.1 * theta_dot**2 + 0.001 * (u**2))
+
+
 class PendulumModel:
     """gymnasium Pendulum-v1's dynamics and reward: numpy (batched, float64), torch, casadi.
 
@@ -132,16 +148,12 @@ class PendulumModel:
     def reward(self, state: Any, action: Any, next_state: Any = None) -> Any:
         """``-(angle_normalize(theta)^2 + 0.1 theta_dot^2 + 0.001 u^2)``: ``[B]`` (or a scalar).
 
-        Of the current state and the clipped torque, as gymnasium computes it; ``next_state`` is
-        accepted for the :class:`~mbpg.interfaces.DynamicsModel` contract and not needed.
+        Of the current state and the clipped torque, as gymnasium computes it (:func:`pendulum_reward`);
+        ``next_state`` is accepted for the :class:`~mbpg.interfaces.DynamicsModel` contract and not needed.
         """
         s, u, batched = check_pair(state, action, 2, 1)
-        if isinstance(s, torch.Tensor):
-            u = torch.clamp(u[:, 0].to(s.dtype), -self.max_torque, self.max_torque)
-        else:
-            u = np.clip(u[:, 0], -self.max_torque, self.max_torque)
-        cost = angle_normalize(s[:, 0]) ** 2 + 0.1 * s[:, 1] ** 2 + 0.001 * (u**2)
-        return unbatch(-cost, batched)
+        torque = u[:, 0].to(s.dtype) if isinstance(s, torch.Tensor) else u[:, 0]
+        return unbatch(pendulum_reward(s[:, 0], s[:, 1], torque, max_torque=self.max_torque), batched)
 
     def casadi_cost(self, x: Any, u: Any) -> Any:
         """Symbolic stage cost ``-reward`` for casadi ``x [2, 1]``, ``u [1, 1]`` (no torque clip).
