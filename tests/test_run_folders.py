@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import torch
 
-from mbpg import experiment, zoo
+from mbpg import run_folder, zoo
 from mbpg.experiment import (
     Comparison,
     JobsFailed,
@@ -297,7 +297,7 @@ def test_one_process_cannot_hold_a_folder_twice(tmp_path):
 
 
 def test_without_flock_a_pid_file_locks_and_a_dead_holders_file_is_stale(tmp_path, monkeypatch):
-    monkeypatch.setattr(experiment, "_fcntl", None)
+    monkeypatch.setattr(run_folder, "_fcntl", None)
     with RunFolder(tmp_path):
         assert (tmp_path / "run.lock.pid").is_file()
         with pytest.raises(RunFolderError, match=r"in use by another run.*delete .*run\.lock\.pid"):
@@ -352,7 +352,7 @@ def test_a_folder_that_refuses_writes_is_refused_before_any_job(tmp_path, monkey
     def refuse(*args, **kwargs):
         raise PermissionError(13, "Permission denied")
 
-    monkeypatch.setattr(experiment.tempfile, "mkstemp", refuse)
+    monkeypatch.setattr(run_folder.tempfile, "mkstemp", refuse)
     CALLS.clear()
     with pytest.raises(RunFolderError) as info:
         run(tmp_path)
@@ -370,7 +370,7 @@ def test_a_file_system_without_flock_falls_back_to_the_pid_file(tmp_path, monkey
         def flock(fd, op):
             raise OSError(errno.ENOLCK, "No locks available")
 
-    monkeypatch.setattr(experiment, "_fcntl", NoFlock)
+    monkeypatch.setattr(run_folder, "_fcntl", NoFlock)
     with RunFolder(tmp_path):
         assert (tmp_path / "run.lock.pid").is_file()
         with pytest.raises(RunFolderError, match="in use by another run"):
