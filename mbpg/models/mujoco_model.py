@@ -128,6 +128,50 @@ _REWARD_BUILDERS = {
 REWARD_ENVS = tuple(name for name, _ in _REWARD_BUILDERS.values())
 
 
+def _task_observation(env: Any, model: MujocoModel) -> Any:
+    """The observation map ``observe(state [B, nq + nv]) -> obs [B, n]`` of ``env`` from
+    :func:`mbpg.models.mujoco_tasks.task_functions` (public, batched), or ``None`` where that module
+    does not implement the env (another task, a model whose layout its formulas do not fit, a state
+    with actuator activations), cannot be imported, or observes more than the state.
+
+    The last are the observations with forces that are not a function of the state, which that
+    module writes as 0: InvertedDoublePendulum-v5's constraint force and Ant-v5's contact forces
+    (``include_cfrc_ext_in_observation=True``). For them the model keeps the env's own
+    observation (:func:`_private_env_observation`), MuJoCo's forces at the state with zero control.
+    """
+    try:
+        from mbpg.models.mujoco_tasks import task_functions
+    except ImportError:
+        return None
+    try:
+        task = task_functions(env)
+    except (TypeError, ValueError):
+        return None
+    if model.na != 0 or (task.nq, task.nv) != (model.nq, model.nv):
+        return None
+    if task.env_id == "InvertedDoublePendulum-v5" or task.options.get("include_cfrc_ext_in_observation"):
+        return None
+    return task.observe
+
+
+def _private_env_observation(env: Any, model: MujocoModel, state: np.ndarray) -> np.ndarray:
+    """The fallback observation ``[obs_dim]`` of one ``state [state_dim]``, for gymnasium MuJoCo envs
+    that :func:`_task_observation` does not cover.
+
+    gymnasium's ``MujocoEnv`` has no public way to observe a given state (``set_state`` is public,
+    but the observation comes back only from ``reset`` and ``step``), so this calls the env's
+    private ``_get_obs()``, on ``env``: a private copy made from the spec, never the caller's env.
+    It is the only use of that private method in mbpg; should a gymnasium release drop it,
+    :meth:`MujocoModel.from_env` leaves ``observe`` out for such envs (it checks that
+    ``_get_obs`` exists).
+    """
+    model._set_state(env.model, env.data, state)
+    mujoco.mj_forward(env.model, env.data)
+    # What do_simulation computes after mj_step: some observations read cfrc_ext (Ant).
+    mujoco.mj_rnePostConstraint(env.model, env.data)
+    return np.asarray(env._get_obs(), dtype=np.float64)
+
+
 class UnstableSimulationError(FloatingPointError):
     """MuJoCo flagged the simulation as unstable (and silently reset it) during a model step."""
 
@@ -153,10 +197,13 @@ class MujocoModel:
         nthread: threads (and ``MjData``) of :meth:`rollout`; ``1`` runs on the calling thread.
 
     ``observe`` and ``state_from_obs``: for a bare ``MjModel`` the observation is the state. Made
-    with :meth:`from_env`, ``observe`` is the env's own ``_get_obs`` evaluated on a private copy of
-    the env, and ``state_from_obs`` exists only where that observation *is* the state (checked at
-    construction, e.g. InvertedPendulum-v5 observes ``(qpos, qvel)``); otherwise the model has no
-    ``state_from_obs`` and planners must read the state from ``env.unwrapped``.
+    with :meth:`from_env`, ``observe`` is the task's observation map from
+    :func:`mbpg.models.mujoco_tasks.task_functions` where that module implements the env and its
+    observation is a function of the state, else the env's own observation evaluated on a private
+    copy of the env (:func:`_private_env_observation`), and ``state_from_obs`` exists only where
+    that observation *is* the state (checked at construction, e.g. InvertedPendulum-v5 observes
+    ``(qpos, qvel)``); otherwise the model has no ``state_from_obs`` and planners must read the
+    state from ``env.unwrapped``.
 
     Actions are ``ctrl [nu]``; MuJoCo clamps them to ``ctrlrange`` for limited actuators, as in the
     env. Torch tensors are refused: the simulator is not differentiable through autograd.
@@ -226,6 +273,7 @@ class MujocoModel:
         self._pool: Any = None
         self._pool_data: list[mujoco.MjData] = []
         self._obs_env: Any = None
+        self._task_observe: Any = None
         #: The environment whose reward the model has (see the module docstring), or ``None``.
         self.reward_env: str | None = None
         self._no_reward = "a bare mujoco.MjModel has no reward; build the model with MujocoModel.from_env"
@@ -238,8 +286,10 @@ class MujocoModel:
     def from_env(cls, env: Any, **kwargs: Any) -> MujocoModel:
         """The model of a gymnasium MuJoCo env (``env`` or a wrapper of it), with its ``frame_skip``.
 
-        ``observe`` uses a private copy of the env made from ``env.spec`` (without a spec the
-        model has neither ``observe`` nor ``state_from_obs``). ``kwargs`` go to the constructor.
+        ``observe`` is the task's observation map, or (for envs that :mod:`mbpg.models.mujoco_tasks`
+        does not implement, and observations with forces) the env's observation on a private copy
+        made from ``env.spec``; without a spec the model has neither ``observe`` nor
+        ``state_from_obs``. ``kwargs`` go to the constructor.
         """
         import gymnasium as gym
 
@@ -256,11 +306,14 @@ class MujocoModel:
         # The bare-model identities do not describe the env's observation: rebind or leave out.
         del self.observe, self.state_from_obs
         spec = getattr(base, "spec", None) or getattr(env, "spec", None)
-        if spec is not None and callable(getattr(base, "_get_obs", None)):
-            self._obs_env = gym.make(spec).unwrapped
-            self.observe = self._env_observe
-            if self._observation_is_state(np.random.default_rng(0)):
-                self.state_from_obs = self._identity
+        if spec is not None:
+            self._task_observe = _task_observation(env, self)
+            if self._task_observe is None and callable(getattr(base, "_get_obs", None)):
+                self._obs_env = gym.make(spec).unwrapped
+            if self._task_observe is not None or self._obs_env is not None:
+                self.observe = self._env_observe
+                if self._observation_is_state(np.random.default_rng(0)):
+                    self.state_from_obs = self._identity
         module = type(base).__module__
         env_name = getattr(spec, "id", None) or f"{type(base).__name__} ({module})"
         if module in _REWARD_BUILDERS:
@@ -566,14 +619,9 @@ class MujocoModel:
                 f"state: expected shape [{self.state_dim}] or [batch, {self.state_dim}], got shape "
                 f"{arr.shape}"
             )
-        env = self._obs_env
-        rows = []
-        for x in arr.reshape(-1, self.state_dim):
-            self._set_state(env.model, env.data, x)
-            mujoco.mj_forward(env.model, env.data)
-            # What do_simulation computes after mj_step: some observations read cfrc_ext (Ant).
-            mujoco.mj_rnePostConstraint(env.model, env.data)
-            rows.append(np.asarray(env._get_obs(), dtype=np.float64))
+        if self._task_observe is not None:
+            return np.asarray(self._task_observe(arr), dtype=np.float64)
+        rows = [_private_env_observation(self._obs_env, self, x) for x in arr.reshape(-1, self.state_dim)]
         out = np.stack(rows)
         return out if arr.ndim == 2 else out[0]
 
