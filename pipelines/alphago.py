@@ -30,6 +30,10 @@ Matches alternate colours game by game; win rates carry the binomial standard er
 ``sqrt(p (1 - p) / N)``. Everything is drawn from ``AlphaGoConfig.seed`` (a numpy SeedSequence, torch
 generators, network initialisation inside :func:`torch.random.fork_rng` so the global generator is
 left as it was): the same seed gives the same networks and the same tables.
+
+:func:`run_alphago` runs the stages in turn (:func:`train_sl_policy`, :func:`train_rl_policy`,
+:func:`train_value_net`, :func:`play_matches`); the networks, players, matches and the training
+step of each stage are in :mod:`pipelines.alphago_players` and re-exported here.
 """
 
 from __future__ import annotations
@@ -43,18 +47,67 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
 from torch import nn
 
 from imitation.bc import BCConfig, BehaviourCloning
-from imitation.demonstrations import Demonstrations, SpaceSpec
+from imitation.demonstrations import Demonstrations
 from mbpg.checkpoint import atomic_write, save_checkpoint
-from mbpg.policies import CategoricalMLPPolicy
+from pipelines.alphago_players import (
+    Actor,
+    BoardPolicy,
+    BoardValueNet,
+    MatchResult,
+    _NetPlayer,
+    _policy_actor,
+    _SearchPlayer,
+    expert_demonstrations,
+    fit_value,
+    mirror_demonstrations,
+    mirror_positions,
+    play_batch,
+    policy_match,
+    reinforce_step,
+    sequential_match,
+    value_positions,
+)
 from planners.games import ConnectFour
 from planners.mcts import MCTS
+
+__all__ = [
+    "NET_PLAY",
+    "QUICK_BUDGET",
+    "Actor",
+    "AlphaGoConfig",
+    "AlphaGoJob",
+    "AlphaGoResult",
+    "BoardPolicy",
+    "BoardValueNet",
+    "MatchResult",
+    "RLStage",
+    "SLStage",
+    "ValueStage",
+    "_policy_actor",
+    "alphago_job",
+    "expert_demonstrations",
+    "fit_value",
+    "mirror_demonstrations",
+    "mirror_positions",
+    "play_batch",
+    "play_matches",
+    "policy_match",
+    "reinforce_step",
+    "run_alphago",
+    "run_alphago_seeds",
+    "sequential_match",
+    "train_rl_policy",
+    "train_sl_policy",
+    "train_value_net",
+    "value_positions",
+]
 
 NET_PLAY = ("sample", "greedy")
 QUICK_BUDGET = {
@@ -68,57 +121,6 @@ QUICK_BUDGET = {
     "simulations": 100,
     "match_games": 40,
 }
-
-
-# -- networks -----------------------------------------------------------------------------------------
-
-
-class BoardPolicy(CategoricalMLPPolicy):
-    """A :class:`~mbpg.policies.CategoricalMLPPolicy` over the moves of a :class:`ConnectFour` whose
-    illegal moves (full columns; taken cells without gravity) get probability 0.
-
-    The mask is read from the observation itself (a column is full when its top cell holds a stone),
-    so the policy needs no side channel and MCTS, BC and REINFORCE all see the same distribution.
-    Illegal logits are set to the dtype's lowest finite value rather than ``-inf`` so a terminal
-    (full) board gives a uniform distribution instead of NaN.
-    """
-
-    def __init__(
-        self, game: ConnectFour, *, hidden_sizes: Any = (128, 128), activation: Any = "relu"
-    ) -> None:
-        super().__init__(
-            game.observation_space, game.action_space, hidden_sizes=hidden_sizes, activation=activation
-        )
-        self.rows, self.cols, self.gravity = game.rows, game.cols, game.gravity
-
-    def illegal(self, x: torch.Tensor) -> torch.Tensor:
-        """``bool [B, num_actions]`` from features ``[B, 2 * rows * cols]``."""
-        occupied = x.reshape(-1, 2, self.rows, self.cols).sum(1) > 0
-        return occupied[:, 0, :] if self.gravity else occupied.reshape(len(x), -1)
-
-    def logits(self, obs: Any) -> torch.Tensor:
-        x = self.features(obs)
-        out = self.logits_net(x)
-        return out.masked_fill(self.illegal(x), torch.finfo(out.dtype).min)
-
-
-class BoardValueNet(nn.Module):
-    """``v(s) in (-1, 1)``, the expected outcome for the player to move: an MLP with a tanh output on
-    the flattened canonical observation (numpy or torch, ``[B, 2, rows, cols]`` or ``[2, rows, cols]``)."""
-
-    def __init__(self, game: ConnectFour, *, hidden_sizes: Sequence[int] = (128, 128)) -> None:
-        super().__init__()
-        self.obs_dim = 2 * game.rows * game.cols
-        sizes = (self.obs_dim, *[int(h) for h in hidden_sizes], 1)
-        layers: list[nn.Module] = []
-        for i, (n_in, n_out) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
-            layers.append(nn.Linear(n_in, n_out))
-            layers.append(nn.ReLU() if i < len(sizes) - 2 else nn.Tanh())
-        self.net = nn.Sequential(*layers)
-
-    def forward(self, obs: Any) -> torch.Tensor:
-        x = torch.as_tensor(np.asarray(obs, dtype=np.float32) if not isinstance(obs, torch.Tensor) else obs)
-        return self.net(x.reshape(-1, self.obs_dim).float()).squeeze(-1)
 
 
 # -- configuration and results ------------------------------------------------------------------------
@@ -241,52 +243,6 @@ class AlphaGoConfig:
         return cls(**{**QUICK_BUDGET, **overrides})
 
 
-@dataclass(frozen=True)
-class MatchResult:
-    """``games`` games of ``player`` against ``opponent``, colours alternating (``player`` first in the
-    even-numbered games). ``win_rate = wins / games`` and ``score = (wins + draws / 2) / games``, each
-    with its binomial standard error ``sqrt(p (1 - p) / games)``."""
-
-    player: str
-    opponent: str
-    games: int
-    wins: int
-    draws: int
-    losses: int
-
-    @property
-    def win_rate(self) -> float:
-        return self.wins / self.games
-
-    @property
-    def win_rate_se(self) -> float:
-        p = self.win_rate
-        return math.sqrt(p * (1.0 - p) / self.games)
-
-    @property
-    def score(self) -> float:
-        return (self.wins + 0.5 * self.draws) / self.games
-
-    @property
-    def score_se(self) -> float:
-        p = self.score
-        return math.sqrt(p * (1.0 - p) / self.games)
-
-    def row(self) -> dict[str, Any]:
-        return {
-            "player": self.player,
-            "opponent": self.opponent,
-            "games": self.games,
-            "wins": self.wins,
-            "draws": self.draws,
-            "losses": self.losses,
-            "win_rate": self.win_rate,
-            "win_rate_se": self.win_rate_se,
-            "score": self.score,
-            "score_se": self.score_se,
-        }
-
-
 @dataclass
 class AlphaGoResult:
     """What :func:`run_alphago` trained and measured.
@@ -321,317 +277,6 @@ class AlphaGoResult:
     paths: dict[str, Path] = field(default_factory=dict)
 
 
-# -- playing ------------------------------------------------------------------------------------------
-
-Actor = Callable[[np.ndarray, list], list[int]]
-
-
-def _policy_actor(policy: BoardPolicy, *, greedy: bool, generator: torch.Generator) -> Actor:
-    def act(obs: np.ndarray, states: list) -> list[int]:
-        with torch.no_grad():
-            x = torch.as_tensor(obs)
-            a = policy.mode(x) if greedy else policy.sample(x, generator=generator)
-        return [int(v) for v in a]
-
-    return act
-
-
-def _random_actor(game: ConnectFour, rng: np.random.Generator) -> Actor:
-    def act(obs: np.ndarray, states: list) -> list[int]:
-        out = []
-        for s in states:
-            legal = game.legal_actions(s)
-            out.append(legal[int(rng.integers(len(legal)))])
-        return out
-
-    return act
-
-
-def play_batch(
-    game: ConnectFour,
-    games: int,
-    actors: dict[str, Actor],
-    actor_of: Callable[[int, int], str],
-    *,
-    record: Sequence[str] = (),
-) -> tuple[list[int | None], dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]]:
-    """Play ``games`` games at once, each move by ``actors[actor_of(game_index, ply)]`` on the batch
-    of positions where that actor moves (one forward pass per actor and ply).
-
-    Returns the winner of each game (0 first mover, 1 second, ``None`` draw) and, for each key in
-    ``record``, ``(obs [M, 2, rows, cols], actions [M], game_index [M], ply [M])`` of its moves.
-    """
-    states = [game.initial_state() for _ in range(games)]
-    ply = 0
-    live = list(range(games))
-    rec: dict[str, list[list]] = {k: [[], [], [], []] for k in record}
-    while live:
-        groups: dict[str, list[int]] = {}
-        for g in live:
-            groups.setdefault(actor_of(g, ply), []).append(g)
-        for key, idx in groups.items():
-            obs = np.stack([game.observation(states[g]) for g in idx])
-            actions = actors[key](obs, [states[g] for g in idx])
-            if key in rec:
-                rec[key][0].append(obs)
-                rec[key][1].extend(actions)
-                rec[key][2].extend(idx)
-                rec[key][3].extend([ply] * len(idx))
-            for g, a in zip(idx, actions, strict=True):
-                states[g] = game.play(states[g], a)
-        live = [g for g in live if not game.is_terminal(states[g])]
-        ply += 1
-    shape = (0, 2, game.rows, game.cols)
-    out = {
-        k: (
-            np.concatenate(o) if o else np.zeros(shape, np.float32),
-            np.asarray(a, np.int64),
-            np.asarray(i, np.int64),
-            np.asarray(p, np.int64),
-        )
-        for k, (o, a, i, p) in rec.items()
-    }
-    return [game.winner(s) for s in states], out
-
-
-def _outcome(winner: int | None, player: int) -> float:
-    return 0.0 if winner is None else (1.0 if winner == player else -1.0)
-
-
-def mirror_positions(game: ConnectFour, obs: np.ndarray, actions: np.ndarray | None = None):
-    """The left-right mirror images of observations ``[M, 2, rows, cols]`` (and of their actions:
-    column ``c -> cols - 1 - c``, or cell ``(r, c) -> (r, cols - 1 - c)`` without gravity)."""
-    flipped = np.ascontiguousarray(np.asarray(obs)[..., ::-1])
-    if actions is None:
-        return flipped
-    a = np.asarray(actions, np.int64)
-    c = game.cols
-    return flipped, (c - 1 - a if game.gravity else (a // c) * c + (c - 1 - a % c))
-
-
-def mirror_demonstrations(game: ConnectFour, demos: Demonstrations) -> Demonstrations:
-    """``demos`` followed by its mirror image (same episodes, mirrored positions and moves)."""
-    obs, act = mirror_positions(game, demos.observations, demos.actions)
-    return demos.merge(dataclasses.replace(demos, observations=obs, actions=act))
-
-
-def policy_match(
-    game: ConnectFour,
-    a: BoardPolicy,
-    b: BoardPolicy,
-    games: int,
-    *,
-    generator: torch.Generator,
-    names: tuple[str, str] = ("A", "B"),
-    greedy: bool = False,
-) -> MatchResult:
-    """``a`` against ``b`` (both sampling, or both greedy), ``a`` first in the even-numbered games."""
-    actors = {
-        "a": _policy_actor(a, greedy=greedy, generator=generator),
-        "b": _policy_actor(b, greedy=greedy, generator=generator),
-    }
-    winners, _ = play_batch(game, games, actors, lambda g, ply: "a" if (ply + g) % 2 == 0 else "b")
-    z = [_outcome(w, g % 2) for g, w in enumerate(winners)]
-    return MatchResult(names[0], names[1], games, z.count(1.0), z.count(0.0), z.count(-1.0))
-
-
-class _SearchPlayer:
-    def __init__(self, mcts: MCTS) -> None:
-        self.mcts = mcts
-
-    def move(self, state: Any) -> int:
-        return int(self.mcts.search(state).best_action)
-
-
-class _NetPlayer:
-    def __init__(self, game: ConnectFour, policy: BoardPolicy, greedy: bool, generator: torch.Generator):
-        self.game, self.policy, self.greedy, self.generator = game, policy, greedy, generator
-
-    def move(self, state: Any) -> int:
-        x = torch.as_tensor(self.game.observation(state)[None])
-        with torch.no_grad():
-            a = self.policy.mode(x) if self.greedy else self.policy.sample(x, generator=self.generator)
-        return int(a[0])
-
-
-def sequential_match(
-    game: ConnectFour,
-    make_a: Callable[[int], Any],
-    make_b: Callable[[int], Any],
-    games: int,
-    *,
-    seed: int,
-    names: tuple[str, str],
-    on_game: Callable[[], None] | None = None,
-) -> MatchResult:
-    """``games`` games of players with ``move(state) -> action``, built fresh per game from a seed;
-    A moves first in the even-numbered games."""
-    w = d = lost = 0
-    for g in range(games):
-        a, b = make_a(seed + 2 * g), make_b(seed + 2 * g + 1)
-        players = (a, b) if g % 2 == 0 else (b, a)
-        state = game.initial_state()
-        while not game.is_terminal(state):
-            state = game.play(state, players[game.to_play(state)].move(state))
-        z = _outcome(game.winner(state), g % 2)
-        w, d, lost = w + (z == 1.0), d + (z == 0.0), lost + (z == -1.0)
-        if on_game is not None:
-            on_game()
-    return MatchResult(names[0], names[1], games, int(w), int(d), int(lost))
-
-
-# -- the stages ---------------------------------------------------------------------------------------
-
-
-def expert_demonstrations(
-    game: ConnectFour, *, games: int, simulations: int, sample_plies: int, seed: int, on_game=None
-) -> Demonstrations:
-    """Self-play games of UCT MCTS (random rollouts): every position labelled with its most visited
-    move; the first ``sample_plies`` moves played are drawn from the visit counts instead."""
-    obs, labels, rewards, lengths = [], [], [], []
-    for g in range(games):
-        mcts = MCTS(game, num_simulations=simulations, seed=seed + g)
-        state, n = game.initial_state(), 0
-        while not game.is_terminal(state):
-            res = mcts.search(state)
-            obs.append(game.observation(state))
-            labels.append(int(res.best_action))
-            move = int(res.best_action)
-            if n < sample_plies:
-                move = int(mcts.rng.choice(len(res.visit_counts), p=res.policy(1.0)))
-            state, reward, _ = game.step(state, move)
-            rewards.append(reward)
-            n += 1
-        lengths.append(n)
-        if on_game is not None:
-            on_game()
-    return Demonstrations(
-        observations=np.stack(obs),
-        actions=np.asarray(labels, np.int64),
-        rewards=np.asarray(rewards),
-        episode_lengths=np.asarray(lengths, np.int64),
-        terminated=np.ones(games, bool),
-        observation_space=SpaceSpec.of(game.observation_space),
-        action_space=SpaceSpec.of(game.action_space),
-        name=f"UCT-{simulations}",
-    )
-
-
-def reinforce_step(
-    game: ConnectFour,
-    policy: BoardPolicy,
-    opponent: BoardPolicy,
-    optimizer: torch.optim.Optimizer,
-    *,
-    games: int,
-    generator: torch.Generator,
-) -> float:
-    """One REINFORCE step: ``games`` sampled games of ``policy`` against ``opponent`` (colours
-    alternating), ``loss = -mean_t log p(a_t | s_t) (z_t - mean z)`` over the policy's moves."""
-    actors = {
-        "me": _policy_actor(policy, greedy=False, generator=generator),
-        "opp": _policy_actor(opponent, greedy=False, generator=generator),
-    }
-    winners, rec = play_batch(
-        game, games, actors, lambda g, ply: "me" if (ply + g) % 2 == 0 else "opp", record=("me",)
-    )
-    obs, actions, idx, _ = rec["me"]
-    z_game = np.array([_outcome(w, g % 2) for g, w in enumerate(winners)])
-    adv = torch.as_tensor(z_game[idx] - z_game.mean(), dtype=torch.float32)
-    logp = policy.log_prob(torch.as_tensor(obs), torch.as_tensor(actions))
-    loss = -(logp * adv).mean()
-    optimizer.zero_grad()
-    loss.backward()
-    grads = torch.cat([p.grad.reshape(-1) for p in policy.parameters() if p.grad is not None])
-    if not (torch.isfinite(loss) and torch.isfinite(grads).all()):
-        raise FloatingPointError("REINFORCE: non-finite loss or gradient; parameters left unchanged")
-    optimizer.step()
-    return float(loss.detach())
-
-
-def value_positions(
-    game: ConnectFour,
-    sl_policy: BoardPolicy,
-    rl_policy: BoardPolicy,
-    *,
-    games: int,
-    rng: np.random.Generator,
-    generator: torch.Generator,
-) -> tuple[np.ndarray, np.ndarray]:
-    """One ``(position, outcome for its mover)`` per game, by the paper's recipe: ``U`` uniform in
-    ``[0, num_cells - 2]``, ``U`` moves of the SL policy, one random move, the RL policy to the end;
-    the position after the random move is kept. Games over before it give none."""
-    U = rng.integers(0, game.num_cells - 1, size=games)
-    actors = {
-        "sl": _policy_actor(sl_policy, greedy=False, generator=generator),
-        "random": _random_actor(game, rng),
-        "rl": _policy_actor(rl_policy, greedy=False, generator=generator),
-        "rl_first": _policy_actor(rl_policy, greedy=False, generator=generator),
-    }
-
-    def actor_of(g: int, ply: int) -> str:
-        u = int(U[g])
-        return "sl" if ply < u else "random" if ply == u else "rl_first" if ply == u + 1 else "rl"
-
-    winners, rec = play_batch(game, games, actors, actor_of, record=("rl_first",))
-    obs, _, idx, ply = rec["rl_first"]
-    z = np.array([_outcome(winners[g], p % 2) for g, p in zip(idx, ply, strict=True)], np.float32)
-    return obs, z
-
-
-def fit_value(
-    net: BoardValueNet,
-    obs: np.ndarray,
-    z: np.ndarray,
-    *,
-    epochs: int,
-    learning_rate: float,
-    generator: torch.Generator,
-    batch_size: int = 128,
-    patience: int = 10,
-    mirror: ConnectFour | None = None,
-) -> tuple[list[float], list[float]]:
-    """MSE regression of ``net`` on ``z`` with a seeded 10% validation split and early stopping (the
-    best parameters restored); ``mirror`` (the game) adds the mirror image of each TRAINING position
-    after the split. Returns the per-epoch train and validation MSE."""
-    M = len(obs)
-    if M < 10:
-        raise ValueError(f"value positions: expected at least 10, got {M}; raise value_games")
-    perm = torch.randperm(M, generator=generator)
-    n_val = max(1, M // 10)
-    x, y = torch.as_tensor(obs), torch.as_tensor(z)
-    val, train = perm[:n_val], perm[n_val:]
-    if mirror is not None:
-        x = torch.cat([x, torch.as_tensor(mirror_positions(mirror, obs[train.numpy()]))])
-        y = torch.cat([y, y[train]])
-        train = torch.cat([train, torch.arange(M, M + len(train))])
-    opt = torch.optim.Adam(net.parameters(), lr=learning_rate)
-    train_curve, val_curve = [], []
-    best, best_state, since = math.inf, copy.deepcopy(net.state_dict()), 0
-    for _ in range(epochs):
-        order = train[torch.randperm(len(train), generator=generator)]
-        total = 0.0
-        for s in range(0, len(order), batch_size):
-            i = order[s : s + batch_size]
-            loss = ((net(x[i]) - y[i]) ** 2).mean()
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            total += float(loss.detach()) * len(i)
-        train_curve.append(total / len(order))
-        with torch.no_grad():
-            v = float(((net(x[val]) - y[val]) ** 2).mean())
-        val_curve.append(v)
-        if v < best:
-            best, best_state, since = v, copy.deepcopy(net.state_dict()), 0
-        else:
-            since += 1
-            if since >= patience:
-                break
-    net.load_state_dict(best_state)
-    return train_curve, val_curve
-
-
 # -- the pipeline -------------------------------------------------------------------------------------
 
 
@@ -640,6 +285,241 @@ def _init(factory: Callable[[], nn.Module], seed: int) -> nn.Module:
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
         return factory()
+
+
+class SLStage(NamedTuple):
+    """What :func:`train_sl_policy` gives: the SL net, the expert's games, the BC metrics and the
+    SL net's NLL of the expert's moves in the held-out games (NaN without any)."""
+
+    policy: BoardPolicy
+    demos: Demonstrations
+    metrics: Any
+    heldout_nll: float
+
+
+class RLStage(NamedTuple):
+    """What :func:`train_rl_policy` gives: the RL net, the evaluated iterations with its win rate
+    against the SL net (and its standard error) there, and the REINFORCE loss of every iteration."""
+
+    policy: BoardPolicy
+    iterations: list[int]
+    win_rate: list[float]
+    win_rate_se: list[float]
+    loss: list[float]
+
+
+class ValueStage(NamedTuple):
+    """What :func:`train_value_net` gives: the value net, its train and validation MSE per epoch
+    and the outcomes it was fitted to."""
+
+    net: BoardValueNet
+    train_loss: list[float]
+    validation_loss: list[float]
+    targets: np.ndarray
+
+
+def train_sl_policy(
+    game: ConnectFour, cfg: AlphaGoConfig, *, expert_seed: int, init_seed: int, bar: Any
+) -> SLStage:
+    """Stage 1: the SL policy by behaviour cloning of the UCT expert's games (the last
+    ``heldout_fraction`` of them held out); ``bar`` (a tqdm bar) advances once per expert game."""
+    demos = expert_demonstrations(
+        game,
+        games=cfg.expert_games,
+        simulations=cfg.expert_simulations,
+        sample_plies=cfg.expert_sample_plies,
+        seed=expert_seed,
+        on_game=lambda: bar.update(1),
+    )
+    bar.set_description("behaviour cloning")
+    held = max(1, round(cfg.heldout_fraction * cfg.expert_games)) if cfg.heldout_fraction > 0 else 0
+    held = min(held, cfg.expert_games - 1)
+    train_demos = demos.slice(slice(0, cfg.expert_games - held))
+    if cfg.mirror:
+        train_demos = mirror_demonstrations(game, train_demos)
+    sl = _init(lambda: BoardPolicy(game, hidden_sizes=cfg.hidden_sizes), init_seed)
+    bc = BehaviourCloning(
+        sl,
+        BCConfig(learning_rate=cfg.bc_learning_rate, epochs=cfg.bc_epochs, batch_size=64, seed=init_seed),
+    )
+    bc_metrics = bc.fit(train_demos)
+    sl.eval()
+    heldout_nll = float("nan")
+    if held:
+        test = demos.slice(slice(cfg.expert_games - held, cfg.expert_games))
+        with torch.no_grad():
+            heldout_nll = float(
+                -sl.log_prob(torch.as_tensor(test.observations), torch.as_tensor(test.actions)).mean()
+            )
+    return SLStage(sl, demos, bc_metrics, heldout_nll)
+
+
+def train_rl_policy(
+    game: ConnectFour, cfg: AlphaGoConfig, sl: BoardPolicy, *, seed: int, bar: Any
+) -> RLStage:
+    """Stage 2: the RL policy, from the SL net, by REINFORCE against a pool of its earlier versions
+    (one added every ``pool_every`` iterations), evaluated against the SL net every ``eval_every``;
+    ``bar`` advances once per iteration."""
+    bar.set_description("REINFORCE self-play")
+    rl = copy.deepcopy(sl)
+    pool = [copy.deepcopy(sl)]
+    opt = torch.optim.Adam(rl.parameters(), lr=cfg.rl_learning_rate)
+    gen = torch.Generator().manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    eval_gen = torch.Generator().manual_seed(seed + 1)
+    rl_iters, rl_wr, rl_se, rl_loss = [], [], [], []
+
+    def evaluate(it: int) -> None:
+        m = policy_match(game, rl, sl, cfg.eval_games, generator=eval_gen, names=("RL", "SL"))
+        rl_iters.append(it)
+        rl_wr.append(m.win_rate)
+        rl_se.append(m.win_rate_se)
+
+    evaluate(0)
+    for it in range(1, cfg.rl_iterations + 1):
+        opponent = pool[int(rng.integers(len(pool)))]
+        rl_loss.append(reinforce_step(game, rl, opponent, opt, games=cfg.rl_games, generator=gen))
+        if it % cfg.pool_every == 0:
+            pool.append(copy.deepcopy(rl))
+        if it % cfg.eval_every == 0:
+            evaluate(it)
+        bar.update(1)
+    return RLStage(rl, rl_iters, rl_wr, rl_se, rl_loss)
+
+
+def train_value_net(
+    game: ConnectFour,
+    cfg: AlphaGoConfig,
+    sl: BoardPolicy,
+    rl: BoardPolicy,
+    *,
+    seed: int,
+    init_seed: int,
+    bar: Any,
+) -> ValueStage:
+    """Stage 3: the value network, fitted on one position per self-play game (:func:`value_positions`);
+    ``bar`` advances once."""
+    bar.set_description("value network")
+    v_obs, v_z = value_positions(
+        game,
+        sl,
+        rl,
+        games=cfg.value_games,
+        rng=np.random.default_rng(seed),
+        generator=torch.Generator().manual_seed(seed),
+    )
+    value = _init(lambda: BoardValueNet(game, hidden_sizes=cfg.hidden_sizes), init_seed)
+    v_train, v_val = fit_value(
+        value,
+        v_obs,
+        v_z,
+        epochs=cfg.value_epochs,
+        learning_rate=cfg.value_learning_rate,
+        generator=torch.Generator().manual_seed(seed + 1),
+        mirror=game if cfg.mirror else None,
+    )
+    value.eval()
+    bar.update(1)
+    return ValueStage(value, v_train, v_val, v_z)
+
+
+def play_matches(
+    game: ConnectFour,
+    cfg: AlphaGoConfig,
+    sl: BoardPolicy,
+    rl: BoardPolicy,
+    value: BoardValueNet,
+    *,
+    seed: int,
+    bar: Any,
+) -> list[MatchResult]:
+    """Stage 4: the final matches. PUCT (priors from the ``prior`` net, leaf values mixed with
+    ``mixing``) against UCT with random rollouts, then with each of ``ablation_mixings``, PUCT against
+    the SL and RL nets (each of ``net_play``), and last the RL net against the SL net; ``bar``
+    advances once per game of the search matches and is closed before the nets' own matches."""
+    s_match = seed
+    prior = sl if cfg.prior == "sl" else rl
+
+    def puct_label(lam: float) -> str:
+        # lambda = 1 never calls the value net, lambda = 0 runs no rollouts.
+        leaf = {0.0: "value", 1.0: "rollouts"}.get(float(lam), "value + rollouts")
+        return f"PUCT-{cfg.simulations} ({cfg.prior.upper()} prior, {leaf}, lambda={lam:g})"
+
+    puct_name = puct_label(cfg.mixing)
+    uct_name = f"UCT-{cfg.simulations} (random rollouts)"
+    tick = lambda: bar.update(1)  # noqa: E731
+
+    def make_puct(seed: int, lam: float = cfg.mixing) -> _SearchPlayer:
+        return _SearchPlayer(
+            MCTS(
+                game,
+                num_simulations=cfg.simulations,
+                mode="puct",
+                exploration=cfg.puct_exploration,
+                prior_policy=prior,
+                value_fn=value,
+                mixing=lam,
+                seed=s_match,
+            )
+        )
+
+    def make_uct(seed: int) -> _SearchPlayer:
+        return _SearchPlayer(MCTS(game, num_simulations=cfg.simulations, seed=seed))
+
+    bar.set_description("PUCT vs UCT")
+    matches = [
+        sequential_match(
+            game,
+            make_puct,
+            make_uct,
+            cfg.match_games,
+            seed=s_match,
+            names=(puct_name, uct_name),
+            on_game=tick,
+        )
+    ]
+    for lam in cfg.ablation_mixings:
+        bar.set_description(f"PUCT lambda={lam:g} vs UCT")
+        matches.append(
+            sequential_match(
+                game,
+                lambda seed, lam=lam: make_puct(seed, lam),
+                make_uct,
+                cfg.match_games,
+                seed=s_match,
+                names=(puct_label(lam), uct_name),
+                on_game=tick,
+            )
+        )
+    net_gen = torch.Generator().manual_seed(s_match + 1)
+    for play in cfg.net_play:
+        for label, net in (("SL", sl), ("RL", rl)):
+            bar.set_description(f"PUCT vs {label} net")
+            matches.append(
+                sequential_match(
+                    game,
+                    make_puct,
+                    lambda seed, net=net, play=play: _NetPlayer(game, net, play == "greedy", net_gen),
+                    cfg.match_games,
+                    seed=s_match + 100_000 * (len(matches) + 1),
+                    names=(puct_name, f"{label} net ({play})"),
+                    on_game=tick,
+                )
+            )
+    bar.close()
+    for play in cfg.net_play:
+        matches.append(
+            policy_match(
+                game,
+                rl,
+                sl,
+                cfg.match_games,
+                generator=torch.Generator().manual_seed(s_match + 2),
+                names=(f"RL net ({play})", f"SL net ({play})"),
+                greedy=play == "greedy",
+            )
+        )
+    return matches
 
 
 def run_alphago(
@@ -675,186 +555,28 @@ def run_alphago(
         unit="step",
         disable=not progress,
     )
-    tick = lambda: bar.update(1)  # noqa: E731
-
-    # 1. SL policy by behaviour cloning of the UCT expert.
-    demos = expert_demonstrations(
-        game,
-        games=cfg.expert_games,
-        simulations=cfg.expert_simulations,
-        sample_plies=cfg.expert_sample_plies,
-        seed=s_expert,
-        on_game=tick,
-    )
-    bar.set_description("behaviour cloning")
-    held = max(1, round(cfg.heldout_fraction * cfg.expert_games)) if cfg.heldout_fraction > 0 else 0
-    held = min(held, cfg.expert_games - 1)
-    train_demos = demos.slice(slice(0, cfg.expert_games - held))
-    if cfg.mirror:
-        train_demos = mirror_demonstrations(game, train_demos)
-    sl = _init(lambda: BoardPolicy(game, hidden_sizes=cfg.hidden_sizes), s_init)
-    bc = BehaviourCloning(
-        sl,
-        BCConfig(learning_rate=cfg.bc_learning_rate, epochs=cfg.bc_epochs, batch_size=64, seed=s_init),
-    )
-    bc_metrics = bc.fit(train_demos)
-    sl.eval()
-    heldout_nll = float("nan")
-    if held:
-        test = demos.slice(slice(cfg.expert_games - held, cfg.expert_games))
-        with torch.no_grad():
-            heldout_nll = float(
-                -sl.log_prob(torch.as_tensor(test.observations), torch.as_tensor(test.actions)).mean()
-            )
-
-    # 2. RL policy: REINFORCE against a pool of its earlier versions.
-    bar.set_description("REINFORCE self-play")
-    rl = copy.deepcopy(sl)
-    pool = [copy.deepcopy(sl)]
-    opt = torch.optim.Adam(rl.parameters(), lr=cfg.rl_learning_rate)
-    gen = torch.Generator().manual_seed(s_rl)
-    rng = np.random.default_rng(s_rl)
-    eval_gen = torch.Generator().manual_seed(s_rl + 1)
-    rl_iters, rl_wr, rl_se, rl_loss = [], [], [], []
-
-    def evaluate(it: int) -> None:
-        m = policy_match(game, rl, sl, cfg.eval_games, generator=eval_gen, names=("RL", "SL"))
-        rl_iters.append(it)
-        rl_wr.append(m.win_rate)
-        rl_se.append(m.win_rate_se)
-
-    evaluate(0)
-    for it in range(1, cfg.rl_iterations + 1):
-        opponent = pool[int(rng.integers(len(pool)))]
-        rl_loss.append(reinforce_step(game, rl, opponent, opt, games=cfg.rl_games, generator=gen))
-        if it % cfg.pool_every == 0:
-            pool.append(copy.deepcopy(rl))
-        if it % cfg.eval_every == 0:
-            evaluate(it)
-        bar.update(1)
-
-    # 3. Value network on one position per self-play game.
-    bar.set_description("value network")
-    v_obs, v_z = value_positions(
-        game,
-        sl,
-        rl,
-        games=cfg.value_games,
-        rng=np.random.default_rng(s_value),
-        generator=torch.Generator().manual_seed(s_value),
-    )
-    value = _init(lambda: BoardValueNet(game, hidden_sizes=cfg.hidden_sizes), s_init + 1)
-    v_train, v_val = fit_value(
-        value,
-        v_obs,
-        v_z,
-        epochs=cfg.value_epochs,
-        learning_rate=cfg.value_learning_rate,
-        generator=torch.Generator().manual_seed(s_value + 1),
-        mirror=game if cfg.mirror else None,
-    )
-    value.eval()
-    bar.update(1)
-
-    # 4. The matches.
-    prior = sl if cfg.prior == "sl" else rl
-
-    def puct_label(lam: float) -> str:
-        # lambda = 1 never calls the value net, lambda = 0 runs no rollouts.
-        leaf = {0.0: "value", 1.0: "rollouts"}.get(float(lam), "value + rollouts")
-        return f"PUCT-{cfg.simulations} ({cfg.prior.upper()} prior, {leaf}, lambda={lam:g})"
-
-    puct_name = puct_label(cfg.mixing)
-
-    def make_puct(seed: int, lam: float = cfg.mixing) -> _SearchPlayer:
-        return _SearchPlayer(
-            MCTS(
-                game,
-                num_simulations=cfg.simulations,
-                mode="puct",
-                exploration=cfg.puct_exploration,
-                prior_policy=prior,
-                value_fn=value,
-                mixing=lam,
-                seed=seed,
-            )
-        )
-
-    def make_uct(seed: int) -> _SearchPlayer:
-        return _SearchPlayer(MCTS(game, num_simulations=cfg.simulations, seed=seed))
-
-    bar.set_description("PUCT vs UCT")
-    matches = [
-        sequential_match(
-            game,
-            make_puct,
-            make_uct,
-            cfg.match_games,
-            seed=s_match,
-            names=(puct_name, f"UCT-{cfg.simulations} (random rollouts)"),
-            on_game=tick,
-        )
-    ]
-    for lam in cfg.ablation_mixings:
-        bar.set_description(f"PUCT lambda={lam:g} vs UCT")
-        matches.append(
-            sequential_match(
-                game,
-                lambda seed, lam=lam: make_puct(seed, lam),
-                make_uct,
-                cfg.match_games,
-                seed=s_match,
-                names=(puct_label(lam), f"UCT-{cfg.simulations} (random rollouts)"),
-                on_game=tick,
-            )
-        )
-    net_gen = torch.Generator().manual_seed(s_match + 1)
-    for play in cfg.net_play:
-        for label, net in (("SL", sl), ("RL", rl)):
-            bar.set_description(f"PUCT vs {label} net")
-            matches.append(
-                sequential_match(
-                    game,
-                    make_puct,
-                    lambda seed, net=net, play=play: _NetPlayer(game, net, play == "greedy", net_gen),
-                    cfg.match_games,
-                    seed=s_match + 100_000 * (len(matches) + 1),
-                    names=(puct_name, f"{label} net ({play})"),
-                    on_game=tick,
-                )
-            )
-    bar.close()
-    for play in cfg.net_play:
-        matches.append(
-            policy_match(
-                game,
-                rl,
-                sl,
-                cfg.match_games,
-                generator=torch.Generator().manual_seed(s_match + 2),
-                names=(f"RL net ({play})", f"SL net ({play})"),
-                greedy=play == "greedy",
-            )
-        )
-
+    sl = train_sl_policy(game, cfg, expert_seed=s_expert, init_seed=s_init, bar=bar)
+    rl = train_rl_policy(game, cfg, sl.policy, seed=s_rl, bar=bar)
+    value = train_value_net(game, cfg, sl.policy, rl.policy, seed=s_value, init_seed=s_init + 1, bar=bar)
+    matches = play_matches(game, cfg, sl.policy, rl.policy, value.net, seed=s_match, bar=bar)
     result = AlphaGoResult(
         config=cfg,
-        sl_policy=sl,
-        rl_policy=rl,
-        value_net=value,
+        sl_policy=sl.policy,
+        rl_policy=rl.policy,
+        value_net=value.net,
         matches=matches,
-        bc_train_loss=list(bc_metrics.train_loss),
-        bc_validation_loss=list(bc_metrics.validation_loss),
-        rl_iterations=rl_iters,
-        rl_win_rate=rl_wr,
-        rl_win_rate_se=rl_se,
-        rl_loss=rl_loss,
-        value_train_loss=v_train,
-        value_validation_loss=v_val,
-        value_target_variance=float(np.var(v_z)),
-        bc_heldout_nll=heldout_nll,
-        expert_transitions=len(demos),
-        value_positions=len(v_z),
+        bc_train_loss=list(sl.metrics.train_loss),
+        bc_validation_loss=list(sl.metrics.validation_loss),
+        rl_iterations=rl.iterations,
+        rl_win_rate=rl.win_rate,
+        rl_win_rate_se=rl.win_rate_se,
+        rl_loss=rl.loss,
+        value_train_loss=value.train_loss,
+        value_validation_loss=value.validation_loss,
+        value_target_variance=float(np.var(value.targets)),
+        bc_heldout_nll=sl.heldout_nll,
+        expert_transitions=len(sl.demos),
+        value_positions=len(value.targets),
     )
     result.paths = _write(out, result, game)
     return result
