@@ -393,53 +393,12 @@ class BatchLearner(abc.ABC):
           on across batches as without checkpoints); :meth:`load` continues from one on new
           episodes, not bitwise as the uninterrupted run.
         """
-        if total_steps < 1:
-            raise ValueError(f"total_steps: expected a positive integer, got {total_steps}")
-        if checkpoint_every is not None and (
-            not isinstance(checkpoint_every, (int, np.integer))
-            or isinstance(checkpoint_every, bool)
-            or checkpoint_every < 1
-        ):
-            raise ValueError(f"checkpoint_every: expected a positive integer, got {checkpoint_every!r}")
-        if resume and (checkpoint_dir is None or checkpoint_every is None):
-            raise ValueError(
-                "resume=True needs checkpoint_dir and checkpoint_every (exact resumption relies on "
-                f"checkpoints on episode boundaries), got checkpoint_dir={checkpoint_dir!r}, "
-                f"checkpoint_every={checkpoint_every!r}"
-            )
+        _check_learn_args(total_steps, checkpoint_dir, checkpoint_every, resume)
         from tqdm.auto import tqdm
 
         ck_dir = Path(checkpoint_dir) if checkpoint_dir is not None else None
-        points: list[dict[str, float]] = []
-        updates: deque[UpdateMetrics] = deque(maxlen=self.max_update_records)
-        stopped = False
-        start_steps = self.total_steps
-        elapsed = 0.0  # wall time of earlier processes of a resumed run
-        saved = load_resumable_checkpoint(ck_dir) if resume else None
-        if saved is not None:
-            state, path = saved
-            run = state.get("run")
-            if run is None:
-                raise ValueError(f"{path}: a snapshot without run state (written without checkpoint_every)")
-            if run["total_steps"] != total_steps or run["checkpoint_every"] != checkpoint_every:
-                raise ValueError(
-                    f"{path}: written by learn(total_steps={run['total_steps']}, checkpoint_every="
-                    f"{run['checkpoint_every']}), resumed with learn(total_steps={total_steps}, "
-                    f"checkpoint_every={checkpoint_every}); resume with the same arguments"
-                )
-            self._load_state(state, path)
-            start_steps = int(run["start_steps"])
-            points = [dict(p) for p in run["points"]]
-            updates = deque((_metrics_from_plain(u) for u in run["updates"]), maxlen=self.max_update_records)
-            stopped = bool(run["stopped"])
-            elapsed = float(run["wall_time"])
-            if run["callback"] is not None:
-                if not hasattr(callback, "load_state_dict"):
-                    raise TypeError(
-                        f"{path}: holds the state of a callback; resume with a callback that has "
-                        f"load_state_dict(state), got {callback!r}"
-                    )
-                callback.load_state_dict(run["callback"])
+        run = self._resumed_run(ck_dir if resume else None, total_steps, checkpoint_every, callback)
+        start_steps, points, updates, stopped, elapsed = run
         target = self.target_steps = start_steps + total_steps
         sampler = self._sampler_for(env)
         start = time.perf_counter() - elapsed
@@ -450,30 +409,10 @@ class BatchLearner(abc.ABC):
                 sampler.step_limit = target - self.total_steps  # the last steps= batch stops at the budget
                 batch = self.collect(sampler)
                 self._check_rewards(batch)
-                values = self.update(batch)
-                self.iteration += 1
-                self.total_steps += batch.num_steps
-                self.total_episodes += batch.num_episodes
-                ret = batch.episode_returns
-                metrics = UpdateMetrics(
-                    iteration=self.iteration,
-                    steps=self.total_steps,
-                    episodes=self.total_episodes,
-                    wall_time=time.perf_counter() - start,
-                    episode_return_mean=float(ret.mean()) if len(ret) else float("nan"),
-                    values={k: float(v) for k, v in values.items()},
-                )
+                metrics = self._count_update(batch, self.update(batch), start)
                 updates.append(metrics)
-                if len(ret):
-                    points.append(
-                        {
-                            "steps": metrics.steps,
-                            "episodes": metrics.episodes,
-                            "wall_time": metrics.wall_time,
-                            "return_mean": float(ret.mean()),
-                            "return_std": float(ret.std()),
-                        }
-                    )
+                if len(batch.episode_returns):
+                    points.append(_curve_point(metrics, batch.episode_returns))
                 bar.update(batch.num_steps)
                 bar.set_postfix(ret=f"{metrics.episode_return_mean:.3g}")
                 # The callback runs before the checkpoint so that its state (an evaluation curve)
@@ -507,6 +446,60 @@ class BatchLearner(abc.ABC):
             total_episodes=self.total_episodes,
             wall_time=time.perf_counter() - start,
             stopped_early=stopped,
+        )
+
+    def _resumed_run(
+        self,
+        ck_dir: Path | None,
+        total_steps: int,
+        checkpoint_every: int | None,
+        callback: Any,
+    ) -> tuple[int, list[dict[str, float]], deque[UpdateMetrics], bool, float]:
+        """What :meth:`learn` starts from: ``(start_steps, points, updates, stopped, elapsed)``, this
+        learner's counters and an empty run, or (``ck_dir`` given: a resume) the run of the newest
+        good checkpoint there, loaded into the learner and the callback."""
+        start_steps = self.total_steps
+        points: list[dict[str, float]] = []
+        updates: deque[UpdateMetrics] = deque(maxlen=self.max_update_records)
+        saved = load_resumable_checkpoint(ck_dir) if ck_dir is not None else None
+        if saved is None:
+            return start_steps, points, updates, False, 0.0
+        state, path = saved
+        run = state.get("run")
+        if run is None:
+            raise ValueError(f"{path}: a snapshot without run state (written without checkpoint_every)")
+        if run["total_steps"] != total_steps or run["checkpoint_every"] != checkpoint_every:
+            raise ValueError(
+                f"{path}: written by learn(total_steps={run['total_steps']}, checkpoint_every="
+                f"{run['checkpoint_every']}), resumed with learn(total_steps={total_steps}, "
+                f"checkpoint_every={checkpoint_every}); resume with the same arguments"
+            )
+        self._load_state(state, path)
+        start_steps = int(run["start_steps"])
+        points = [dict(p) for p in run["points"]]
+        updates = deque((_metrics_from_plain(u) for u in run["updates"]), maxlen=self.max_update_records)
+        if run["callback"] is not None:
+            if not hasattr(callback, "load_state_dict"):
+                raise TypeError(
+                    f"{path}: holds the state of a callback; resume with a callback that has "
+                    f"load_state_dict(state), got {callback!r}"
+                )
+            callback.load_state_dict(run["callback"])
+        return start_steps, points, updates, bool(run["stopped"]), float(run["wall_time"])
+
+    def _count_update(self, batch: Batch, values: dict[str, Any], start: float) -> UpdateMetrics:
+        """Count the update of ``batch`` (iteration, steps, episodes) and return its metrics."""
+        self.iteration += 1
+        self.total_steps += batch.num_steps
+        self.total_episodes += batch.num_episodes
+        ret = batch.episode_returns
+        return UpdateMetrics(
+            iteration=self.iteration,
+            steps=self.total_steps,
+            episodes=self.total_episodes,
+            wall_time=time.perf_counter() - start,
+            episode_return_mean=float(ret.mean()) if len(ret) else float("nan"),
+            values={k: float(v) for k, v in values.items()},
         )
 
     # -- persistence -----------------------------------------------------------------------------
@@ -777,6 +770,36 @@ def _restore_generator(gen: Any, saved: dict[str, Any], key: str) -> None:
 def _owns_env(env: Any, num_envs: int) -> bool:
     """Whether a Sampler built on ``env`` made its environments itself (and may close them)."""
     return isinstance(env, str) or (isinstance(env, gym.Env) and num_envs > 1)
+
+
+def _check_learn_args(
+    total_steps: int, checkpoint_dir: str | Path | None, checkpoint_every: int | None, resume: bool
+) -> None:
+    if total_steps < 1:
+        raise ValueError(f"total_steps: expected a positive integer, got {total_steps}")
+    if checkpoint_every is not None and (
+        not isinstance(checkpoint_every, (int, np.integer))
+        or isinstance(checkpoint_every, bool)
+        or checkpoint_every < 1
+    ):
+        raise ValueError(f"checkpoint_every: expected a positive integer, got {checkpoint_every!r}")
+    if resume and (checkpoint_dir is None or checkpoint_every is None):
+        raise ValueError(
+            "resume=True needs checkpoint_dir and checkpoint_every (exact resumption relies on "
+            f"checkpoints on episode boundaries), got checkpoint_dir={checkpoint_dir!r}, "
+            f"checkpoint_every={checkpoint_every!r}"
+        )
+
+
+def _curve_point(metrics: UpdateMetrics, returns: np.ndarray) -> dict[str, float]:
+    """A point of the training curve: the update's counters and its episodes' return."""
+    return {
+        "steps": metrics.steps,
+        "episodes": metrics.episodes,
+        "wall_time": metrics.wall_time,
+        "return_mean": float(returns.mean()),
+        "return_std": float(returns.std()),
+    }
 
 
 def _metrics_to_plain(m: UpdateMetrics) -> dict[str, Any]:
