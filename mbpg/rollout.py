@@ -513,26 +513,7 @@ class Sampler:
         ``steps`` is capped by :attr:`step_limit` when that is set. Each vector step's actions are
         checked (shape ``[N, *action_shape]``, finite values) before they reach the environments.
         """
-        if (steps is None) == (episodes is None):
-            raise ValueError(f"give exactly one of steps or episodes, got steps={steps}, episodes={episodes}")
-        if steps is not None and steps < 1:
-            raise ValueError(f"steps: expected a positive integer, got {steps}")
-        if episodes is not None and episodes < 1:
-            raise ValueError(f"episodes: expected a positive integer, got {episodes}")
-        if steps is not None and self.step_limit is not None:
-            steps = max(1, min(steps, int(self.step_limit)))
-        # Episodes mode starts from fresh resets; so does steps mode after an episodes-mode batch,
-        # whose surplus steps were not counted into the running episodes.
-        if episodes is not None or self._obs is None or self._last_mode == "episodes":
-            self.reset()
-            policy.reset()  # a planner's warm start belongs to the episodes it planned for
-        self._last_mode = "episodes" if episodes is not None else "steps"
-        if episodes is not None:
-            # Fixed per-env quotas (see the module docstring for why).
-            quota = np.full(self.num_envs, episodes // self.num_envs)
-            quota[: episodes % self.num_envs] += 1
-        else:
-            quota = None
+        steps, quota = self._start_batch(policy, steps, episodes)
         starts_fresh = self._fresh.copy()
         done_count = np.zeros(self.num_envs, dtype=np.int64)
         active = quota > 0 if quota is not None else np.ones(self.num_envs, dtype=bool)
@@ -612,22 +593,37 @@ class Sampler:
             self._obs = next_obs
             t += 1
 
-        batch = Batch(
-            obs=np.stack(cols["obs"]),
-            actions=np.stack(cols["act"]),
-            rewards=np.stack(cols["rew"]),
-            next_obs=np.stack(cols["next"]),
-            terminated=np.stack(cols["term"]),
-            truncated=np.stack(cols["trunc"]),
-            valid=np.stack(cols["valid"]),
-            log_probs=np.stack(cols["logp"]),
-            episode_returns=np.asarray(ep_returns),
-            episode_lengths=np.asarray(ep_lengths, dtype=np.int64),
-            starts_fresh=starts_fresh,
-        )
+        batch = _stacked_batch(cols, ep_returns, ep_lengths, starts_fresh)
         self.total_steps += batch.num_steps
         self.total_episodes += batch.num_episodes
         return batch
+
+    def _start_batch(
+        self, policy: Policy, steps: int | None, episodes: int | None
+    ) -> tuple[int | None, np.ndarray | None]:
+        """Check :meth:`sample`'s budget and reset where the batch starts afresh; returns ``(steps,
+        quota)``: ``steps`` capped by :attr:`step_limit`, each env's number of episodes (None in steps
+        mode)."""
+        if (steps is None) == (episodes is None):
+            raise ValueError(f"give exactly one of steps or episodes, got steps={steps}, episodes={episodes}")
+        if steps is not None and steps < 1:
+            raise ValueError(f"steps: expected a positive integer, got {steps}")
+        if episodes is not None and episodes < 1:
+            raise ValueError(f"episodes: expected a positive integer, got {episodes}")
+        if steps is not None and self.step_limit is not None:
+            steps = max(1, min(steps, int(self.step_limit)))
+        # Episodes mode starts from fresh resets; so does steps mode after an episodes-mode batch,
+        # whose surplus steps were not counted into the running episodes.
+        if episodes is not None or self._obs is None or self._last_mode == "episodes":
+            self.reset()
+            policy.reset()  # a planner's warm start belongs to the episodes it planned for
+        self._last_mode = "episodes" if episodes is not None else "steps"
+        if episodes is None:
+            return steps, None
+        # Fixed per-env quotas (see the module docstring for why).
+        quota = np.full(self.num_envs, episodes // self.num_envs)
+        quota[: episodes % self.num_envs] += 1
+        return steps, quota
 
     def _action_bounds(self) -> tuple[np.ndarray | None, np.ndarray | None, int]:
         """``(low, high)`` to clip Box actions to (None if unbounded) and a Discrete space's start."""
@@ -635,6 +631,28 @@ class Sampler:
         if isinstance(space, spaces.Box) and (np.isfinite(space.low).any() or np.isfinite(space.high).any()):
             return space.low, space.high, 0
         return None, None, int(space.start) if isinstance(space, spaces.Discrete) else 0
+
+
+def _stacked_batch(
+    cols: dict[str, list[np.ndarray]],
+    ep_returns: list[float],
+    ep_lengths: list[int],
+    starts_fresh: np.ndarray,
+) -> Batch:
+    """The :class:`Batch` of the per-step columns :meth:`Sampler.sample` collected."""
+    return Batch(
+        obs=np.stack(cols["obs"]),
+        actions=np.stack(cols["act"]),
+        rewards=np.stack(cols["rew"]),
+        next_obs=np.stack(cols["next"]),
+        terminated=np.stack(cols["term"]),
+        truncated=np.stack(cols["trunc"]),
+        valid=np.stack(cols["valid"]),
+        log_probs=np.stack(cols["logp"]),
+        episode_returns=np.asarray(ep_returns),
+        episode_lengths=np.asarray(ep_lengths, dtype=np.int64),
+        starts_fresh=starts_fresh,
+    )
 
 
 def collect(
