@@ -51,10 +51,12 @@ def test_compare_writes_csv_and_png(tmp_path, capsys):
     assert (out / "curves.png").stat().st_size > 1000
     printed = capsys.readouterr().out
     assert "final_return_mean" in printed
-    # The "wrote" line names every file at the top of the run folder, and its folders.
+    # The "wrote" line names every file at the top of the run folder and its folders, except the
+    # lock a run holds while it writes (not a result).
     (wrote,) = [line for line in printed.splitlines() if line.startswith("wrote ")]
     for path in out.iterdir():
-        assert (f"{path}/" if path.is_dir() else str(path)) in wrote, (path, wrote)
+        listed = (f"{path}/" if path.is_dir() else str(path)) in wrote
+        assert listed == (path.name != "run.lock"), (path, wrote)
     assert str(out / "summary.json") in wrote
 
 
