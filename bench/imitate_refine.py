@@ -13,6 +13,8 @@ Cases (``--cases``):
 * ``pendulum-flawed-mpc-ppo``: Pendulum-v1, the task's default expert: the casadi MPC without its
   terminal energy term (it pushes at full torque forever from some starts near the bottom), 40 noisy
   demonstrations, PPO with RL Zoo's settings;
+* ``pendulum-flawed-mpc-td3``: the same expert and demonstrations, TD3 as the refiner (the
+  demonstrations go into its replay buffer);
 * ``pendulum-weak-cem-ppo``: the same with CEM of a 10-step horizon and 30 samples on the exact model;
 * ``pendulum-mpc-ppo``: the same with the strong casadi swing-up MPC (horizon 30) as the expert;
 * ``inverted-pendulum-lqr-ppo``, ``inverted-pendulum-lqr-td3``: InvertedPendulum-v5 with the LQR
@@ -57,6 +59,7 @@ class Case:
 
 CASES = {
     "pendulum-flawed-mpc-ppo": Case("Pendulum-v1", "mpc", "ppo", 40_960, 20_480),
+    "pendulum-flawed-mpc-td3": Case("Pendulum-v1", "mpc", "td3", 15_000, 6_000),
     "pendulum-weak-cem-ppo": Case(
         "Pendulum-v1",
         "cem",
