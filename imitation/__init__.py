@@ -25,6 +25,7 @@ from imitation.demonstrations import Demonstrations, SpaceSpec, collect_demonstr
 from imitation.maxent_irl import (
     MaxEntIRL,
     MaxEntIRLConfig,
+    MaxEntIRLDivergenceError,
     MaxEntIRLResult,
     SampledMaxEntIRL,
     SampledMaxEntIRLResult,
@@ -44,6 +45,7 @@ __all__ = [
     "LQRSolver",
     "LearnerSolver",
     "MaxEntIRL",
+    "MaxEntIRLDivergenceError",
     "MaxEntIRLConfig",
     "MaxEntIRLResult",
     "SampledMaxEntIRL",

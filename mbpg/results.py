@@ -162,7 +162,9 @@ class TrainResult:
     """What ``Learner.learn`` returns.
 
     ``curve`` holds the returns of the training episodes finished in each update (what the learner
-    saw, not a separate evaluation); ``updates`` every update's :class:`UpdateMetrics`.
+    saw, not a separate evaluation); ``updates`` the :class:`UpdateMetrics` of the
+    latest updates (at most the learner's ``max_update_records``; the counters and the curve count
+    every update).
     """
 
     curve: Curve

@@ -48,7 +48,10 @@ def lqr_optimal(env: gym.Env, seed: int) -> Any:
 
     base = env.unwrapped
     if not hasattr(base, "riccati"):
-        raise TypeError(f"lqr_optimal: needs a linear-quadratic environment with riccati(), got {base!r}")
+        raise TypeError(
+            f"lqr_optimal: needs a linear-quadratic environment with riccati() (mbpg/LinearQuadratic-v0), "
+            f"got {_env_id(env) or type(base).__name__!r}"
+        )
     K, _ = base.riccati()
     return LinearFeedbackPolicy(env.observation_space, env.action_space, feedback_gain=K)
 

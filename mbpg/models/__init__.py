@@ -16,7 +16,7 @@ from mbpg.models.linear import LinearModel
 from mbpg.models.model_env import ModelEnv
 from mbpg.models.mujoco_model import MujocoModel, UnstableSimulationError
 from mbpg.models.mujoco_tasks import SUPPORTED_TASKS, TaskFunctions, task_functions
-from mbpg.models.pendulum import PendulumModel
+from mbpg.models.pendulum import PendulumModel, pendulum_reward
 
 __all__ = [
     "NAC_ACTION_COST",
@@ -30,6 +30,7 @@ __all__ = [
     "ModelEnv",
     "MujocoModel",
     "PendulumModel",
+    "pendulum_reward",
     "SUPPORTED_TASKS",
     "TaskFunctions",
     "Transitions",
