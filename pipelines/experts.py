@@ -88,15 +88,27 @@ def _lqr(env: gym.Env, options: Mapping[str, Any]) -> Any:
         )
     raise ValueError(
         f"expert: 'lqr' needs a linear-quadratic environment (mbpg/LinearQuadratic-v0) or a MuJoCo balance "
-        f"task ({', '.join(LQR_TASKS)}), got {name!r}; use 'mppi' or 'cem' (sampling MPC on the model)"
+        f"task ({', '.join(LQR_TASKS)}), got {name!r}; {_what_works(env)}"
     )
+
+
+def _what_works(env: gym.Env) -> str:
+    """The experts that can work on ``env``, for a refusal's message."""
+    mine = "your own expert Policy or a .npz of Demonstrations"
+    if not isinstance(env.action_space, spaces.Box):
+        return f"sampling MPC needs continuous actions ({env.action_space}): pass {mine}"
+    known = env_name(env) == "Pendulum-v1" or hasattr(getattr(env.unwrapped, "problem", None), "Q")
+    if is_mujoco(env) or known:
+        on = "simulator" if is_mujoco(env) else "known model"
+        return f"use 'mppi' or 'cem' (sampling MPC on the {on}), or {mine}"
+    return f"pass {mine}"
 
 
 def _mpc(env: gym.Env, options: Mapping[str, Any]) -> Any:
     if env_name(env) != "Pendulum-v1":
         raise ValueError(
             f"expert: 'mpc' (casadi) needs a model written in casadi: Pendulum-v1, got "
-            f"{env_name(env)!r}; use 'mppi' or 'cem', which plan on the simulator"
+            f"{env_name(env)!r}; {_what_works(env)}"
         )
     from planners import pendulum_swing_up_mpc
 
