@@ -65,7 +65,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Literal, Protocol, runtime_checkable
 
 import gymnasium as gym
 import numpy as np
@@ -481,7 +481,7 @@ def max_margin_primal(mus: Any, target: Any, *, nonnegative: bool = False) -> tu
 class ApprenticeshipConfig:
     """Configuration of :class:`Apprenticeship`."""
 
-    method: str = "projection"
+    method: Literal["projection", "max_margin"] = "projection"
     """"projection" (Sec. 3.1) or "max_margin" (the QP of eq. 10-12, see :func:`max_margin_weights`)."""
 
     epsilon: float = 1e-3

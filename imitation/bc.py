@@ -42,7 +42,7 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -80,7 +80,7 @@ class BCConfig:
     """Weight of the entropy bonus for stochastic policies (>= 0); must be 0 for deterministic ones."""
     seed: int = 0
     """Seeds the validation split and the minibatch order."""
-    method: str = "adam"
+    method: Literal["adam", "lstsq"] = "adam"
     """``"adam"`` (gradient steps, any policy) or ``"lstsq"`` (closed-form least squares, for
     LinearGaussianPolicy and LinearFeedbackPolicy only; ``learning_rate``, ``batch_size``,
     ``epochs`` and ``patience`` do not apply to it; it uses every transition unless

@@ -16,7 +16,7 @@ state is labelled with ``expert.act(obs, deterministic=True)``, whoever acted th
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import gymnasium as gym
 import numpy as np
@@ -40,7 +40,7 @@ class DAggerConfig:
     """Rounds of roll out, label, aggregate, retrain."""
     episodes_per_round: int = 5
     """Episodes rolled out with the mixture each round."""
-    beta_schedule: str = "exponential"
+    beta_schedule: Literal["exponential", "expert_first"] = "exponential"
     """``"exponential"`` (``beta_i = beta0 * beta_decay^i``) or ``"expert_first"`` (1 then 0)."""
     beta0: float = 1.0
     """``beta`` of round 0 for the exponential schedule, in [0, 1]."""

@@ -51,7 +51,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import gymnasium as gym
 import numpy as np
@@ -74,7 +74,7 @@ _ULPS = 16  # soft value iteration's floor on a sweep's change, in float64 spaci
 class MaxEntIRLConfig:
     """Settings of :class:`MaxEntIRL` and :class:`SampledMaxEntIRL`."""
 
-    optimizer: str = "lbfgs"
+    optimizer: Literal["gradient", "adam", "lbfgs"] = "lbfgs"
     """``"gradient"`` (plain ascent ``theta += learning_rate * grad``, Ziebart 2008), ``"adam"`` or
     ``"lbfgs"`` (scipy's L-BFGS-B on the negated objective)."""
     learning_rate: float = 0.1

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -59,7 +59,7 @@ class A2CConfig:
     """Clip the global gradient norm to this."""
     normalize_advantage: bool = False
     """Normalise the advantages of each batch."""
-    optimizer: str = "rmsprop"
+    optimizer: Literal["rmsprop", "adam"] = "rmsprop"
     """``"rmsprop"`` (alpha 0.99, eps 1e-5, as SB3) or ``"adam"``."""
     value_hidden_sizes: tuple[int, ...] = (64, 64)
     """Hidden layers of the critic."""

@@ -23,7 +23,7 @@ from __future__ import annotations
 import copy
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -58,7 +58,7 @@ class DDPGConfig:
     """Transitions kept in the replay buffer (oldest dropped first)."""
     learning_starts: int = 1000
     """Steps of ``warmup_actions`` before learning starts."""
-    warmup_actions: str = "uniform"
+    warmup_actions: Literal["uniform", "policy"] = "uniform"
     """Actions before ``learning_starts``: ``"uniform"`` (random in the box) or ``"policy"`` (the
     policy plus exploration noise: for an actor that starts trained, e.g. cloned from an expert)."""
     actor_warmup_updates: int = 0
@@ -74,7 +74,7 @@ class DDPGConfig:
     """Discount ``gamma``."""
     tau: float = 0.005
     """Polyak factor of the target networks."""
-    noise: str = "gaussian"
+    noise: Literal["gaussian", "ornstein-uhlenbeck"] = "gaussian"
     """Exploration noise: ``"gaussian"`` or ``"ornstein-uhlenbeck"``."""
     noise_std: float = 0.1
     """Exploration noise scale, as a fraction of the action range's half-width."""

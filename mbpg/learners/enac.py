@@ -38,7 +38,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -65,7 +65,7 @@ _MIN_RIDGE = 1e-12
 class ENACConfig:
     """Configuration of :class:`ENAC`."""
 
-    step_rule: str = "kl"
+    step_rule: Literal["fixed", "normalized", "kl"] = "kl"
     """``"fixed"`` (``learning_rate * w``), ``"normalized"`` (``learning_rate * w / |w|``) or ``"kl"``."""
     learning_rate: float = 0.1
     """``alpha`` of the fixed and normalised step rules."""
@@ -79,7 +79,7 @@ class ENACConfig:
     """Ridge on ``w`` relative to the mean eigenvalue of ``cov(phi)``: ``lambda = ridge * tr(C) / D``."""
     damping: float = 1e-4
     """Relative damping of the Fisher in the KL step size (as :class:`NaturalPGConfig.damping`)."""
-    solver: str = "auto"
+    solver: Literal["auto", "direct", "cg"] = "auto"
     """Regression solve: ``"direct"``, ``"cg"`` or ``"auto"`` (direct up to ``direct_max_dim``)."""
     direct_max_dim: int = 512
     """Largest parameter count solved directly under ``solver="auto"``."""

@@ -26,7 +26,7 @@ Both evaluate all candidates in one vectorised rollout (:mod:`mbpg.learners.popu
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -49,9 +49,9 @@ class FiniteDifferenceConfig:
     """Perturbation size: each entry is ``±epsilon`` (``"sign"``) or ``epsilon * N(0, 1)``."""
     num_perturbations: int = 10
     """Rows ``n`` of ``dTheta``; at least the number of parameters for a unique least-squares fit."""
-    variant: str = "central"
+    variant: Literal["central", "one-sided"] = "central"
     """``"central"`` (``2n`` evaluations) or ``"one-sided"`` (``n + 1``, against the unperturbed theta)."""
-    perturbation: str = "sign"
+    perturbation: Literal["sign", "gaussian"] = "sign"
     """``"sign"`` (random ``±epsilon`` entries) or ``"gaussian"``."""
     normalize_step: bool = False
     """Step along ``g / |g|`` (a fixed-length step) instead of ``g``."""

@@ -51,7 +51,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -85,9 +85,9 @@ class ImportanceSampledPGConfig:
     """Complete episodes collected per update."""
     discount: float = 0.99
     """Discount of the objective ``E[sum_t discount^t r_t]``."""
-    baseline: str = "optimal"
+    baseline: Literal["none", "optimal"] = "optimal"
     """``"none"`` or ``"optimal"`` (the generalised minimum-variance baseline, per step and component)."""
-    optimizer: str = "sgd"
+    optimizer: Literal["sgd", "adam"] = "sgd"
     """``"sgd"`` (theta += learning_rate * g) or ``"adam"``."""
     max_grad_norm: float | None = None
     """Rescale the gradient estimate to at most this norm (None: never)."""

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import abc
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -60,7 +60,7 @@ class LikelihoodRatioConfig:
     """Discount of the objective ``E[sum_t discount^t r_t]``."""
     baseline: str = "optimal"
     """``"none"``, ``"average"``, ``"time"`` (GPOMDP only) or ``"optimal"`` (minimum variance)."""
-    optimizer: str = "sgd"
+    optimizer: Literal["sgd", "adam"] = "sgd"
     """``"sgd"`` (theta += learning_rate * g) or ``"adam"``."""
     max_grad_norm: float | None = None
     """Rescale the gradient estimate to at most this norm (None: never)."""

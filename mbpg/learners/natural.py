@@ -31,7 +31,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -117,7 +117,7 @@ def kl_step_size(gradient: torch.Tensor, direction: torch.Tensor, max_kl: float)
 class NaturalPGConfig:
     """Configuration of :class:`NaturalPG`."""
 
-    step_rule: str = "kl"
+    step_rule: Literal["kl", "fixed"] = "kl"
     """``"kl"`` (step of quadratic KL ``max_kl``) or ``"fixed"`` (``learning_rate * F^-1 g``)."""
     max_kl: float = 0.01
     """The KL bound ``delta`` of ``step_rule="kl"`` (per the ``fisher`` weighting)."""
@@ -127,13 +127,13 @@ class NaturalPGConfig:
     """Complete episodes per update."""
     discount: float = 0.99
     """Discount of the objective ``E[sum_t discount^t r_t]``."""
-    baseline: str = "optimal"
+    baseline: Literal["none", "average", "time", "optimal"] = "optimal"
     """Baseline of the GPOMDP gradient: ``"none"``, ``"average"``, ``"time"`` or ``"optimal"``."""
-    fisher: str = "discounted"
+    fisher: Literal["discounted", "trajectory"] = "discounted"
     """Step weights of the Fisher: ``"discounted"`` (``gamma^t``) or ``"trajectory"`` (1)."""
     damping: float = 1e-4
     """Tikhonov damping relative to the mean eigenvalue: ``F + damping * tr(F) / D * I``."""
-    solver: str = "auto"
+    solver: Literal["auto", "direct", "cg"] = "auto"
     """``"direct"`` (Cholesky), ``"cg"`` (conjugate gradient) or ``"auto"`` (direct up to
     ``direct_max_dim`` parameters)."""
     direct_max_dim: int = 512

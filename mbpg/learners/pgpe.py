@@ -31,7 +31,7 @@ is the deterministic policy at the mean ``mu``.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -67,11 +67,11 @@ class PGPEConfig:
     """Samples per iteration: pairs ``mu ± eps`` (``2 N`` evaluations) when symmetric, else ``N``."""
     symmetric: bool = True
     """Symmetric sampling ``theta = mu ± eps`` (Sehnke Sec. 2.3) instead of ``theta = mu + eps``."""
-    baseline: str = "moving_average"
+    baseline: Literal["moving_average", "optimal", "none"] = "moving_average"
     """``"moving_average"`` (the paper's), ``"optimal"`` (component-wise, this batch) or ``"none"``."""
     baseline_decay: float = 0.9
     """``d`` in the moving average ``b <- d b + (1 - d) mean r`` (started at the first batch's mean)."""
-    reward_normalization: str = "none"
+    reward_normalization: Literal["none", "max"] = "none"
     """``"max"``: divide by the distance to the best return so far (symmetric only), or ``"none"``."""
     episodes_per_candidate: int = 1
     """Episodes averaged into each sample's return."""

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import torch
 from torch import nn
@@ -47,7 +47,7 @@ class TDActorCriticConfig(OnlineConfig):
 
     trace_decay: float = 0.0
     """``lambda`` of the eligibility traces of actor and critic (0: TD(0) actor-critic)."""
-    critic: str = "linear"
+    critic: Literal["linear", "network"] = "linear"
     """``"linear"`` (``V = x(s)^T v``) or ``"network"`` (a :class:`ValueNetwork`)."""
     state_features: Callable[[torch.Tensor], torch.Tensor] | None = None
     """Features ``x(s) [B, P]`` of the linear critic; None: see :class:`LinearValue`."""
