@@ -16,8 +16,12 @@ DeterministicMLPPolicy     deterministic, mlp (+ tanh)  Box                     
 LinearFeedbackPolicy       deterministic, -K(x - x_ref) Box                         float64
 LinearThresholdPolicy      deterministic, w's + b > 0   Discrete(2)                 float64
 =========================  ===========================  ==========================  =========
+
+``save_policy(policy, path)`` writes a policy to a file and ``load_policy(path)`` rebuilds it,
+normaliser included, without the caller constructing it first (:mod:`mbpg.policies.files`).
 """
 
+from mbpg.policies.files import POLICY_CLASSES, PolicyFileError, load_policy, save_policy
 from mbpg.policies.linear import (
     LinearFeedbackPolicy,
     LinearGaussianPolicy,
@@ -34,7 +38,11 @@ __all__ = [
     "LinearFeedbackPolicy",
     "LinearGaussianPolicy",
     "LinearThresholdPolicy",
+    "POLICY_CLASSES",
+    "PolicyFileError",
     "SoftmaxPolicy",
     "TanhGaussianPolicy",
     "TanhNormal",
+    "load_policy",
+    "save_policy",
 ]

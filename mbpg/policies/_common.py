@@ -89,6 +89,28 @@ def resolve_activation(activation: Any) -> type[nn.Module]:
     )
 
 
+def constructor_spec(**kwargs: Any) -> dict[str, Any]:
+    """A policy's keyword constructor arguments as plain data, kept as ``policy._spec``.
+
+    ``dtype`` becomes its name (``"float32"``), an activation class of :data:`ACTIVATIONS` its
+    name, tuples and numpy arrays lists; anything else (a callable, a custom module class) is kept
+    as it is, and :func:`mbpg.policies.save_policy` refuses to write it. The spaces are not in it.
+    """
+    names = {cls: name for name, cls in ACTIVATIONS.items()}
+    out: dict[str, Any] = {}
+    for key, value in kwargs.items():
+        if isinstance(value, torch.dtype):
+            value = str(value).removeprefix("torch.")
+        elif isinstance(value, type) and value in names:
+            value = names[value]
+        elif isinstance(value, torch.Tensor):
+            value = value.detach().cpu().numpy().tolist()
+        elif isinstance(value, (tuple, list, np.ndarray, np.generic)):
+            value = np.asarray(value).tolist()
+        out[key] = value
+    return out
+
+
 def initial_log_std(std: Any, act_dim: int, *, dtype: torch.dtype) -> torch.Tensor:
     """``log(std)`` as a tensor ``[act_dim]`` from a positive scalar or ``act_dim`` values."""
     try:

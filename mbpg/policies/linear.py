@@ -33,6 +33,7 @@ from mbpg.policies._common import (
     GaussianHead,
     as_matrix,
     box_bounds,
+    constructor_spec,
     initial_log_std,
     require_box_actions,
     require_discrete_actions,
@@ -90,6 +91,8 @@ class LinearGaussianPolicy(GaussianHead, StochasticPolicy):
             self.register_buffer("log_std", log_std)
         if gain is not None:
             self.gain = gain
+        # The initial gain is not recorded: the weights travel in the state_dict.
+        self._spec = constructor_spec(std=std, learn_std=learn_std, bias=bias, dtype=dtype)
 
     @property
     def gain(self) -> np.ndarray:
@@ -156,6 +159,7 @@ class SoftmaxPolicy(CategoricalHead, StochasticPolicy):
         nn.init.zeros_(self.linear.weight)
         if bias:
             nn.init.zeros_(self.linear.bias)
+        self._spec = constructor_spec(features=features, bias=bias, dtype=dtype)
 
     def _probe_num_features(self, dtype: torch.dtype) -> int:
         space = self.observation_space
@@ -252,6 +256,8 @@ class LinearFeedbackPolicy(DeterministicPolicy):
         low, high = box_bounds(action_space, dtype=dtype)
         self.register_buffer("low", low)
         self.register_buffer("high", high)
+        # K and x_ref are not recorded: they travel in the state_dict.
+        self._spec = constructor_spec(clip=clip, dtype=dtype)
 
     @property
     def feedback_gain(self) -> np.ndarray:
@@ -305,6 +311,7 @@ class LinearThresholdPolicy(DeterministicPolicy):
             w = torch.as_tensor(arr, dtype=dtype)
         self.weight = nn.Parameter(w)
         self.bias = nn.Parameter(torch.zeros(1, dtype=dtype)) if bias else None
+        self._spec = constructor_spec(bias=bias, dtype=dtype)
 
     def forward(self, obs: Any) -> torch.Tensor:
         """Action indices ``[B]`` (0 or 1) for ``obs [B, obs_dim]`` (or one observation)."""

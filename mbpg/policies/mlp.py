@@ -28,6 +28,7 @@ from mbpg.policies._common import (
     GaussianMLPActor,
     box_bounds,
     check_hidden_sizes,
+    constructor_spec,
     initial_log_std,
     make_rollout_actor,
     mlp,
@@ -86,6 +87,9 @@ class GaussianMLPPolicy(GaussianHead, StochasticPolicy):
             self.log_std = nn.Parameter(log_std)
         else:
             self.register_buffer("log_std", log_std)
+        self._spec = constructor_spec(
+            hidden_sizes=hidden_sizes, activation=activation, std=std, learn_std=learn_std, dtype=dtype
+        )
 
     def _mean_std(self, obs: Any) -> tuple[torch.Tensor, torch.Tensor]:
         mean = run_mlp(self.mean_net, self.features(obs))
@@ -137,6 +141,7 @@ class CategoricalMLPPolicy(CategoricalHead, StochasticPolicy):
             output_gain=0.01,
             dtype=dtype,
         )
+        self._spec = constructor_spec(hidden_sizes=hidden_sizes, activation=activation, dtype=dtype)
 
     def logits(self, obs: Any) -> torch.Tensor:
         """``f_w(s)``: ``[B, n_actions]``."""
@@ -197,6 +202,7 @@ class DeterministicMLPPolicy(DeterministicPolicy):
         self.register_buffer("radius", torch.where(bounded, (high - low) / 2, 1.0))
         self.register_buffer("low", low)
         self.register_buffer("high", high)
+        self._spec = constructor_spec(hidden_sizes=hidden_sizes, activation=activation, dtype=dtype)
 
     def forward(self, obs: Any) -> torch.Tensor:
         """Actions ``[B, act_dim]`` for ``obs [B, obs_dim]`` (or one observation)."""

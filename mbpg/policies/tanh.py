@@ -31,6 +31,7 @@ from mbpg.interfaces import StochasticPolicy
 from mbpg.policies._common import (
     box_bounds,
     check_hidden_sizes,
+    constructor_spec,
     initial_log_std,
     mlp,
     require_box_actions,
@@ -201,6 +202,13 @@ class TanhGaussianPolicy(StochasticPolicy):
             self.log_std = torch.nn.Parameter(log_std)
         self.register_buffer("low", low.to(dtype))
         self.register_buffer("high", high.to(dtype))
+        self._spec = constructor_spec(
+            hidden_sizes=hidden_sizes,
+            activation=activation,
+            std=std,
+            state_dependent_std=state_dependent_std,
+            dtype=dtype,
+        )
 
     def _mean_std(self, obs: Any) -> tuple[torch.Tensor, torch.Tensor]:
         out = self.net(self.features(obs))
