@@ -124,14 +124,16 @@ def test_a_trained_ppo_policy_with_observation_normalisation_round_trips(tmp_pat
     obs = np.stack([env.observation_space.sample() for _ in range(32)])
     _assert_same(learner.policy, loaded, obs)
 
-    # A learner checkpoint holds the weights but not how to build the policy: refused, saying how.
+    # A learner checkpoint carries how to build the library's policies: one call reads it.
     learner.save(tmp_path / "learner.pt")
-    with pytest.raises(PolicyFileError, match=r"learner\.pt.*'PPO'.*save_policy\(learner\.policy"):
-        load_policy(tmp_path / "learner.pt")
-    # One that carries the description under "policy_spec" is read as a policy file.
+    assert load_checkpoint(tmp_path / "learner.pt")["policy_spec"] == policy_spec(learner.policy)
+    _assert_same(learner.policy, load_policy(tmp_path / "learner.pt"), obs)
+    # One without the description (a user's policy class) is refused, saying how.
     state = load_checkpoint(tmp_path / "learner.pt")
-    state["policy_spec"] = policy_spec(learner.policy)
-    _assert_same(learner.policy, load_policy(save_checkpoint(tmp_path / "with_spec.pt", state)), obs)
+    del state["policy_spec"]
+    save_checkpoint(tmp_path / "bare.pt", state)
+    with pytest.raises(PolicyFileError, match=r"bare\.pt.*'PPO'.*save_policy\(learner\.policy"):
+        load_policy(tmp_path / "bare.pt")
 
 
 def _tampered(tmp_path, **changes):

@@ -60,7 +60,20 @@ def check_eval_callback(out: str) -> None:
     assert all(r < 475.0 for r in returns[:-1]), out
 
 
-CHECKS = [check_gpomdp, check_compare, check_imitate_refine, check_loss_terms, check_eval_callback]
+def check_policy_files(out: str) -> None:
+    lines = [line.split() for line in out.splitlines() if line.strip()]
+    assert [line[0] for line in lines] == ["pendulum_policy.pt", "pendulum_learner.pt"], out
+    assert all(line[1:] == ["GaussianMLPPolicy", "True"] for line in lines), out
+
+
+CHECKS = [
+    check_gpomdp,
+    check_compare,
+    check_imitate_refine,
+    check_loss_terms,
+    check_eval_callback,
+    check_policy_files,
+]
 
 
 def test_every_example_has_a_check():

@@ -534,6 +534,7 @@ class BatchLearner(abc.ABC):
             "learner": self.name,
             "config": config_state(self.config),
             "policy": self._policy.state_dict(),
+            **_policy_spec_entry(self._policy),
             "counters": [self.iteration, self.total_steps, self.total_episodes],
             "extra": extra,
             **terms,
@@ -542,7 +543,9 @@ class BatchLearner(abc.ABC):
         }
 
     def save(self, path: str | Path) -> Path:
-        """Write the policy, counters, config, generators and extra state atomically, with a checksum."""
+        """Write the policy, counters, config, generators and extra state atomically, with a checksum;
+        where the policy is one of the library's, also what rebuilds it, so that
+        :func:`mbpg.policies.load_policy` reads the file without a learner."""
         return save_checkpoint(path, self._state())
 
     def load(self, path: str | Path, *, config: str = "check") -> None:
@@ -608,6 +611,17 @@ class BatchLearner(abc.ABC):
                 "learner with the checkpoint's config, or pass load(..., config='checkpoint') to take "
                 "the checkpoint's values or config='current' to keep this learner's"
             )
+
+
+def _policy_spec_entry(policy: Any) -> dict[str, Any]:
+    """``{"policy_spec": ...}`` (:func:`mbpg.policies.files.policy_spec`) where ``policy`` can be
+    described as data, else nothing (a user's policy class, a features callable)."""
+    from mbpg.policies.files import PolicyFileError, policy_spec
+
+    try:
+        return {"policy_spec": policy_spec(policy)}
+    except PolicyFileError:
+        return {}
 
 
 class EvalCallback:
