@@ -21,7 +21,10 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e ".[$(EXTRAS)]"
 	touch $(STAMP)
 
+# The main job starts its run folder afresh (a run folder never mixes runs: mbpg refuses to write
+# into one that holds another run's results).
 demo: $(STAMP)
+	rm -rf $(OUT)
 	$(BIN)/mbpg demo --out $(OUT)
 
 test: $(STAMP)
