@@ -97,11 +97,13 @@ def _what_works(env: gym.Env) -> str:
     mine = "your own expert Policy or a .npz of Demonstrations"
     if not isinstance(env.action_space, spaces.Box):
         return f"sampling MPC needs continuous actions ({env.action_space}): pass {mine}"
-    known = env_name(env) == "Pendulum-v1" or hasattr(getattr(env.unwrapped, "problem", None), "Q")
-    if is_mujoco(env) or known:
-        on = "simulator" if is_mujoco(env) else "known model"
-        return f"use 'mppi' or 'cem' (sampling MPC on the {on}), or {mine}"
-    return f"pass {mine}"
+    if is_mujoco(env):
+        return f"use 'mppi' or 'cem' (sampling MPC on the simulator), or {mine}"
+    try:
+        _known_model(env)
+    except ValueError:
+        return f"pass {mine}"
+    return f"use 'mppi' or 'cem' (sampling MPC on the known model), or {mine}"
 
 
 def _mpc(env: gym.Env, options: Mapping[str, Any]) -> Any:

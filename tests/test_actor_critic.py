@@ -164,20 +164,8 @@ def test_a2c_gradient_is_that_of_its_loss(case):
         batch = learner.collect(sampler)
         saw_invalid |= not batch.valid.all()
         v = batch.valid
-        T, N = batch.rewards.shape
-        values, next_values = (
-            learner.critic(torch.as_tensor(x.reshape(T * N, -1))).detach().double().numpy().reshape(T, N)
-            for x in (batch.obs, batch.next_obs)
-        )
-        adv, ret = est.gae(
-            batch.rewards,
-            values,
-            next_values,
-            batch.terminated,
-            batch.truncated,
-            discount=cfg.discount,
-            gae_lambda=cfg.gae_lambda,
-        )
+        # The advantages and returns as test_a2c_advantages_equal_hand_computed_gae checks them.
+        adv, ret, _ = gae_from_critic(learner.critic, batch, discount=cfg.discount, gae_lambda=cfg.gae_lambda)
         a = adv[v]
         if cfg.normalize_advantage:
             a = (a - a.mean()) / (a.std(ddof=1) + 1e-8)
