@@ -1,5 +1,5 @@
-"""The seeds' claim, measured: vanilla vs natural policy gradients on the scalar LQR and Kakade's
-two-state MDP.
+"""Deisenroth, Neumann & Peters' (2013) claim, measured: vanilla vs natural policy gradients on
+the scalar LQR and Kakade's two-state MDP.
 
 Policy-search lecture after Deisenroth, Neumann & Peters (2013), slide "Are they useful?": on the
 LQR "the standard gradient reduces the exploration too quickly", and on the two-state problem the
@@ -13,7 +13,7 @@ environment's 50-step episodes (:func:`mbpg.lq.linear_policy_cost` with ``horizo
 * Exact gradients: ``grad J`` by central differences of that closed form; the Fisher
   ``sum_t gamma^t E[psi psi']`` in closed form (``diag(X / sigma^2, 2 T)`` in ``(W, log sigma)``).
   Vanilla ascent in two parametrisations, ``log sigma`` (the library's ``LinearGaussianPolicy``)
-  and ``sigma`` itself (the seeds' ``u ~ N(kx, sigma)``); natural ascent in both (it is
+  and ``sigma`` itself (the lecture's ``u ~ N(kx, sigma)``); natural ascent in both (it is
   parametrisation-invariant up to the step discretisation).
 * Sampled: GPOMDP (optimal baseline, ``optimizer="sgd"``, 20 episodes = 1000 steps per update) in
   both parametrisations vs :class:`mbpg.learners.nac.NAC` (1000 steps per update).
@@ -90,7 +90,7 @@ def settled_at(gain: np.ndarray, k_star: float) -> int | None:
 
 
 class SigmaGaussianPolicy(LinearGaussianPolicy):
-    """``u ~ N(W x, sigma^2)`` with ``sigma`` itself the parameter (the seeds' parametrisation).
+    """``u ~ N(W x, sigma^2)`` with ``sigma`` itself the parameter (the lecture's parametrisation).
 
     Parameters in order: ``linear.weight``, ``sigma``. A step that makes ``sigma <= 0`` ends the
     run (the distribution no longer exists); the bench reports it as a collapse.

@@ -1,6 +1,6 @@
 """The shared contracts: policies, dynamics models, learners and planners.
 
-Everything in the library meets through these few names (see ``DESIGN.md``):
+Everything in the library meets through these few names:
 
 * :class:`Policy` — anything that acts on numpy observations (learners' policies, planners, experts).
 * :class:`StochasticPolicy` — a torch module with ``distribution(obs)``; ``log_prob`` and

@@ -1,4 +1,4 @@
-"""Vanilla against natural policy gradients: the seeds' two comparisons as one pipeline.
+"""Vanilla against natural policy gradients: Kakade's and Peters & Schaal's comparisons as one pipeline.
 
 Deisenroth, Neumann & Peters (2013), policy-search lecture, "Are they useful?": on the LQR the
 vanilla gradient reduces the exploration too quickly, and on Kakade's (2001) two-state MDP the

@@ -23,7 +23,7 @@ from planners.tabular import (
     value_iteration,
 )
 
-# Registered here, not in mbpg.envs: mbpg does not import planners (DESIGN.md's dependency rule).
+# Registered here, not in mbpg.envs: the layers depend one way (planners on mbpg, never back).
 if "planners/ConnectFour-v0" not in _gym.registry:
     _gym.register("planners/ConnectFour-v0", entry_point="planners.games:ConnectFourEnv")
 

@@ -16,8 +16,8 @@ leave-one-out, each episode's from the other episodes of the batch: fitted on th
 the episode it multiplies, a baseline biases the estimate by O(1/E) (the plain batch average gives
 exactly (1 - 1/E) grad J), which measured 6-20 % of the gradient at 16 episodes.
 
-A policy-gradient step is ``theta <- theta + learning_rate * g`` (plain ascent, the seeds' form) or
-an Adam step on ``-g``.
+A policy-gradient step is ``theta <- theta + learning_rate * g`` (plain ascent, as in Williams
+1992 and Baxter & Bartlett 2001) or an Adam step on ``-g``.
 """
 
 from __future__ import annotations

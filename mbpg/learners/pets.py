@@ -20,7 +20,7 @@ ensemble (uniformly random actions until the ensemble is first fitted), and
 ``learn(env, total_steps=...)`` counts real environment steps only, so the curve lands on the
 same axis as the model-free learners'.
 
-``mbpg`` does not import ``planners`` (DESIGN.md: the dependency is one-way), so the optimiser is
+``mbpg`` does not import ``planners`` (the layers depend one way), so the optimiser is
 passed in: ``planner=planners.CEM``, or any class with CEM's constructor keywords.
 """
 
