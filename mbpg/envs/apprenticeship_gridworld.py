@@ -29,6 +29,12 @@ macrocells):
   the next state after action ``a`` in ``s`` (at most 5 non-zeros a row);
 * ``features [S, K]`` (0/1, float64), ``true_weights [K]``, ``reward_table = features @ true_weights``
   ``[S]``, ``start_distribution [S]``, ``discount``, ``num_states``, ``num_actions``.
+
+Render modes: ``"rgb_array"`` (a ``[size * c, size * c, 3]`` uint8 picture, ``c = max(1, 256 // size)``
+pixels a cell, each cell shaded from white to green by its true reward, the agent a red disc),
+``"ansi"`` (``size`` lines of ``size`` characters: ``A`` the agent, a blank for no reward and
+``.:*#`` for a reward up to a quarter, a half, three quarters or all of the largest) and
+``"human"`` (that text printed at every ``reset`` and ``step``).
 """
 
 from __future__ import annotations
@@ -40,6 +46,7 @@ import numpy as np
 import scipy.sparse
 from gymnasium import spaces
 
+from mbpg.envs import _render
 from mbpg.spaces import check_action, reject_unknown
 
 NORTH, EAST, SOUTH, WEST = 0, 1, 2, 3
@@ -97,11 +104,12 @@ class ApprenticeshipGridworldEnv(gym.Env):
         sparsity: probability that a component of ``w*`` is zero (0.9).
         reward_seed: seed of the draw of ``w*`` (0).
         true_weights: ``[K]`` weights to use instead of a random draw.
+        render_mode: ``None``, ``"rgb_array"``, ``"ansi"`` or ``"human"`` (see the module docstring).
 
     ``info["features"]`` is ``phi(s)`` of the observed cell.
     """
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": ["human", "rgb_array", "ansi"], "render_fps": 10}
 
     def __init__(
         self,
@@ -114,7 +122,11 @@ class ApprenticeshipGridworldEnv(gym.Env):
         sparsity: float = 0.9,
         reward_seed: int = 0,
         true_weights: Any = None,
+        render_mode: str | None = None,
     ) -> None:
+        self.render_mode = _render.check_render_mode(
+            render_mode, self.metadata, where="ApprenticeshipGridworldEnv"
+        )
         self.size = _int(size, name="size", low=1)
         self.macrocell = _int(macrocell, name="macrocell", low=1)
         if self.size % self.macrocell:
@@ -158,6 +170,8 @@ class ApprenticeshipGridworldEnv(gym.Env):
         reject_unknown(options or {}, (), where="ApprenticeshipGridworldEnv.reset options")
         self._state = int(self.np_random.choice(self.num_states, p=self.start_distribution))
         self._t = 0
+        if self.render_mode == "human":
+            print(self._text())
         return np.int64(self._state), {"features": self.features[self._state].copy()}
 
     def step(self, action: Any):
@@ -173,4 +187,43 @@ class ApprenticeshipGridworldEnv(gym.Env):
         self._state = s
         self._t += 1
         truncated = self._t >= self.horizon
+        if self.render_mode == "human":
+            print(self._text())
         return np.int64(s), reward, False, truncated, {"features": self.features[s].copy()}
+
+    def _reward_levels(self) -> np.ndarray:
+        """``[size, size]`` true rewards as fractions of the largest |reward| (0 where all are 0)."""
+        peak = float(np.max(np.abs(self.reward_table)))
+        table = self.reward_table / peak if peak > 0 else np.zeros_like(self.reward_table)
+        return table.reshape(self.size, self.size)
+
+    def render(self) -> np.ndarray | str | None:
+        """The frame of the current cell for ``"rgb_array"``, its text for ``"ansi"``; ``None`` for
+        ``"human"`` (printed by ``reset`` and ``step``). See the module docstring."""
+        if self.render_mode is None:
+            _render.warn_no_render_mode("ApprenticeshipGridworldEnv")
+            return None
+        if self.render_mode == "ansi":
+            return self._text()
+        if self.render_mode == "human":
+            return None
+        cell = max(1, 256 // self.size)
+        level = np.clip(np.abs(self._reward_levels()), 0.0, 1.0)[:, :, None]
+        white, green = np.array(_render.WHITE, float), np.array(_render.GREEN, float)
+        picture = np.rint(white + level * (green - white)).astype(np.uint8)
+        frame = np.repeat(np.repeat(picture, cell, axis=0), cell, axis=1)
+        row, col = divmod(self._state, self.size)
+        _render.fill_rect(frame, row * cell, col * cell, (row + 1) * cell, (col + 1) * cell, _render.RED)
+        # A disc around the agent's cell keeps it visible when a cell is a pixel or two wide.
+        _render.fill_disc(frame, (row + 0.5) * cell, (col + 0.5) * cell, max(cell / 2, 4.0), _render.RED)
+        return frame
+
+    def _text(self) -> str:
+        """``size`` lines of ``size`` characters (see the module docstring)."""
+        glyphs = np.array(list(" .:*#"))
+        level = np.abs(self._reward_levels())
+        index = np.where(level > 0, np.ceil(np.clip(level, 0.0, 1.0) * 4), 0).astype(int)
+        rows = glyphs[index]
+        row, col = divmod(self._state, self.size)
+        rows[row, col] = "A"
+        return "\n".join("".join(r) for r in rows)

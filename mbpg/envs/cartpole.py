@@ -21,6 +21,8 @@ preset of :class:`mbpg.envs.LinearQuadraticEnv` is exactly its linearisation at 
   number of steps left to the horizon (default ``failure_cost=None``: the state cost
   ``s' Q s`` of the state reached, i.e. the cost of staying there until the horizon; ``0``
   turns it off). ``info["failure_penalty"]`` reports it.
+* ``render_mode="rgb_array"``: :meth:`NACCartPoleEnv.render` returns a ``[400, 600, 3]`` uint8
+  picture of the track (its ends at the position limit), the cart and the pole.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from mbpg.envs import _render
 from mbpg.envs.linear_quadratic import CARTPOLE_FORCE_BOUND, CARTPOLE_HORIZON, CARTPOLE_START_STD
 from mbpg.models.cartpole import CartPoleModel
 from mbpg.spaces import check_action, reject_unknown
@@ -50,9 +53,10 @@ class NACCartPoleEnv(gym.Env):
             the terminal state).
         model_options: keyword arguments of :class:`mbpg.models.CartPoleModel` (``pole_length``,
             ``pole_mass``, ``cart_mass``, ``gravity``, ``timestep``, ``Q``, ``R``).
+        render_mode: ``None`` or ``"rgb_array"`` (frames from :meth:`render`).
     """
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 60}
 
     def __init__(
         self,
@@ -61,8 +65,10 @@ class NACCartPoleEnv(gym.Env):
         horizon: int = CARTPOLE_HORIZON,
         start_std: Any = CARTPOLE_START_STD,
         failure_cost: float | None = None,
+        render_mode: str | None = None,
         **model_options: Any,
     ) -> None:
+        self.render_mode = _render.check_render_mode(render_mode, self.metadata, where="NACCartPoleEnv")
         reject_unknown(
             model_options,
             ("pole_length", "pole_mass", "cart_mass", "gravity", "timestep", "Q", "R"),
@@ -120,3 +126,34 @@ class NACCartPoleEnv(gym.Env):
             info["failure_penalty"] = penalty
         truncated = self._t >= self.horizon and not terminated
         return next_state.copy(), reward, terminated, truncated, info
+
+    def render(self) -> np.ndarray | None:
+        """A ``[400, 600, 3]`` uint8 frame of the current state (``render_mode="rgb_array"``).
+
+        The track spans ``|x| <= 2`` m at 150 px/m (ticks at the position limit ``|x| = 1.5``);
+        the pole, drawn to scale, points up at ``theta = 0`` and leans towards ``+x`` for
+        ``theta > 0`` (its mass at ``x + l sin(theta)``, ``l cos(theta)`` above the pivot).
+        """
+        if self.render_mode is None:
+            _render.warn_no_render_mode("NACCartPoleEnv")
+            return None
+        height, width, scale = 400, 600, 150.0
+        frame = _render.blank(height, width)
+        track_y = 300.0
+        x, theta = float(self._state[0]), float(self._state[2])
+        _render.fill_rect(frame, track_y, 0, track_y + 2, width, _render.BLACK)
+        for limit in (-POSITION_LIMIT, POSITION_LIMIT):
+            tick = width / 2 + limit * scale
+            _render.fill_rect(frame, track_y - 10, tick - 1, track_y + 12, tick + 1, _render.RED)
+        cart_x = width / 2 + x * scale
+        cart_w, cart_h = 60.0, 30.0
+        _render.fill_rect(
+            frame, track_y - cart_h, cart_x - cart_w / 2, track_y, cart_x + cart_w / 2, _render.DARK_GREY
+        )
+        pivot_y = track_y - cart_h
+        length = self.model.pole_length * scale
+        tip_x, tip_y = cart_x + length * np.sin(theta), pivot_y - length * np.cos(theta)
+        _render.draw_segment(frame, pivot_y, cart_x, tip_y, tip_x, 8.0, _render.BROWN)
+        _render.fill_disc(frame, tip_y, tip_x, 9.0, _render.BLUE)
+        _render.fill_disc(frame, pivot_y, cart_x, 5.0, _render.BLACK)
+        return frame

@@ -22,6 +22,11 @@ side; the optimal observation policy moves E or W with probability 1/2 in the gr
 
 ``transitions[s, a, s']``, ``rewards[s, a]``, ``features[s]`` and ``start_distribution`` are the
 exact tables; :meth:`AliasedGridworldEnv.expected_return` evaluates a policy exactly.
+
+Render modes: ``"rgb_array"`` (a ``[120, 300, 3]`` uint8 picture: grey aliased cells, red
+skulls, gold money, the agent a blue disc), ``"ansi"`` (the two rows as text, ``A`` the agent,
+``g`` a grey cell, ``X`` a skull, ``$`` the money, ``#`` rock) and ``"human"`` (that text
+printed at every ``reset`` and ``step``).
 """
 
 from __future__ import annotations
@@ -32,6 +37,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from mbpg.envs import _render
 from mbpg.spaces import check_action, reject_unknown
 
 NORTH, EAST, SOUTH, WEST = 0, 1, 2, 3
@@ -40,6 +46,9 @@ TERMINAL = np.array([False] * 5 + [True] * 3)
 START_CELLS = (0, 1, 3, 4)
 PITS = {0: 5, 2: 6, 4: 7}  # top cell -> the cell below it
 PIT_REWARD = {5: -1.0, 6: 1.0, 7: -1.0}
+GREY_CELLS = (1, 3)
+# (row, column) of each cell in the 2 x 5 layout.
+CELL_POSITIONS = [(0, 0), (0, 1), (0, 2), (0, 3), (0, 4), (1, 0), (1, 2), (1, 4)]
 
 
 def _tables() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -72,13 +81,15 @@ class AliasedGridworldEnv(gym.Env):
 
     Args:
         horizon: truncation after this many steps (default 100).
+        render_mode: ``None``, ``"rgb_array"``, ``"ansi"`` or ``"human"`` (see the module docstring).
 
     ``info["true_state"]`` is the cell (0-7) behind the observation.
     """
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": ["human", "rgb_array", "ansi"], "render_fps": 4}
 
-    def __init__(self, *, horizon: int = 100) -> None:
+    def __init__(self, *, horizon: int = 100, render_mode: str | None = None) -> None:
+        self.render_mode = _render.check_render_mode(render_mode, self.metadata, where="AliasedGridworldEnv")
         if isinstance(horizon, bool) or int(horizon) != horizon or horizon < 1:
             raise ValueError(f"horizon: expected a positive integer, got {horizon!r}")
         self.horizon = int(horizon)
@@ -96,6 +107,8 @@ class AliasedGridworldEnv(gym.Env):
         reject_unknown(options or {}, (), where="AliasedGridworldEnv.reset options")
         self._state = int(self.np_random.choice(N_STATES, p=self.start_distribution))
         self._t = 0
+        if self.render_mode == "human":
+            print(self._text())
         return self.features[self._state].copy(), {"true_state": self._state}
 
     def step(self, action: Any):
@@ -106,7 +119,55 @@ class AliasedGridworldEnv(gym.Env):
         self._t += 1
         terminated = bool(self.terminal[self._state])
         truncated = self._t >= self.horizon and not terminated
+        if self.render_mode == "human":
+            print(self._text())
         return self.features[self._state].copy(), reward, terminated, truncated, {"true_state": self._state}
+
+    def render(self) -> np.ndarray | str | None:
+        """The frame of the current cell for ``"rgb_array"`` (``[120, 300, 3]`` uint8), its text for
+        ``"ansi"``; ``None`` for ``"human"`` (printed by ``reset`` and ``step``)."""
+        if self.render_mode is None:
+            _render.warn_no_render_mode("AliasedGridworldEnv")
+            return None
+        if self.render_mode == "ansi":
+            return self._text()
+        if self.render_mode == "human":
+            return None
+        cell = 60
+        frame = _render.blank(2 * cell, 5 * cell, _render.BLACK)
+        for s, (row, col) in enumerate(CELL_POSITIONS):
+            color = (
+                _render.GREY
+                if s in GREY_CELLS
+                else _render.GOLD
+                if PIT_REWARD.get(s, 0.0) > 0
+                else _render.RED
+                if s in PIT_REWARD
+                else _render.WHITE
+            )
+            _render.fill_rect(
+                frame, row * cell + 1, col * cell + 1, (row + 1) * cell - 1, (col + 1) * cell - 1, color
+            )
+        row, col = CELL_POSITIONS[self._state]
+        _render.fill_disc(frame, (row + 0.5) * cell, (col + 0.5) * cell, cell / 3, _render.BLUE)
+        return frame
+
+    def _text(self) -> str:
+        """Two lines of five characters: ``A`` the agent, ``g`` grey, ``X`` skull, ``$`` money, ``#`` rock."""
+        rows = [[" "] * 5, ["#"] * 5]
+        for s, (row, col) in enumerate(CELL_POSITIONS):
+            rows[row][col] = (
+                "g"
+                if s in GREY_CELLS
+                else "$"
+                if PIT_REWARD.get(s, 0.0) > 0
+                else "X"
+                if s in PIT_REWARD
+                else "."
+            )
+        row, col = CELL_POSITIONS[self._state]
+        rows[row][col] = "A"
+        return "\n".join("".join(r) for r in rows)
 
     def expected_return(self, policy: Any, *, discount: float = 1.0, horizon: int | None = None) -> float:
         """Exact ``E[sum_{t<H} gamma^t r_t]`` from the start distribution for ``pi[s, a] [8, 4]``.

@@ -31,6 +31,10 @@ Presets (:func:`linear_quadratic_preset`):
   cart-pole's start ``N(0, diag(0.1, 0.1, 0.05, 0.05)^2)``, horizon 600 (10 s), discount 0.99
   (at 0.95 the optimal closed loop has spectral radius 0.996: the cart barely returns),
   action bound 30 N as in the nonlinear env.
+
+``render_mode="rgb_array"``: ``render()`` returns a ``[200, W, 3]`` uint8 bar chart of the state,
+one bar per coordinate (see :func:`state_frame`); the vector environment returns one such frame
+per copy, as a tuple (as ``gymnasium.vector.SyncVectorEnv`` does).
 """
 
 from __future__ import annotations
@@ -46,6 +50,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from mbpg import lq
+from mbpg.envs import _render
 from mbpg.models.cartpole import NAC_ACTION_COST, NAC_STATE_COST, CartPoleModel
 from mbpg.models.linear import LinearModel
 from mbpg.models.model_env import covariance_root
@@ -233,6 +238,18 @@ def make_problem(**kwargs: Any) -> LQProblem:
     )
 
 
+def state_scales(problem: LQProblem) -> np.ndarray:
+    """``[n]`` half-ranges of the rendered bars: ``|mu_0| + 3 sqrt(diag Sigma_0)`` (1 where that is 0)."""
+    scales = np.abs(problem.init_mean) + 3.0 * np.sqrt(np.diag(problem.init_cov))
+    return np.where(scales > 0.0, scales, 1.0)
+
+
+def state_frame(problem: LQProblem, state: np.ndarray) -> np.ndarray:
+    """A ``[200, 20 + 60 n, 3]`` uint8 bar chart of ``state [n]``: bar ``i`` rises (falls) from the
+    middle line by ``x_i / scale_i`` of the half height (:func:`state_scales`), red when clipped."""
+    return _render.value_bars(state, state_scales(problem))
+
+
 def _spaces(problem: LQProblem) -> tuple[spaces.Box, spaces.Box]:
     n, m = problem.state_dim, problem.action_dim
     observation_space = spaces.Box(-np.inf, np.inf, (n,), np.float64)
@@ -329,9 +346,10 @@ class LinearQuadraticEnv(_LQClosedForms, gym.Env):
 
     Observation: the state ``[n]`` (float64). Action: ``[m]`` (float64). ``info`` is empty.
     A state that overflows to inf raises ``FloatingPointError`` rather than returning it.
+    ``render_mode``: ``None`` or ``"rgb_array"`` (:meth:`render` returns :func:`state_frame`).
     """
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
 
     def __init__(
         self,
@@ -348,7 +366,9 @@ class LinearQuadraticEnv(_LQClosedForms, gym.Env):
         init_mean: Any = None,
         init_cov: Any = None,
         action_bound: Any = _UNSET,
+        render_mode: str | None = None,
     ) -> None:
+        self.render_mode = _render.check_render_mode(render_mode, self.metadata, where="LinearQuadraticEnv")
         self.problem = make_problem(
             preset=preset,
             A=A,
@@ -401,6 +421,13 @@ class LinearQuadraticEnv(_LQClosedForms, gym.Env):
         self._t += 1
         return next_state.copy(), reward, False, self._t >= p.horizon, {}
 
+    def render(self) -> np.ndarray | None:
+        """The current state as a ``[200, W, 3]`` uint8 bar chart (:func:`state_frame`)."""
+        if self.render_mode is None:
+            _render.warn_no_render_mode("LinearQuadraticEnv")
+            return None
+        return state_frame(self.problem, self._state)
+
 
 class LinearQuadraticVectorEnv(_LQClosedForms, VectorEnv):
     """``num_envs`` copies of :class:`LinearQuadraticEnv` stepped as numpy batches.
@@ -415,18 +442,24 @@ class LinearQuadraticVectorEnv(_LQClosedForms, VectorEnv):
     observation at ``i`` (``None`` elsewhere) with the mask ``info["_final_obs"]``, and
     ``info["final_info"]`` / ``info["_final_info"]`` follow, laid out as ``SyncVectorEnv`` does.
     The keys are absent on steps where no copy ended. The episodes of all copies start together
-    at ``reset`` and have a fixed length, so they stay in step.
+    at ``reset`` and have a fixed length, so they stay in step. ``render_mode="rgb_array"``:
+    :meth:`render` returns a tuple of ``num_envs`` frames, copy ``i``'s as
+    :meth:`LinearQuadraticEnv.render` draws it.
     """
 
-    metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.SAME_STEP}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 30, "autoreset_mode": AutoresetMode.SAME_STEP}
 
     def __init__(
         self,
         num_envs: int = 1,
         *,
         autoreset_mode: AutoresetMode | str = AutoresetMode.SAME_STEP,
+        render_mode: str | None = None,
         **kwargs: Any,
     ) -> None:
+        self.render_mode = _render.check_render_mode(
+            render_mode, self.metadata, where="LinearQuadraticVectorEnv"
+        )
         if isinstance(num_envs, bool) or int(num_envs) != num_envs or num_envs < 1:
             raise ValueError(f"num_envs: expected a positive integer, got {num_envs!r}")
         try:
@@ -514,3 +547,10 @@ class LinearQuadraticVectorEnv(_LQClosedForms, VectorEnv):
             self._t[done] = 0
         self._states = next_states
         return next_states.copy(), rewards, terminations, truncations, infos
+
+    def render(self) -> tuple[np.ndarray, ...] | None:
+        """One ``[200, W, 3]`` uint8 frame per copy (:func:`state_frame` of its state), as a tuple."""
+        if self.render_mode is None:
+            _render.warn_no_render_mode("LinearQuadraticVectorEnv")
+            return None
+        return tuple(state_frame(self.problem, state) for state in self._states)

@@ -17,6 +17,11 @@ Opponents (``opponent``):
   (expected reward 0.5 - 0.2 = 0.3 per round);
 * ``"beats_last"`` — plays the move that beats the agent's previous move (uniform in round 1);
 * ``"copycat"`` — repeats the agent's previous move (uniform in round 1).
+
+Render modes: ``"rgb_array"`` (a ``[140, 220, 3]`` uint8 picture: the agent's row of three moves
+on top, the opponent's below, the last round's moves filled green for the winner, red for the
+loser, gold for a draw, grey before the first round), ``"ansi"`` (one line naming the round and
+both moves) and ``"human"`` (that line printed at every ``reset`` and ``step``).
 """
 
 from __future__ import annotations
@@ -27,9 +32,11 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from mbpg.envs import _render
 from mbpg.spaces import check_action, reject_unknown
 
 ROCK, PAPER, SCISSORS, NONE = 0, 1, 2, 3
+MOVE_NAMES = ("rock", "paper", "scissors")
 FIXED_OPPONENTS = {"uniform": (1 / 3, 1 / 3, 1 / 3), "biased": (0.5, 0.3, 0.2)}
 REACTIVE_OPPONENTS = ("beats_last", "copycat")
 
@@ -49,13 +56,17 @@ class RockPaperScissorsEnv(gym.Env):
         opponent: a probability vector, ``"uniform"``, ``"biased"``, ``"beats_last"`` or
             ``"copycat"``.
         rounds: rounds per episode (default 10).
+        render_mode: ``None``, ``"rgb_array"``, ``"ansi"`` or ``"human"`` (see the module docstring).
 
     ``info`` holds ``"opponent_action"`` and the round's ``"agent_action"``.
     """
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": ["human", "rgb_array", "ansi"], "render_fps": 2}
 
-    def __init__(self, *, opponent: Any = "uniform", rounds: int = 10) -> None:
+    def __init__(
+        self, *, opponent: Any = "uniform", rounds: int = 10, render_mode: str | None = None
+    ) -> None:
+        self.render_mode = _render.check_render_mode(render_mode, self.metadata, where="RockPaperScissorsEnv")
         self.reactive = isinstance(opponent, str) and opponent in REACTIVE_OPPONENTS
         if self.reactive:
             self.strategy = None
@@ -107,6 +118,8 @@ class RockPaperScissorsEnv(gym.Env):
         reject_unknown(options or {}, (), where="RockPaperScissorsEnv.reset options")
         self._last_agent = self._last_opponent = NONE
         self._t = 0
+        if self.render_mode == "human":
+            print(self._text())
         return NONE, {}
 
     def step(self, action: Any):
@@ -115,4 +128,42 @@ class RockPaperScissorsEnv(gym.Env):
         reward = float(PAYOFF[a, b])
         self._last_agent, self._last_opponent = a, b
         self._t += 1
+        if self.render_mode == "human":
+            print(self._text())
         return b, reward, self._t >= self.rounds, False, {"opponent_action": b, "agent_action": a}
+
+    def render(self) -> np.ndarray | str | None:
+        """The frame of the last round for ``"rgb_array"`` (``[140, 220, 3]`` uint8), its line for
+        ``"ansi"``; ``None`` for ``"human"`` (printed by ``reset`` and ``step``)."""
+        if self.render_mode is None:
+            _render.warn_no_render_mode("RockPaperScissorsEnv")
+            return None
+        if self.render_mode == "ansi":
+            return self._text()
+        if self.render_mode == "human":
+            return None
+        frame = _render.blank(140, 220)
+        played = self._last_agent != NONE
+        outcome = PAYOFF[self._last_agent, self._last_opponent] if played else 0.0
+        colors = {1.0: (_render.GREEN, _render.RED), -1.0: (_render.RED, _render.GREEN)}
+        agent_color, opponent_color = colors.get(outcome, (_render.GOLD, _render.GOLD))
+        for row, (move, color) in enumerate(
+            ((self._last_agent, agent_color), (self._last_opponent, opponent_color))
+        ):
+            for m in range(3):
+                top, left = 10 + 70 * row, 10 + 70 * m
+                fill = color if played and m == move else _render.LIGHT_GREY
+                _render.fill_rect(frame, top, left, top + 50, left + 60, fill)
+        return frame
+
+    def _text(self) -> str:
+        """``round t/rounds: agent <move> vs opponent <move> (win|draw|loss)`` (no moves before round 1)."""
+        if self._last_agent == NONE:
+            return f"round 0/{self.rounds}: no move yet"
+        outcome = {1.0: "win", 0.0: "draw", -1.0: "loss"}[
+            float(PAYOFF[self._last_agent, self._last_opponent])
+        ]
+        return (
+            f"round {self._t}/{self.rounds}: agent {MOVE_NAMES[self._last_agent]} vs opponent "
+            f"{MOVE_NAMES[self._last_opponent]} ({outcome})"
+        )

@@ -18,6 +18,10 @@ that learners and the closed forms use: ``"discounted"`` stores ``discount`` (de
 :meth:`TwoStateEnv.objective` is the discounted value from the start distribution;
 ``"average"`` stores ``discount = 1`` and :meth:`TwoStateEnv.objective` is the long-run average
 reward (Kakade's setting). Episodes are truncated after ``horizon`` steps.
+
+Render modes: ``"rgb_array"`` (a ``[120, 240, 3]`` uint8 picture of the two states as discs, the
+current one blue, the other grey), ``"ansi"`` (``[0]  1 `` with the current state bracketed) and
+``"human"`` (that text printed at every ``reset`` and ``step``).
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from mbpg.envs import _render
 from mbpg.spaces import check_action, reject_unknown
 
 STAY, SWITCH = 0, 1
@@ -60,12 +65,13 @@ class TwoStateEnv(gym.Env):
         variant: ``"discounted"`` or ``"average"``.
         start_state: 0 or 1; or give ``start_distribution`` (2 probabilities) instead.
             Default: state 0.
+        render_mode: ``None``, ``"rgb_array"``, ``"ansi"`` or ``"human"`` (see the module docstring).
 
     Observation ``Discrete(2)`` (the state), action ``Discrete(2)`` (0 stay, 1 switch).
     ``P[s, a, s']`` and ``R[s, a]`` hold the exact tables.
     """
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": ["human", "rgb_array", "ansi"], "render_fps": 4}
 
     def __init__(
         self,
@@ -75,7 +81,9 @@ class TwoStateEnv(gym.Env):
         variant: str = "discounted",
         start_state: int | None = None,
         start_distribution: Any = None,
+        render_mode: str | None = None,
     ) -> None:
+        self.render_mode = _render.check_render_mode(render_mode, self.metadata, where="TwoStateEnv")
         if variant not in VARIANTS:
             raise ValueError(f"variant: expected one of {list(VARIANTS)}, got {variant!r}")
         if variant == "average":
@@ -115,6 +123,8 @@ class TwoStateEnv(gym.Env):
         reject_unknown(options or {}, (), where="TwoStateEnv.reset options")
         self._state = int(self.np_random.choice(2, p=self.start_distribution))
         self._t = 0
+        if self.render_mode == "human":
+            print(self._text())
         return self._state, {}
 
     def step(self, action: Any):
@@ -123,7 +133,30 @@ class TwoStateEnv(gym.Env):
         reward = float(self.R[s, a])
         self._state = int(np.argmax(self.P[s, a]))  # transitions are deterministic
         self._t += 1
+        if self.render_mode == "human":
+            print(self._text())
         return self._state, reward, False, self._t >= self.horizon, {}
+
+    def render(self) -> np.ndarray | str | None:
+        """The frame of the current state for ``"rgb_array"`` (``[120, 240, 3]`` uint8), its text for
+        ``"ansi"``; ``None`` for ``"human"`` (printed by ``reset`` and ``step``)."""
+        if self.render_mode is None:
+            _render.warn_no_render_mode("TwoStateEnv")
+            return None
+        if self.render_mode == "ansi":
+            return self._text()
+        if self.render_mode == "human":
+            return None
+        frame = _render.blank(120, 240)
+        _render.draw_segment(frame, 60, 60, 60, 180, 4, _render.BLACK)
+        for s in (0, 1):
+            color = _render.BLUE if s == self._state else _render.GREY
+            _render.fill_disc(frame, 60, 60 + 120 * s, 35, color)
+        return frame
+
+    def _text(self) -> str:
+        """``[0]  1 `` or `` 0  [1]``: the current state bracketed."""
+        return "  ".join(f"[{s}]" if s == self._state else f" {s} " for s in (0, 1))
 
     # Exact values of a stationary policy pi[s, a] (for tests and plateau plots).
 
