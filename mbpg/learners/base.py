@@ -6,15 +6,16 @@ step and episode counters, the budget, the progress bar, callbacks (:class:`Eval
 them), the training curve and a bounded log of updates, atomic checkpoints with a checksum and a
 check of the config on load, the checks of the seed and of the rewards, the guard that refuses a
 non-finite update, and the plumbing of :mod:`~mbpg.learners.loss_terms` (binding, logging, decay,
-checkpointing) — lives here, written once.
+checkpointing) — lives here, written once. What a checkpoint holds beyond tensors (the config as
+plain data, the generators, the update log) is in :mod:`mbpg.learners._persistence`, the callbacks
+in :mod:`mbpg.learners.callbacks`, the per-update log in :mod:`mbpg.logger`; the names are
+re-exported here.
 """
 
 from __future__ import annotations
 
 import abc
 import copy
-import dataclasses
-import math
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
@@ -29,15 +30,45 @@ from torch.nn.utils import parameters_to_vector, vector_to_parameters
 from mbpg.checkpoint import (
     load_checkpoint,
     load_resumable_checkpoint,
-    numpy_generator_state,
-    restore_numpy_generator,
     save_checkpoint,
     save_rotating_checkpoint,
 )
 from mbpg.interfaces import StochasticPolicy
+from mbpg.learners._persistence import (
+    config_differences,
+    config_state,
+    find_generators,
+    generator_state,
+    metrics_from_plain,
+    metrics_to_plain,
+    policy_spec_entry,
+    restore_config,
+    restore_generator,
+)
+from mbpg.learners.callbacks import EvalCallback
 from mbpg.learners.loss_terms import LossContext, LossTerm
 from mbpg.results import Curve, TrainResult, UpdateMetrics
-from mbpg.rollout import Batch, Sampler, evaluate, first_nonfinite_reward
+from mbpg.rollout import Batch, Sampler, first_nonfinite_reward
+
+__all__ = [
+    "CONFIG_ON_LOAD",
+    "SEED_MAX",
+    "BatchLearner",
+    "EvalCallback",
+    "NonFiniteUpdateError",
+    "check_finite",
+    "check_positive",
+    "check_same_spaces",
+    "check_seed",
+    "check_unit_interval",
+    "config_differences",
+    "config_state",
+    "find_generators",
+    "flat_parameters",
+    "require_stochastic",
+    "restore_config",
+    "set_flat_parameters",
+]
 
 SEED_MAX = 2**32 - 1
 """The largest seed a learner takes (numpy's and gymnasium's seeds are 32-bit words)."""
@@ -427,7 +458,7 @@ class BatchLearner(abc.ABC):
                             "total_steps": total_steps,
                             "checkpoint_every": checkpoint_every,
                             "points": points,
-                            "updates": [_metrics_to_plain(u) for u in updates],
+                            "updates": [metrics_to_plain(u) for u in updates],
                             "stopped": stopped,
                             "wall_time": time.perf_counter() - start,
                             "callback": callback.state_dict() if hasattr(callback, "state_dict") else None,
@@ -477,7 +508,7 @@ class BatchLearner(abc.ABC):
         self._load_state(state, path)
         start_steps = int(run["start_steps"])
         points = [dict(p) for p in run["points"]]
-        updates = deque((_metrics_from_plain(u) for u in run["updates"]), maxlen=self.max_update_records)
+        updates = deque((metrics_from_plain(u) for u in run["updates"]), maxlen=self.max_update_records)
         if run["callback"] is not None:
             if not hasattr(callback, "load_state_dict"):
                 raise TypeError(
@@ -534,11 +565,11 @@ class BatchLearner(abc.ABC):
             "learner": self.name,
             "config": config_state(self.config),
             "policy": self._policy.state_dict(),
-            **_policy_spec_entry(self._policy),
+            **policy_spec_entry(self._policy),
             "counters": [self.iteration, self.total_steps, self.total_episodes],
             "extra": extra,
             **terms,
-            "generators": {k: _generator_state(g, k) for k, g in find_generators(self).items()},
+            "generators": {k: generator_state(g, k) for k, g in find_generators(self).items()},
             **more,
         }
 
@@ -603,7 +634,7 @@ class BatchLearner(abc.ABC):
                     raise ValueError(
                         f"{path}: holds the generator {key!r}, which this {self.name} learner does not have"
                     )
-                _restore_generator(live[key], saved, key)
+                restore_generator(live[key], saved, key)
         if differing:
             shown = "; ".join(f"{k}: checkpoint {a!r}, this learner {b!r}" for k, a, b in differing)
             raise ValueError(
@@ -611,174 +642,6 @@ class BatchLearner(abc.ABC):
                 "learner with the checkpoint's config, or pass load(..., config='checkpoint') to take "
                 "the checkpoint's values or config='current' to keep this learner's"
             )
-
-
-def _policy_spec_entry(policy: Any) -> dict[str, Any]:
-    """``{"policy_spec": ...}`` (:func:`mbpg.policies.files.policy_spec`) where ``policy`` can be
-    described as data, else nothing (a user's policy class, a features callable)."""
-    from mbpg.policies.files import PolicyFileError, policy_spec
-
-    try:
-        return {"policy_spec": policy_spec(policy)}
-    except PolicyFileError:
-        return {}
-
-
-class EvalCallback:
-    """A :meth:`BatchLearner.learn` callback that evaluates the policy every ``every`` steps.
-
-    ``learner.learn(env, total_steps=50_000, callback=(ev := EvalCallback(eval_env, every=5000)))``
-    runs :func:`~mbpg.rollout.evaluate` (``episodes`` episodes, the same ``seed`` each time, so
-    evaluations differ by the policy only; ``deterministic`` as there) after the first update at
-    or past each multiple of ``every`` steps of the learner's count, and after the update that
-    ends the learn() call; ``ev.curve`` is then the :class:`~mbpg.results.Curve` of those
-    evaluations (``steps``, ``episodes`` and ``wall_time`` of the learner when each was taken).
-
-    ``eval_env``: an environment id or a ``gymnasium.Env`` other than the one trained on (an
-    evaluation resets it). ``stop_at``: stop training (return ``False``) once an evaluation's mean
-    return reaches it. Its state is checkpointed and restored with the learner (``state_dict``).
-    """
-
-    def __init__(
-        self,
-        eval_env: gym.Env | str,
-        *,
-        every: int,
-        episodes: int = 10,
-        seed: int = 0,
-        deterministic: bool = True,
-        stop_at: float | None = None,
-        label: str = "",
-    ) -> None:
-        for name, value, low in (("every", every, 1), ("episodes", episodes, 1), ("seed", seed, 0)):
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
-                raise ValueError(f"EvalCallback.{name}: expected an integer >= {low}, got {value!r}")
-        if not isinstance(eval_env, (str, gym.Env)):
-            raise TypeError(
-                f"EvalCallback.eval_env: expected an environment id or a gymnasium.Env, got "
-                f"{type(eval_env).__name__}"
-            )
-        self.eval_env = eval_env
-        self.every, self.episodes, self.seed = int(every), int(episodes), int(seed)
-        self.deterministic = bool(deterministic)
-        self.stop_at = None if stop_at is None else float(stop_at)
-        self.label = label
-        self.points: list[dict[str, float]] = []
-        self.next_eval: int | None = None  # steps at which the next evaluation is due
-
-    def __call__(self, learner: Any, metrics: UpdateMetrics) -> bool:
-        if isinstance(self.eval_env, gym.Env) and self.eval_env is learner._sampler_env:
-            raise ValueError(
-                "EvalCallback.eval_env: expected an environment other than the one being trained on "
-                "(an evaluation resets it and would cut the learner's running episodes)"
-            )
-        if self.next_eval is None:
-            self.next_eval = self.every
-        last = metrics.steps >= learner.target_steps
-        if metrics.steps < self.next_eval and not last:
-            return True
-        ev = evaluate(
-            learner.policy,
-            self.eval_env,
-            episodes=self.episodes,
-            seed=self.seed,
-            deterministic=self.deterministic,
-        )
-        self.points.append(
-            {
-                "steps": metrics.steps,
-                "episodes": metrics.episodes,
-                "wall_time": metrics.wall_time,
-                "return_mean": ev.mean,
-                "return_std": ev.std,
-            }
-        )
-        self.next_eval = (metrics.steps // self.every + 1) * self.every
-        return not (self.stop_at is not None and ev.mean >= self.stop_at)
-
-    @property
-    def curve(self) -> Curve:
-        """The evaluations so far: ``[P]`` arrays of steps, episodes, wall time, mean and std return."""
-        return Curve.from_points(self.points, label=self.label)
-
-    def state_dict(self) -> dict[str, Any]:
-        return {"points": [dict(p) for p in self.points], "next_eval": self.next_eval}
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.points = [dict(p) for p in state["points"]]
-        self.next_eval = None if state["next_eval"] is None else int(state["next_eval"])
-
-
-# -- generators, found by scanning -----------------------------------------------------------------
-
-_SCANNED_PACKAGES = ("mbpg", "planners", "imitation", "pipelines")
-_SKIPPED = ("_sampler", "_sampler_env")  # rebuilt from (seed, iteration), never restored
-
-
-def find_generators(learner: Any, *, max_depth: int = 6) -> dict[str, torch.Generator | np.random.Generator]:
-    """Every ``torch.Generator`` and ``numpy.random.Generator`` reachable from ``learner``'s attributes.
-
-    Keys are attribute paths (``"generator"``, ``"_policy.noise_gen"``, ``"model.members[0].rng"``).
-    The scan follows attributes of objects from this project's packages and ``torch.nn.Module``
-    (so the policy, critics and models are covered), dicts, lists and tuples, each object once;
-    it skips the sampler, which restarts from ``(seed, iteration)``. Randomness it cannot see:
-    the global torch/numpy generators, Python's ``random`` and generators inside third-party
-    objects (a gymnasium env's ``np_random`` behind a wrapper).
-    """
-    found: dict[str, Any] = {}
-    seen: set[int] = set()
-
-    def visit(obj: Any, path: str, depth: int) -> None:
-        if id(obj) in seen or depth > max_depth:
-            return
-        if isinstance(obj, (torch.Generator, np.random.Generator)):
-            seen.add(id(obj))
-            found[path] = obj
-            return
-        if isinstance(obj, (str, bytes, int, float, bool, torch.Tensor, np.ndarray)) or obj is None:
-            return
-        seen.add(id(obj))
-        if isinstance(obj, dict):
-            for k, v in obj.items():
-                visit(v, f"{path}[{k!r}]", depth + 1)
-        elif isinstance(obj, (list, tuple)):
-            for i, v in enumerate(obj):
-                visit(v, f"{path}[{i}]", depth + 1)
-        elif isinstance(obj, torch.nn.Module) or type(obj).__module__.split(".")[0] in _SCANNED_PACKAGES:
-            attrs = getattr(obj, "__dict__", None)
-            if attrs is None:
-                return
-            for k, v in attrs.items():
-                if depth == 0 and k in _SKIPPED:
-                    continue
-                if k in ("_parameters", "_buffers"):
-                    continue  # tensors only
-                name = k if k != "_modules" else ""
-                sub = f"{path}.{name}" if path and name else (path or name)
-                visit(v, sub, depth + 1)
-
-    visit(learner, "", 0)
-    return found
-
-
-def _generator_state(gen: Any, key: str) -> dict[str, Any]:
-    if isinstance(gen, torch.Generator):
-        if gen.device.type != "cpu":
-            raise ValueError(
-                f"generator {key!r}: only CPU torch generators are checkpointed, got {gen.device}"
-            )
-        return {"kind": "torch", "state": gen.get_state()}
-    return {"kind": "numpy", "state": numpy_generator_state(gen)}
-
-
-def _restore_generator(gen: Any, saved: dict[str, Any], key: str) -> None:
-    kind = "torch" if isinstance(gen, torch.Generator) else "numpy"
-    if saved["kind"] != kind:
-        raise ValueError(f"generator {key!r}: the checkpoint holds a {saved['kind']} one, this is {kind}")
-    if kind == "torch":
-        gen.set_state(saved["state"])
-    else:
-        restore_numpy_generator(gen, saved["state"])
 
 
 def _owns_env(env: Any, num_envs: int) -> bool:
@@ -816,90 +679,9 @@ def _curve_point(metrics: UpdateMetrics, returns: np.ndarray) -> dict[str, float
     }
 
 
-def _metrics_to_plain(m: UpdateMetrics) -> dict[str, Any]:
-    return {
-        "iteration": m.iteration,
-        "steps": m.steps,
-        "episodes": m.episodes,
-        "wall_time": m.wall_time,
-        "episode_return_mean": m.episode_return_mean,
-        "values": dict(m.values),
-    }
-
-
-def _metrics_from_plain(d: dict[str, Any]) -> UpdateMetrics:
-    return UpdateMetrics(
-        iteration=int(d["iteration"]),
-        steps=int(d["steps"]),
-        episodes=int(d["episodes"]),
-        wall_time=float(d["wall_time"]),
-        episode_return_mean=float(d["episode_return_mean"]),
-        values={k: float(v) for k, v in d["values"].items()},
-    )
-
-
 def check_same_spaces(learner: str, policy: Any, other: Any, *, what: str) -> None:
     """ValueError naming ``what`` unless ``other`` has the policy's observation and action spaces."""
     for space in ("observation_space", "action_space"):
         mine, theirs = getattr(policy, space), getattr(other, space)
         if mine != theirs:
             raise ValueError(f"{learner}: {what}.{space} {theirs} does not match the policy's {space} {mine}")
-
-
-def config_state(config: Any) -> dict[str, Any]:
-    """A config dataclass as plain data for a checkpoint: fields holding other objects (a callable,
-    a module) as their repr. :func:`restore_config` reads it back."""
-    return {k: _plain(v) for k, v in dataclasses.asdict(config).items()}
-
-
-def _is_plain(value: Any) -> bool:
-    """Whether :func:`config_state` stores ``value`` as data (not as its repr)."""
-    return isinstance(value, str) or _plain(value) != repr(value)
-
-
-def _same(a: Any, b: Any) -> bool:
-    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
-        return True
-    if isinstance(a, list) and isinstance(b, list):
-        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
-    return a == b
-
-
-def config_differences(current: Any, saved: dict[str, Any]) -> list[tuple[str, Any, Any]]:
-    """``[(field, saved value, current value)]`` for each field of the config dataclass ``current``
-    stored as plain data in ``saved`` (:func:`config_state`) with another value; empty if none."""
-    out = []
-    for f in dataclasses.fields(current):
-        now = getattr(current, f.name)
-        if f.name not in saved or not _is_plain(now):
-            continue
-        if not _same(saved[f.name], _plain(now)):
-            out.append((f.name, saved[f.name], now))
-    return out
-
-
-def restore_config(current: Any, saved: dict[str, Any]) -> Any:
-    """``current`` with the saved values of every field that was stored as plain data.
-
-    Fields holding other objects (a callable, a module) were stored as their repr and keep the
-    value of the learner being loaded into.
-    """
-    updates = {}
-    for f in dataclasses.fields(current):
-        if f.name not in saved:
-            continue
-        value, now = saved[f.name], getattr(current, f.name)
-        if isinstance(now, tuple) and isinstance(value, list):
-            value = tuple(value)
-        if _plain(now) == repr(now) and not isinstance(now, str):
-            continue  # not plain data: keep the live object
-        updates[f.name] = value
-    return dataclasses.replace(current, **updates)
-
-
-def _plain(value: Any) -> Any:
-    if isinstance(value, (str, int, float, bool)) or value is None:
-        return value
-    if isinstance(value, (tuple, list)):
-        return [_plain(v) for v in value]
-    return repr(value)
