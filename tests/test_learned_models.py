@@ -111,7 +111,7 @@ def test_linear_regression_recovers_a_noise_free_system_exactly():
     np.testing.assert_allclose(model.A, A, atol=1e-8)
     np.testing.assert_allclose(model.B, B, atol=1e-8)
     np.testing.assert_allclose(model.c, c, atol=1e-8)
-    assert metrics.holdout_normalised_mse < 1e-16 and metrics.epochs == 1
+    assert metrics.holdout_normalized_mse < 1e-16 and metrics.epochs == 1
     # The default tiny ridge is still within 1e-8 on this well-conditioned data.
     ridge = LinearRegressionModel()
     ridge.fit(tr)
@@ -188,7 +188,7 @@ def test_ensemble_fits_the_pendulum(fitted):
     model, metrics = fitted
     assert isinstance(metrics, FitMetrics)
     # Measured 0.0006, 0.0074, 0.0015 over seeds 0-2 (these settings): 1 - R^2 of the state change.
-    assert metrics.holdout_normalised_mse < 0.02
+    assert metrics.holdout_normalized_mse < 0.02
     assert np.isfinite(metrics.train_loss) and np.isfinite(metrics.holdout_loss)
     assert 0.9 <= metrics.calibration <= 1.0  # noise-free data: residuals well inside 2 std
     test = pendulum_transitions(7, num=300)
@@ -371,8 +371,8 @@ def test_the_learned_reward_matches_the_known_quadratic_on_held_out_transitions(
     model, metrics = fitted_reward
     # The fit's own holdout, and fresh transitions from another seed: 1 - R^2 of the reward below
     # 0.01, and the error within 0.15 of the reward's range (about 10) on nearly every row.
-    assert metrics.holdout_reward_normalised_mse < 0.01, metrics
-    assert metrics.holdout_normalised_mse < 0.05, metrics  # the dynamics are learned as well
+    assert metrics.holdout_reward_normalized_mse < 0.01, metrics
+    assert metrics.holdout_normalized_mse < 0.05, metrics  # the dynamics are learned as well
     test = pendulum_reward_transitions(7, num=500)
     mean, var = model.reward_prediction(test.states, test.actions)
     assert mean.shape == var.shape == (500,) and np.all(var > 0)
@@ -403,7 +403,7 @@ def test_the_termination_head_learns_a_known_rule():
     assert (
         metrics.holdout_termination_accuracy > 0.95 and metrics.holdout_termination_balanced_accuracy > 0.85
     )
-    assert np.isnan(metrics.holdout_reward_normalised_mse)  # no reward head
+    assert np.isnan(metrics.holdout_reward_normalized_mse)  # no reward head
 
 
 def test_heads_shapes_numpy_and_torch(fitted_reward):
@@ -468,7 +468,7 @@ def test_heads_save_load_and_leave_the_state_part_alone(tmp_path):
     for name in ("hidden.0.weight", "head.weight", "max_logvar"):
         assert torch.equal(model.state_dict()[name], plain.state_dict()[name])
     metrics = model.fit(data, epochs=3, seed=1)
-    assert np.isfinite(metrics.holdout_reward_normalised_mse) and np.isfinite(
+    assert np.isfinite(metrics.holdout_reward_normalized_mse) and np.isfinite(
         metrics.holdout_termination_accuracy
     )
     loaded = EnsembleModel.load(model.save(tmp_path / "heads.ckpt"))
@@ -486,7 +486,7 @@ def test_heads_save_load_and_leave_the_state_part_alone(tmp_path):
 def test_interleaved_members_take_the_reshape_path_with_the_sorted_paths_results(fitted_reward, monkeypatch):
     # Row i on member i % E (PETS's particles) is grouped by a reshape instead of a sort; the rows,
     # their order within each member, and so the draws of the generator, are the same.
-    import mbpg.models.learned as learned
+    import mbpg.models.ensemble as ensemble
 
     model, _ = fitted_reward
     rng = np.random.default_rng(3)
@@ -500,7 +500,7 @@ def test_interleaved_members_take_the_reshape_path_with_the_sorted_paths_results
 
     fast = run()
     with monkeypatch.context() as m:
-        m.setattr(learned.torch, "equal", lambda a, b: False)  # take the general, sorting path
+        m.setattr(ensemble.torch, "equal", lambda a, b: False)  # take the general, sorting path
         slow = run()
     for a, b in zip(fast[:2], slow[:2], strict=True):
         np.testing.assert_array_equal(a, b)

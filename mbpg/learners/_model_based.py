@@ -119,7 +119,7 @@ def refit_ensemble(learner: Any, data: Transitions) -> dict[str, float]:
     check_finite(learner.name, learner.iteration, model_holdout_loss=metrics.holdout_loss)
     learner.fit_count += 1
     figures = {
-        "model_holdout_mse": metrics.holdout_normalised_mse,
+        "model_holdout_mse": metrics.holdout_normalized_mse,
         "model_holdout_nll": metrics.holdout_loss,
         "model_train_nll": metrics.train_loss,
         "model_calibration": metrics.calibration,
@@ -127,7 +127,7 @@ def refit_ensemble(learner: Any, data: Transitions) -> dict[str, float]:
         "fit_time": time.perf_counter() - start,
     }
     if getattr(learner.model, "predict_reward", False):
-        figures["model_reward_holdout_mse"] = metrics.holdout_reward_normalised_mse
+        figures["model_reward_holdout_mse"] = metrics.holdout_reward_normalized_mse
     if getattr(learner.model, "predict_termination", False):
         figures["model_termination_accuracy"] = metrics.holdout_termination_accuracy
         figures["model_termination_balanced_accuracy"] = metrics.holdout_termination_balanced_accuracy

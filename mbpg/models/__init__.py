@@ -10,13 +10,15 @@ observation maps of gymnasium's MuJoCo tasks (:data:`SUPPORTED_TASKS`) as a :cla
 """
 
 from mbpg.models.cartpole import NAC_ACTION_COST, NAC_STATE_COST, CartPoleModel
+from mbpg.models.ensemble import EnsembleModel
 from mbpg.models.gym_cartpole import GymCartPoleModel
-from mbpg.models.learned import EnsembleModel, FitMetrics, LinearRegressionModel, Transitions
+from mbpg.models.learned import LinearRegressionModel
 from mbpg.models.linear import LinearModel
 from mbpg.models.model_env import ModelEnv
 from mbpg.models.mujoco_model import MujocoModel, UnstableSimulationError
 from mbpg.models.mujoco_tasks import SUPPORTED_TASKS, TaskFunctions, task_functions
 from mbpg.models.pendulum import PendulumModel, pendulum_reward
+from mbpg.models.transitions import FitMetrics, Transitions
 
 __all__ = [
     "NAC_ACTION_COST",
