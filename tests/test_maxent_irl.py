@@ -60,7 +60,7 @@ def random_mdp(S: int, A: int, K: int, seed: int, *, state_features: bool, spars
     return TabularMDP(trans, phi, start, **kw), P
 
 
-def entropy_regularised_return(mdp: TabularMDP, reward: np.ndarray, policy: np.ndarray) -> float:
+def entropy_regularized_return(mdp: TabularMDP, reward: np.ndarray, policy: np.ndarray) -> float:
     """``E_pi[sum_t gamma^t (r(s_t, a_t) - log pi_t(a_t|s_t))]``, exactly, through the visitation."""
     if mdp.horizon is None:
         return float(np.sum(expected_visitation(mdp, policy) * (reward - np.log(policy))))
@@ -109,7 +109,7 @@ def test_log_likelihood_is_the_brute_force_trajectory_likelihood():
 
 @pytest.mark.parametrize("horizon,discount", [(4, 1.0), (4, 0.8), (None, 0.9)])
 @pytest.mark.parametrize("sparse", [False, True])
-def test_soft_policy_maximises_the_entropy_regularised_return(horizon, discount, sparse):
+def test_soft_policy_maximizes_the_entropy_regularized_return(horizon, discount, sparse):
     """Causal entropy's variational form: V_0 = max_pi E[sum gamma^t (r - log pi)], at the soft policy."""
     mdp, _ = random_mdp(
         5, 3, 4, seed=1, state_features=False, sparse=sparse, horizon=horizon, discount=discount
@@ -117,13 +117,13 @@ def test_soft_policy_maximises_the_entropy_regularised_return(horizon, discount,
     r = mdp.reward(np.random.default_rng(2).normal(size=4))
     values = soft_value_iteration(mdp, r)
     v0 = values.v[0] if horizon is not None else values.v
-    best = entropy_regularised_return(mdp, r, values.policy)
+    best = entropy_regularized_return(mdp, r, values.policy)
     assert best == pytest.approx(mdp.start @ v0, abs=1e-9)
     rng = np.random.default_rng(3)
     for _ in range(5):
         other = values.policy * np.exp(0.3 * rng.normal(size=values.policy.shape))
         other /= other.sum(axis=-1, keepdims=True)
-        assert entropy_regularised_return(mdp, r, other) < best
+        assert entropy_regularized_return(mdp, r, other) < best
 
 
 def test_dense_and_sparse_models_agree():
