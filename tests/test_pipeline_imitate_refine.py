@@ -28,7 +28,7 @@ from pipelines.imitate_refine import (
     refine_factory,
     run_imitate_refine,
     scratch_factory,
-    summarise,
+    summarize,
 )
 
 
@@ -91,7 +91,7 @@ def test_steps_to_reach_and_summary_by_hand():
         }
 
     cfg = ImitateRefineConfig(tolerance=0.05, max_drop=0.1, margin=0.1)
-    (fig,), claims = summarise(
+    (fig,), claims = summarize(
         FakeComparison(), cfg, expert_returns={0: 100.0}, demo_steps={0: 7}, budget=300
     )
     assert (fig.threshold, fig.steps_scratch, fig.steps_refined, fig.demo_steps) == (95.0, 200, 200, 7)
@@ -103,7 +103,7 @@ def test_steps_to_reach_and_summary_by_hand():
     # Negative returns (Pendulum): -300 is 25% above -400.
     FakeComparison.curves[BC_RL][0] = curve([0, 300], [-500.0, -300.0])
     FakeComparison.curves[BC_ALONE][0] = curve([0, 300], [-500.0, -500.0])
-    (fig,), claims = summarise(FakeComparison(), cfg, expert_returns={0: -400.0}, demo_steps={}, budget=300)
+    (fig,), claims = summarize(FakeComparison(), cfg, expert_returns={0: -400.0}, demo_steps={}, budget=300)
     assert fig.gain_over_expert == pytest.approx(0.25) and fig.gain_over_bc == pytest.approx(0.4)
     assert claims["beats_expert"] and claims["no_collapse"]
 
