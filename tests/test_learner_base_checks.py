@@ -2,6 +2,7 @@
 update log and the evaluation callback."""
 
 import dataclasses
+import inspect
 
 import gymnasium as gym
 import numpy as np
@@ -287,3 +288,52 @@ def test_a_config_kept_in_the_extra_state_follows_the_load_option(tmp_path):
     b.load(path, config="checkpoint")
     assert b.sub.alpha == 2.0 and b.config.seed == 0
     _WithSubConfig(alpha=2.0).load(path)  # the same configs load
+
+
+# -- default configs ------------------------------------------------------------------------------
+
+
+def _learner_classes():
+    import mbpg.learners as learners
+    from mbpg.learners.base import BatchLearner
+
+    return sorted(
+        (
+            cls
+            for cls in vars(learners).values()
+            if isinstance(cls, type) and issubclass(cls, BatchLearner) and cls.config_class is not None
+        ),
+        key=lambda c: c.__name__,
+    )
+
+
+def test_every_learner_names_its_config_class_and_builds_its_default():
+    classes = _learner_classes()
+    assert len(classes) >= 20
+    for cls in classes:
+        cfg = cls.default_config()
+        assert type(cfg) is cls.config_class
+        assert cls.checked_config(None) == cfg
+        assert cls.checked_config(cfg) is cfg
+
+
+@pytest.mark.parametrize("cls", _learner_classes(), ids=lambda c: c.__name__)
+def test_a_config_of_another_class_is_refused_naming_config_and_both_classes(cls):
+    wrong = A2CConfig() if cls.config_class is not A2CConfig else PPOConfig()
+    expected, given = cls.config_class.__name__, type(wrong).__name__
+    pattern = rf"{cls.__name__}: config: expected a {expected} .* got a {given}"
+
+    required = {  # the other arguments without a default (spaces, a reward function): None will do
+        n: None
+        for n, p in inspect.signature(cls).parameters.items()
+        if n != "config" and p.default is p.empty
+    }
+    with pytest.raises(TypeError, match=pattern):
+        cls(config=wrong, **required)
+
+
+def test_none_builds_the_default_config_in_the_constructor():
+    assert GPOMDP(lq_policy()).config == LikelihoodRatioConfig()
+    assert PGPE(LinearFeedbackPolicy(gym.make(LQ).observation_space, gym.make(LQ).action_space)).config == (
+        PGPEConfig()
+    )

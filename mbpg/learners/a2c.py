@@ -88,6 +88,7 @@ class A2C(BatchLearner):
     """
 
     name = "A2C"
+    config_class = A2CConfig
     loss_context_fields = STOCHASTIC_FIELDS
 
     def __init__(
@@ -97,7 +98,7 @@ class A2C(BatchLearner):
         *,
         loss_terms: Sequence[LossTerm] = (),
     ) -> None:
-        config = config or A2CConfig()
+        config = self.checked_config(config)
         require_stochastic(policy, self.name)
         super().__init__(policy, config, loss_terms=loss_terms)
         dtype = next(policy.parameters()).dtype

@@ -154,7 +154,10 @@ class BatchLearner(abc.ABC):
     :meth:`loss_terms_after_update` after each policy step and returns :meth:`loss_term_metrics`).
     Their states are checkpointed with the learner.
 
-    ``config.seed`` is checked here for every learner (:func:`check_seed`).
+    ``config.seed`` is checked here for every learner (:func:`check_seed`). A subclass names its
+    config dataclass in :attr:`config_class`; ``config=None`` then means :meth:`default_config`,
+    and a config of another class is refused (:meth:`checked_config`, which a constructor that
+    reads its config before this one's calls first).
     """
 
     name = "learner"
@@ -164,8 +167,33 @@ class BatchLearner(abc.ABC):
     """How many of the latest updates' :class:`~mbpg.results.UpdateMetrics` :meth:`learn` keeps (in
     ``TrainResult.updates`` and in its checkpoints): an online learner updates at every step, and a
     record per step would grow without bound. The counters and the curve stay whole."""
+    config_class: type | None = None
+    """The learner's config dataclass: what :meth:`default_config` builds and what a config given to
+    the constructor must be an instance of (``None``: an abstract base, which checks nothing)."""
 
-    def __init__(self, policy: Any, config: Any, *, loss_terms: Sequence[LossTerm] = ()) -> None:
+    @classmethod
+    def default_config(cls) -> Any:
+        """The learner's configuration with every field at its default: ``config_class()``."""
+        if cls.config_class is None:
+            raise TypeError(f"{cls.__name__}: config: no default (config_class is not set); pass a config")
+        return cls.config_class()
+
+    @classmethod
+    def checked_config(cls, config: Any) -> Any:
+        """``config`` itself, or :meth:`default_config` where it is ``None``; ``TypeError`` naming
+        ``config``, the expected class and the given one unless it is a :attr:`config_class`."""
+        if config is None:
+            return cls.default_config()
+        expected = cls.config_class
+        if expected is not None and not isinstance(config, expected):
+            raise TypeError(
+                f"{cls.__name__}: config: expected a {expected.__name__} (or None for its defaults), "
+                f"got a {type(config).__name__}"
+            )
+        return config
+
+    def __init__(self, policy: Any, config: Any = None, *, loss_terms: Sequence[LossTerm] = ()) -> None:
+        config = self.checked_config(config)
         check_seed(config)
         self._policy = policy
         self.config = config

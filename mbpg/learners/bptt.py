@@ -304,7 +304,7 @@ class BackpropThroughModel(BatchLearner):
     """
 
     name = "BackpropThroughModel"
-    default_config = BackpropThroughModelConfig
+    config_class = BackpropThroughModelConfig
 
     def __init__(
         self,
@@ -314,9 +314,7 @@ class BackpropThroughModel(BatchLearner):
         model: Any = None,
         config: BackpropThroughModelConfig | None = None,
     ) -> None:
-        config = config or self.default_config()
-        if not isinstance(config, BackpropThroughModelConfig):
-            raise TypeError(f"config: expected a BackpropThroughModelConfig, got {type(config).__name__}")
+        config = self.checked_config(config)
         check_seed(config)  # before the seed makes any generator
         if not isinstance(policy, (DeterministicPolicy, StochasticPolicy)) or not isinstance(
             policy.action_space, spaces.Box

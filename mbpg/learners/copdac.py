@@ -111,9 +111,10 @@ class COPDACQ(BatchLearner):
     """COPDAC-Q on any differentiable :class:`DeterministicPolicy` with Box actions (Eqs. 18-20)."""
 
     name = "COPDACQ"
+    config_class = COPDACQConfig
 
     def __init__(self, policy: DeterministicPolicy, config: COPDACQConfig | None = None) -> None:
-        config = config or COPDACQConfig()
+        config = self.checked_config(config)
         if not isinstance(policy, DeterministicPolicy) or not isinstance(policy.action_space, spaces.Box):
             raise TypeError(
                 f"{self.name}: needs a DeterministicPolicy with Box actions (LinearFeedbackPolicy, "

@@ -175,7 +175,7 @@ class DDPG(BatchLearner):
     """
 
     name = "DDPG"
-    default_config = DDPGConfig
+    config_class = DDPGConfig
     loss_context_fields = DPG_FIELDS
 
     def __init__(
@@ -185,7 +185,7 @@ class DDPG(BatchLearner):
         *,
         loss_terms: Sequence[LossTerm] = (),
     ) -> None:
-        config = config or self.default_config()
+        config = self.checked_config(config)
         if not isinstance(policy, DeterministicPolicy):
             raise TypeError(
                 f"{self.name}: needs a DeterministicPolicy (DeterministicMLPPolicy, LinearFeedbackPolicy), "
@@ -340,4 +340,4 @@ class TD3(DDPG):
     """TD3: DDPG with clipped double-Q, target policy smoothing and delayed actor updates."""
 
     name = "TD3"
-    default_config = TD3Config
+    config_class = TD3Config

@@ -271,7 +271,7 @@ class DynaPG(BatchLearner):
     """
 
     name = "DynaPG"
-    default_config = DynaPGConfig
+    config_class = DynaPGConfig
 
     def __init__(
         self,
@@ -283,9 +283,7 @@ class DynaPG(BatchLearner):
         model: Any = None,
         config: DynaPGConfig | None = None,
     ) -> None:
-        config = config or self.default_config()
-        if not isinstance(config, DynaPGConfig):
-            raise TypeError(f"config: expected a DynaPGConfig, got {type(config).__name__}")
+        config = self.checked_config(config)
         check_seed(config)  # before the seed makes any generator
         if not isinstance(inner, DDPG):
             raise TypeError(

@@ -112,9 +112,10 @@ class ENAC(BatchLearner):
     """Episodic Natural Actor-Critic; see the module docstring."""
 
     name = "eNAC"
+    config_class = ENACConfig
 
     def __init__(self, policy: StochasticPolicy, config: ENACConfig | None = None) -> None:
-        config = config or ENACConfig()
+        config = self.checked_config(config)
         require_stochastic(policy, self.name)
         super().__init__(policy, config)
 

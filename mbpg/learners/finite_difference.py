@@ -85,9 +85,10 @@ class FiniteDifference(EpisodeBasedLearner):
     """Regression finite differences: least-squares fit of ``dJ ≈ dTheta g``."""
 
     name = "FiniteDifference"
+    config_class = FiniteDifferenceConfig
 
     def __init__(self, policy: Any, config: FiniteDifferenceConfig | None = None) -> None:
-        super().__init__(policy, config or FiniteDifferenceConfig())
+        super().__init__(policy, self.checked_config(config))
 
     def sample_candidates(self) -> torch.Tensor:
         cfg = self.config
@@ -164,9 +165,10 @@ class KohlStone(EpisodeBasedLearner):
     """Kohl & Stone's finite differences: ``±eps / 0`` perturbations, per-dimension group averages."""
 
     name = "KohlStone"
+    config_class = KohlStoneConfig
 
     def __init__(self, policy: Any, config: KohlStoneConfig | None = None) -> None:
-        config = config or KohlStoneConfig()
+        config = self.checked_config(config)
         super().__init__(policy, config)
         eps = torch.as_tensor(np.atleast_1d(np.asarray(config.epsilon, dtype=np.float64)))
         D = len(self._theta)

@@ -158,9 +158,10 @@ class ImportanceSampledPG(BatchLearner):
     """Per-decision, mixture-weighted importance-sampled GPOMDP over the last ``max_batches`` batches."""
 
     name = "ImportanceSampledPG"
+    config_class = ImportanceSampledPGConfig
 
     def __init__(self, policy: StochasticPolicy, config: ImportanceSampledPGConfig | None = None) -> None:
-        config = config or ImportanceSampledPGConfig()
+        config = self.checked_config(config)
         require_stochastic(policy, self.name)
         super().__init__(policy, config)
         self.optimizer = (

@@ -81,9 +81,10 @@ class LikelihoodRatioConfig:
 
 class _LikelihoodRatio(BatchLearner):
     baselines: tuple[str, ...] = ()
+    config_class = LikelihoodRatioConfig
 
     def __init__(self, policy: StochasticPolicy, config: LikelihoodRatioConfig | None = None) -> None:
-        config = config or LikelihoodRatioConfig()
+        config = self.checked_config(config)
         require_stochastic(policy, self.name)
         if config.baseline not in self.baselines:
             raise ValueError(

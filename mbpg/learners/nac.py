@@ -120,6 +120,7 @@ class NAC(BatchLearner):
     """
 
     name = "NAC"
+    config_class = NACConfig
 
     def __init__(
         self,
@@ -128,9 +129,7 @@ class NAC(BatchLearner):
         *,
         value_features: Callable[[np.ndarray], np.ndarray] | None = None,
     ) -> None:
-        config = config or NACConfig()
-        if not isinstance(config, NACConfig):
-            raise TypeError(f"NAC: config expected an NACConfig, got {type(config).__name__}")
+        config = self.checked_config(config)
         require_stochastic(policy, self.name)
         if value_features is not None and not callable(value_features):
             raise TypeError(

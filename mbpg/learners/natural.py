@@ -211,9 +211,10 @@ class NaturalPG(BatchLearner):
     """Natural policy gradient with a KL-bounded (or fixed) step; see the module docstring."""
 
     name = "NaturalPG"
+    config_class = NaturalPGConfig
 
     def __init__(self, policy: StochasticPolicy, config: NaturalPGConfig | None = None) -> None:
-        config = config or NaturalPGConfig()
+        config = self.checked_config(config)
         require_stochastic(policy, self.name)
         super().__init__(policy, config)
         self._vanilla = GPOMDP(

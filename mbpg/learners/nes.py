@@ -104,9 +104,10 @@ def fitness_utilities(fitness: np.ndarray, *, shaping: bool = True) -> torch.Ten
 
 class _NaturalES(EpisodeBasedLearner):
     separable = False
+    config_class = NESConfig
 
     def __init__(self, policy: Any, config: NESConfig | None = None) -> None:
-        config = config or NESConfig()
+        config = self.checked_config(config)
         require_parameter_policy(policy, self.name)  # before counting its parameters
         d = sum(p.numel() for p in policy.parameters())
         default_eta = (

@@ -244,7 +244,7 @@ class PETS(BatchLearner):
     """
 
     name = "PETS"
-    default_config = PETSConfig
+    config_class = PETSConfig
 
     def __init__(
         self,
@@ -255,9 +255,7 @@ class PETS(BatchLearner):
         planner: Callable[..., Any],
         config: PETSConfig | None = None,
     ) -> None:
-        config = config or self.default_config()
-        if not isinstance(config, PETSConfig):
-            raise TypeError(f"config: expected a PETSConfig, got {type(config).__name__}")
+        config = self.checked_config(config)
         check_seed(config)  # before the seed makes any generator
         if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1:
             raise TypeError(f"observation_space: expected a 1-d Box, got {observation_space!r}")

@@ -118,9 +118,10 @@ class PGPE(EpisodeBasedLearner):
     """PGPE: a Gaussian over a deterministic policy's parameters; ``policy`` is the mean."""
 
     name = "PGPE"
+    config_class = PGPEConfig
 
     def __init__(self, policy: Any, config: PGPEConfig | None = None) -> None:
-        config = config or PGPEConfig()
+        config = self.checked_config(config)
         super().__init__(policy, config)
         self.std = torch.full_like(self._theta, config.initial_std)
         self.baseline = float("nan")  # the moving average; NaN until the first batch

@@ -154,6 +154,7 @@ class PPO(BatchLearner):
     """
 
     name = "PPO"
+    config_class = PPOConfig
     loss_context_fields = STOCHASTIC_FIELDS
 
     def __init__(
@@ -163,7 +164,7 @@ class PPO(BatchLearner):
         *,
         loss_terms: Sequence[LossTerm] = (),
     ) -> None:
-        config = config or PPOConfig()
+        config = self.checked_config(config)
         require_stochastic(policy, self.name)
         super().__init__(policy, config, loss_terms=loss_terms)
         dtype = next(policy.parameters()).dtype

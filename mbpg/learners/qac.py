@@ -61,9 +61,10 @@ class QAC(OnlineActorCritic):
     """Action-value actor-critic with a linear TD(0) critic (see the module docstring)."""
 
     name = "QAC"
+    config_class = QACConfig
 
     def __init__(self, policy: StochasticPolicy, config: QACConfig | None = None) -> None:
-        config = config or QACConfig()
+        config = self.checked_config(config)
         super().__init__(policy, config)
         self.baseline = (
             LinearValue(policy.observation_space, features=config.state_features)

@@ -70,9 +70,10 @@ class TDActorCritic(OnlineActorCritic):
     """TD-error actor-critic, with eligibility traces when ``trace_decay > 0``."""
 
     name = "TDActorCritic"
+    config_class = TDActorCriticConfig
 
     def __init__(self, policy: StochasticPolicy, config: TDActorCriticConfig | None = None) -> None:
-        config = config or TDActorCriticConfig()
+        config = self.checked_config(config)
         super().__init__(policy, config)
         if config.critic == "linear":
             self.critic: nn.Module = LinearValue(policy.observation_space, features=config.state_features)

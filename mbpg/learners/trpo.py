@@ -133,6 +133,7 @@ class TRPO(BatchLearner):
     """
 
     name = "TRPO"
+    config_class = TRPOConfig
     loss_context_fields = STOCHASTIC_FIELDS
 
     def __init__(
@@ -142,7 +143,7 @@ class TRPO(BatchLearner):
         *,
         loss_terms: Sequence[LossTerm] = (),
     ) -> None:
-        config = config or TRPOConfig()
+        config = self.checked_config(config)
         require_stochastic(policy, self.name)
         super().__init__(policy, config, loss_terms=loss_terms)
         dtype = next(policy.parameters()).dtype
