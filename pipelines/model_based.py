@@ -138,16 +138,7 @@ def run_model_free_vs_model_based(
     """
     settings = task_settings(env_id)
     seeds = check_seeds(seeds)
-    if entries is None:
-        entries = ((settings.planner,) if settings.planner else ()) + DEFAULT_LEARNERS
-    entries = list(entries)
-    unknown = [e for e in entries if e not in ENTRY_NAMES]
-    if unknown or not entries:
-        raise ValueError(f"entries: expected names among {list(ENTRY_NAMES)}, got {entries}")
-    if len(set(entries)) != len(entries):
-        raise ValueError(f"entries: each name once, got {entries}")
-    if reference not in entries or group_of(reference) != MODEL_FREE:
-        raise ValueError(f"reference: expected a model-free entry among {entries}, got {reference!r}")
+    entries = _entry_names(entries, settings.planner, reference)
     mb_budget = _positive("mb_budget", settings.mb_budget if mb_budget is None else mb_budget)
     mf_budget = _positive("mf_budget", settings.mf_budget if mf_budget is None else mf_budget)
     _positive("eval_points", eval_points)
@@ -170,26 +161,25 @@ def run_model_free_vs_model_based(
     }
     curves: dict[str, Any] = {}
     for folder, (names, budget) in groups.items():
-        if not names:
-            continue
-        part = compare(
-            {label_of(name): factories[label_of(name)] for name in names},
-            env_id,
-            seeds=seeds,
-            budget=budget,
-            eval_every=max(1, budget // eval_points),
-            eval_episodes=eval_episodes,
-            env_kwargs=env_kwargs,
-            runner=runner,
-            workers=workers,
-            out_dir=out / folder,
-            progress=progress,
-            progress_label=folder.replace("_", "-"),
-            checkpoint_every=checkpoint_every,
-            resume=resume,
-            ray_address=ray_address,
-        )
-        curves.update(part.curves)
+        if names:
+            part = compare(
+                {label_of(name): factories[label_of(name)] for name in names},
+                env_id,
+                seeds=seeds,
+                budget=budget,
+                eval_every=max(1, budget // eval_points),
+                eval_episodes=eval_episodes,
+                env_kwargs=env_kwargs,
+                runner=runner,
+                workers=workers,
+                out_dir=out / folder,
+                progress=progress,
+                progress_label=folder.replace("_", "-"),
+                checkpoint_every=checkpoint_every,
+                resume=resume,
+                ray_address=ray_address,
+            )
+            curves.update(part.curves)
     comparison = Comparison(
         env_id,
         mf_budget,
@@ -199,15 +189,7 @@ def run_model_free_vs_model_based(
     if threshold is None:
         threshold = float(np.median(comparison.final_returns(reference)))
     rows = tuple(_summary_rows(comparison, threshold, reference, mb_budget, mf_budget))
-    untrained = [r["entry"] for r in rows if r["group"] != PLANNER and r["median_steps_to_threshold"] == 0]
-    note = None
-    if untrained:
-        note = (
-            f"the untrained policies of {', '.join(untrained)} already reach the threshold {threshold:g}, so "
-            "steps to it say nothing about learning (no ratio for them); set a threshold above the "
-            "untrained return (threshold=, --threshold)"
-        )
-    paths = comparison.save(out, plot=False)
+    note = _threshold_note(rows, threshold)
     summary = {
         "env_id": env_id,
         "env_kwargs": env_kwargs,
@@ -219,15 +201,52 @@ def run_model_free_vs_model_based(
         "seeds": list(seeds),
         "entries": list(rows),
     }
+    paths = _write_outputs(comparison, out, summary)
+    return MFvsMBResult(comparison, rows, paths, threshold, note)
+
+
+def _entry_names(entries: Sequence[str] | None, planner: str | None, reference: str) -> list[str]:
+    """The entries to run (None: the task's ``planner``, then :data:`DEFAULT_LEARNERS`), checked:
+    known names, each once, with the model-free ``reference`` among them."""
+    if entries is None:
+        entries = ((planner,) if planner else ()) + DEFAULT_LEARNERS
+    entries = list(entries)
+    unknown = [e for e in entries if e not in ENTRY_NAMES]
+    if unknown or not entries:
+        raise ValueError(f"entries: expected names among {list(ENTRY_NAMES)}, got {entries}")
+    if len(set(entries)) != len(entries):
+        raise ValueError(f"entries: each name once, got {entries}")
+    if reference not in entries or group_of(reference) != MODEL_FREE:
+        raise ValueError(f"reference: expected a model-free entry among {entries}, got {reference!r}")
+    return entries
+
+
+def _threshold_note(rows: Sequence[Mapping[str, Any]], threshold: float) -> str | None:
+    """A warning where learners reach the threshold untrained (at step 0), else None."""
+    untrained = [r["entry"] for r in rows if r["group"] != PLANNER and r["median_steps_to_threshold"] == 0]
+    if not untrained:
+        return None
+    return (
+        f"the untrained policies of {', '.join(untrained)} already reach the threshold {threshold:g}, so "
+        "steps to it say nothing about learning (no ratio for them); set a threshold above the "
+        "untrained return (threshold=, --threshold)"
+    )
+
+
+def _write_outputs(comparison: Comparison, out: Path, summary: Mapping[str, Any]) -> dict[str, Path]:
+    """``curves.csv``, ``summary.json`` (``summary``) and ``curves.png`` (symmetric-log steps, the
+    threshold as a line) in ``out``; their paths."""
+    paths = comparison.save(out, plot=False)
     atomic_write(paths["summary"], lambda fh: fh.write((json.dumps(summary, indent=2) + "\n").encode()))
+    threshold = summary["threshold"]
     paths["png"] = plot_comparison(
         comparison,
         out / "curves.png",
-        title=f"{env_id}: model-free against model-based (real steps, symlog)",
+        title=f"{comparison.env_id}: model-free against model-based (real steps, symlog)",
         xscale="symlog",
         hlines={f"threshold {threshold:g}": threshold},
     )
-    return MFvsMBResult(comparison, rows, paths, threshold, note)
+    return paths
 
 
 def _check_entries(
