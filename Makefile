@@ -12,7 +12,7 @@ STAMP  := $(VENV)/.mbpg-installed
 OUT    ?= runs/demo
 EXTRAS ?= dev
 
-.PHONY: demo test test-slow test-ray lint bench clean
+.PHONY: demo test test-slow test-ray lint docs bench clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -38,8 +38,20 @@ test-ray: $(STAMP)
 	$(BIN)/python -m pip install --quiet -e ".[ray]"
 	$(BIN)/python -m pytest -q -m ray
 
+# The API reference and guide (docs/, mkdocs.yml) into site/; --strict: a warning (a broken link, a
+# docstring whose Args do not match its signature) fails the build. The docs extra is installed once
+# (its own stamp, redone when pyproject.toml changes).
+DOCS_STAMP := $(VENV)/.mbpg-docs-installed
+
+$(DOCS_STAMP): $(STAMP)
+	$(BIN)/python -m pip install --quiet -e ".[docs]"
+	touch $(DOCS_STAMP)
+
+docs: $(DOCS_STAMP)
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict --site-dir site
+
 lint: $(STAMP)
 	$(BIN)/ruff check mbpg planners imitation pipelines tests demos bench
 
 clean:
-	rm -rf $(VENV) runs .pytest_cache
+	rm -rf $(VENV) runs site .pytest_cache

@@ -218,8 +218,12 @@ class LQRSolver:
     """Discounted LQR for the reward ``w' phi``, ``phi(x, u) = -(x_1^2 .. x_n^2, u_1^2 .. u_m^2)``.
 
     Args:
-        A, B: the known system; ``discount`` in (0, 1); ``init_mean``, ``init_cov``, ``noise_cov``:
-            the start distribution and process noise (for the exact feature expectations).
+        A: the known system's ``A`` (``x' = A x + B u + w``).
+        B: the known system's ``B``.
+        discount: in (0, 1).
+        init_mean: the mean of the start distribution (for the exact feature expectations).
+        init_cov: the covariance of the start distribution.
+        noise_cov: the covariance of the process noise ``w``.
         floor: weights below ``floor * max(w)`` are raised to it (an LQ problem needs ``Q >= 0``,
             ``R > 0``); ``info["clipped"]`` is ``||w_used - w|| / ||w||``.
 

@@ -61,8 +61,10 @@ class TanhNormal(Distribution):
     """``a = c + r tanh(u)``, ``u ~ N(mean, diag(std^2))``, over actions ``[B, act_dim]``.
 
     Args:
-        mean, std: the pre-squash Gaussian, ``[B, act_dim]``.
-        low, high: finite bounds ``[act_dim]`` with ``low < high``.
+        mean: the pre-squash Gaussian's mean, ``[B, act_dim]``.
+        std: its standard deviation, ``[B, act_dim]``.
+        low: finite lower bounds ``[act_dim]``.
+        high: finite upper bounds ``[act_dim]``, ``low < high``.
 
     ``log_prob(a)`` inverts the squash with ``atanh`` of ``(a - c) / r`` clamped to
     ``[-1 + eps, 1 - eps]`` (``eps`` four ulps of 1 in the dtype), so actions on the bounds have a

@@ -1,0 +1,54 @@
+"""Every Python example of the documentation (docs/*.md), run as written so the guide stays true.
+
+Each ```python block is one script, run in a fresh folder by the project's interpreter (as
+tests/test_readme.py runs the README's); it must exit 0 and print something, and what it claims it
+checks with assert statements of its own. The examples are kept small (seconds each) so that they
+run with the default test selection.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+DOCS = Path(__file__).resolve().parents[1] / "docs"
+
+
+def doc_examples() -> list[tuple[str, int, str]]:
+    """``(page, index on the page, code)`` for every ```python block of docs/*.md, pages in name order."""
+    found = []
+    for page in sorted(DOCS.glob("*.md")):
+        blocks = re.findall(r"^```python\n(.*?)^```", page.read_text(), flags=re.S | re.M)
+        found += [(page.name, i, code) for i, code in enumerate(blocks)]
+    return found
+
+
+EXAMPLES = doc_examples()
+
+
+def _run_script(code: str, folder: Path) -> str:
+    script = folder / "example.py"
+    script.write_text(code)
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MPLBACKEND": "Agg"}
+    proc = subprocess.run(
+        [sys.executable, str(script)], cwd=folder, capture_output=True, text=True, timeout=600, env=env
+    )
+    assert proc.returncode == 0, f"exit {proc.returncode}\n{proc.stderr[-3000:]}"
+    return proc.stdout
+
+
+def test_the_docs_have_examples():
+    pages = {page for page, _, _ in EXAMPLES}
+    assert {"index.md", "architecture.md"} <= pages, pages
+
+
+@pytest.mark.parametrize(("page", "index", "code"), EXAMPLES, ids=[f"{p}-{i}" for p, i, _ in EXAMPLES])
+def test_doc_example_runs_as_written(page, index, code, tmp_path):
+    out = _run_script(code, tmp_path)
+    # What an example claims it checks with assert statements of its own (a failing one exits 1).
+    assert out.strip(), f"{page} example {index} printed nothing"
