@@ -278,8 +278,8 @@ def make_vector_env(env: Any, *, num_envs: int = 1, **env_kwargs: Any) -> Vector
     environment's native vector implementation when it registers one (``vector_entry_point``) that
     autoresets SAME_STEP (mbpg's batched environments) or there are more than four of them; up to
     four are otherwise stepped in turn (:class:`EnvListVector`), more by a SAME_STEP
-    ``SyncVectorEnv``: on 2 cores a process pool costs more than it gains for these small
-    environments (``AsyncVectorEnv`` of 8 measured several times slower).
+    ``SyncVectorEnv``: for these small environments a process pool's communication costs more than
+    the stepping it parallelizes.
 
     Several from a ``gymnasium.Env``: an env exactly as ``gymnasium.make(id, **kwargs)`` builds it
     (its spec, with no wrappers added and the registered time limit, and its wrapper stack equal

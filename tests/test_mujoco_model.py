@@ -12,7 +12,7 @@ import torch
 
 import mbpg
 from mbpg.interfaces import capabilities
-from mbpg.models.mujoco_model import MujocoModel, UnstableSimulationError
+from mbpg.models.mujoco_model import MujocoModel, UnstableSimulationError, _private_env_observation
 
 
 @pytest.fixture(scope="module")
@@ -100,6 +100,38 @@ def test_step_follows_halfcheetah_with_hidden_positions(tmp_path, monkeypatch):
             model.observe(model.step(state, action.astype(np.float64))), obs, atol=1e-9
         )
     env.close()
+
+
+@pytest.mark.parametrize("env_id", ["InvertedDoublePendulum-v5", "Ant-v5"])
+def test_observed_forces_come_from_public_mujoco_calls_as_the_envs_own_observation(
+    env_id, tmp_path, monkeypatch
+):
+    # The constraint force (InvertedDoublePendulum) and the contact forces (Ant) are not a function
+    # of the state; the model fills them in by mj_forward (and mj_rnePostConstraint) at the state,
+    # and gets what the env's own observation of that state gives (its fallback, the only private
+    # call, is then not used for any supported task).
+    monkeypatch.chdir(tmp_path)
+    env = gym.make(env_id)
+    model = MujocoModel.from_env(env)
+    assert model._task_observe is not None and model._obs_env is None
+    oracle = gym.make(env_id).unwrapped
+    env.reset(seed=3)
+    env.action_space.seed(3)
+    data = env.unwrapped.data
+    states = []
+    for _ in range(12):
+        env.step(env.action_space.sample())
+        states.append(np.concatenate([data.qpos, data.qvel]))
+    states = np.array(states)
+    if env_id == "InvertedDoublePendulum-v5":  # the constraint force acts at the cart's rail limits
+        states[::2, 0] = np.random.default_rng(3).choice([-1.05, 1.05], len(states[::2]))
+    expected = np.stack([_private_env_observation(oracle, model, x) for x in states])
+    forces = model._task_forces.size
+    assert np.abs(expected[:, -forces:]).max() > 0  # forces do act in these states
+    np.testing.assert_allclose(model.observe(states), expected, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(model.observe(states[5]), expected[5], rtol=0, atol=1e-12)
+    env.close()
+    oracle.close()
 
 
 def test_linearize_matches_central_differences_of_step(euler_model):

@@ -69,6 +69,7 @@ names the environment and the supported ones.
 from __future__ import annotations
 
 import copy
+from dataclasses import dataclass
 from typing import Any
 
 import mujoco
@@ -128,46 +129,65 @@ _REWARD_BUILDERS = {
 REWARD_ENVS = tuple(name for name, _ in _REWARD_BUILDERS.values())
 
 
-def _task_observation(env: Any, model: MujocoModel) -> Any:
-    """The observation map ``observe(state [B, nq + nv]) -> obs [B, n]`` of ``env`` from
-    :func:`mbpg.models.mujoco_tasks.task_functions` (public, batched), or ``None`` where that module
-    does not implement the env (another task, a model whose layout its formulas do not fit, a state
-    with actuator activations), cannot be imported, or observes more than the state.
+@dataclass(frozen=True)
+class _ObservedForces:
+    """The trailing ``size`` observation entries that are MuJoCo forces, not state: ``"constraint"``
+    (InvertedDoublePendulum-v5: ``clip(qfrc_constraint, -10, 10)[:1]``) or ``"contact"`` (Ant-v5:
+    ``clip(cfrc_ext, low, high)[1:]`` flattened, ``(low, high)`` the env's ``contact_force_range``)."""
 
-    The last are the observations with forces that are not a function of the state, which that
-    module writes as 0: InvertedDoublePendulum-v5's constraint force and Ant-v5's contact forces
-    (``include_cfrc_ext_in_observation=True``). For them the model keeps the env's own
-    observation (:func:`_private_env_observation`), MuJoCo's forces at the state with zero control.
+    kind: str
+    size: int
+    low: float = -10.0
+    high: float = 10.0
+
+
+def _task_observation(env: Any, model: MujocoModel) -> tuple[Any, _ObservedForces | None]:
+    """The observation map ``observe(state [B, nq + nv]) -> obs [B, n]`` of ``env`` from
+    :func:`mbpg.models.mujoco_tasks.task_functions` (public, batched) and the force entries it writes
+    as 0 (:class:`_ObservedForces`, None where there are none); ``(None, None)`` where that module
+    does not implement the env (another task, a model whose layout its formulas do not fit, a state
+    with actuator activations) or cannot be imported.
+
+    The forces (InvertedDoublePendulum-v5's constraint force, Ant-v5's contact forces with
+    ``include_cfrc_ext_in_observation=True``) are not a function of the state; the model fills them
+    in with MuJoCo's public ``mj_forward`` and ``mj_rnePostConstraint`` at the state with zero
+    control (:meth:`MujocoModel._observed_forces`).
     """
     try:
-        from mbpg.models.mujoco_tasks import task_functions
+        from mbpg.models.mujoco_tasks import _options, task_functions
     except ImportError:
-        return None
+        return None, None
     try:
         task = task_functions(env)
     except (TypeError, ValueError):
-        return None
+        return None, None
     if model.na != 0 or (task.nq, task.nv) != (model.nq, model.nv):
-        return None
-    if task.env_id == "InvertedDoublePendulum-v5" or task.options.get("include_cfrc_ext_in_observation"):
-        return None
-    return task.observe
+        return None, None
+    forces = None
+    if task.env_id == "InvertedDoublePendulum-v5":
+        forces = _ObservedForces("constraint", 1)
+    elif task.options.get("include_cfrc_ext_in_observation"):
+        low, high = (float(v) for v in _options(env.unwrapped)["contact_force_range"])
+        forces = _ObservedForces("contact", 6 * (model.model.nbody - 1), low, high)
+    return task.observe, forces
 
 
 def _private_env_observation(env: Any, model: MujocoModel, state: np.ndarray) -> np.ndarray:
-    """The fallback observation ``[obs_dim]`` of one ``state [state_dim]``, for gymnasium MuJoCo envs
-    that :func:`_task_observation` does not cover.
+    """The observation ``[obs_dim]`` of one ``state [state_dim]`` by the env's private ``_get_obs()``,
+    for the gymnasium MuJoCo envs that :mod:`mbpg.models.mujoco_tasks` does not implement (Humanoid,
+    Pusher, the v4 tasks, ...).
 
     gymnasium's ``MujocoEnv`` has no public way to observe a given state (``set_state`` is public,
-    but the observation comes back only from ``reset`` and ``step``), so this calls the env's
-    private ``_get_obs()``, on ``env``: a private copy made from the spec, never the caller's env.
-    It is the only use of that private method in mbpg; should a gymnasium release drop it,
-    :meth:`MujocoModel.from_env` leaves ``observe`` out for such envs (it checks that
-    ``_get_obs`` exists).
+    but the observation comes back only from ``reset`` and ``step``), and for these envs the library
+    has no observation formula of its own, so this is the one place mbpg calls that private method,
+    on ``env``: a private copy made from the spec, never the caller's env. Should a gymnasium release
+    drop it, :meth:`MujocoModel.from_env` leaves ``observe`` out for such envs (it checks that
+    ``_get_obs`` exists). Every task of :data:`mbpg.models.mujoco_tasks.SUPPORTED_TASKS` is observed
+    through public code.
     """
     model._set_state(env.model, env.data, state)
     mujoco.mj_forward(env.model, env.data)
-    # What do_simulation computes after mj_step: some observations read cfrc_ext (Ant).
+    # What do_simulation computes after mj_step: some observations read cfrc_ext.
     mujoco.mj_rnePostConstraint(env.model, env.data)
     return np.asarray(env._get_obs(), dtype=np.float64)
 
@@ -198,9 +218,10 @@ class MujocoModel:
 
     ``observe`` and ``state_from_obs``: for a bare ``MjModel`` the observation is the state. Made
     with :meth:`from_env`, ``observe`` is the task's observation map from
-    :func:`mbpg.models.mujoco_tasks.task_functions` where that module implements the env and its
-    observation is a function of the state, else the env's own observation evaluated on a private
-    copy of the env (:func:`_private_env_observation`), and ``state_from_obs`` exists only where
+    :func:`mbpg.models.mujoco_tasks.task_functions` where that module implements the env (the force
+    entries some tasks observe filled in by MuJoCo's forward dynamics, see :func:`_task_observation`),
+    else the env's own observation evaluated on a private copy of the env
+    (:func:`_private_env_observation`), and ``state_from_obs`` exists only where
     that observation *is* the state (checked at construction, e.g. InvertedPendulum-v5 observes
     ``(qpos, qvel)``); otherwise the model has no ``state_from_obs`` and planners must read the
     state from ``env.unwrapped``.
@@ -274,6 +295,7 @@ class MujocoModel:
         self._pool_data: list[mujoco.MjData] = []
         self._obs_env: Any = None
         self._task_observe: Any = None
+        self._task_forces: _ObservedForces | None = None
         #: The environment whose reward the model has (see the module docstring), or ``None``.
         self.reward_env: str | None = None
         self._no_reward = "a bare mujoco.MjModel has no reward; build the model with MujocoModel.from_env"
@@ -287,8 +309,8 @@ class MujocoModel:
         """The model of a gymnasium MuJoCo env (``env`` or a wrapper of it), with its ``frame_skip``.
 
         ``observe`` is the task's observation map, or (for envs that :mod:`mbpg.models.mujoco_tasks`
-        does not implement, and observations with forces) the env's observation on a private copy
-        made from ``env.spec``; without a spec the model has neither ``observe`` nor
+        does not implement) the env's observation on a private copy made from ``env.spec``; without a
+        spec the model has neither ``observe`` nor
         ``state_from_obs``. ``kwargs`` go to the constructor.
         """
         import gymnasium as gym
@@ -307,7 +329,7 @@ class MujocoModel:
         del self.observe, self.state_from_obs
         spec = getattr(base, "spec", None) or getattr(env, "spec", None)
         if spec is not None:
-            self._task_observe = _task_observation(env, self)
+            self._task_observe, self._task_forces = _task_observation(env, self)
             if self._task_observe is None and callable(getattr(base, "_get_obs", None)):
                 self._obs_env = gym.make(spec).unwrapped
             if self._task_observe is not None or self._obs_env is not None:
@@ -620,10 +642,27 @@ class MujocoModel:
                 f"{arr.shape}"
             )
         if self._task_observe is not None:
-            return np.asarray(self._task_observe(arr), dtype=np.float64)
+            obs = np.array(self._task_observe(arr), dtype=np.float64)
+            if self._task_forces is not None:
+                rows = obs.reshape(-1, obs.shape[-1])
+                for row, x in zip(rows, arr.reshape(-1, self.state_dim), strict=True):
+                    row[-self._task_forces.size :] = self._observed_forces(x)
+            return obs
         rows = [_private_env_observation(self._obs_env, self, x) for x in arr.reshape(-1, self.state_dim)]
         out = np.stack(rows)
         return out if arr.ndim == 2 else out[0]
+
+    def _observed_forces(self, state: np.ndarray) -> np.ndarray:
+        """The force entries of the task's observation at ``state`` with zero control (see
+        :class:`_ObservedForces`), by MuJoCo's public forward dynamics on the model's own ``MjData``
+        (each step starts from ``mj_resetData``, so this leaves no trace in later steps)."""
+        forces, data = self._task_forces, self.data
+        self._set_state(self.model, data, state)
+        mujoco.mj_forward(self.model, data)
+        if forces.kind == "constraint":
+            return np.clip(data.qfrc_constraint, forces.low, forces.high)[:1]
+        mujoco.mj_rnePostConstraint(self.model, data)
+        return np.clip(data.cfrc_ext, forces.low, forces.high)[1:].ravel()
 
     def _observation_is_state(self, rng: np.random.Generator) -> bool:
         """Whether the env's observation equals the state at a few random states near ``qpos0``."""
