@@ -40,7 +40,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from imitation.bc import BCConfig, BehaviourCloning  # noqa: E402
+from imitation.bc import BCConfig, BehaviorCloning  # noqa: E402
 from imitation.dagger import DAgger, DAggerConfig  # noqa: E402
 from imitation.demonstrations import Demonstrations, collect_demonstrations  # noqa: E402
 from mbpg.lq import dlqr  # noqa: E402
@@ -131,7 +131,7 @@ def run_seed(seed: int, *, rounds: int, train_steps: int, epochs: int, eval_epis
         matched = {}
         for label, ep in (("bc_equal_steps", math.ceil(cum_steps / batches)), ("bc_one_fit", epochs)):
             policy = fresh_policy(base)
-            metrics = BehaviourCloning(policy, bc_config(ep, base)).fit(demos)
+            metrics = BehaviorCloning(policy, bc_config(ep, base)).fit(demos)
             ev = evaluate(policy, ENV, episodes=eval_episodes, seed=base + 10_000)  # DAgger's starts
             matched[label] = (ev.mean, metrics.optimizer_steps)
         rows.append(

@@ -121,7 +121,7 @@ def bc_of_mpc(seeds: list[int], *, demo_episodes: int = 40, eval_episodes: int =
     """Issue 7's table: MPC return, clone returns and their gaps, per seed."""
     import gymnasium as gym
 
-    from imitation import BCConfig, BehaviourCloning, collect_demonstrations
+    from imitation import BCConfig, BehaviorCloning, collect_demonstrations
     from mbpg.policies import DeterministicMLPPolicy, GaussianMLPPolicy
     from mbpg.rollout import evaluate
     from planners import pendulum_swing_up_mpc
@@ -145,7 +145,7 @@ def bc_of_mpc(seeds: list[int], *, demo_episodes: int = 40, eval_episodes: int =
                     )
                 else:
                     policy = GaussianMLPPolicy(env.observation_space, env.action_space, std=0.5)
-            BehaviourCloning(policy, BCConfig(epochs=300, patience=30, batch_size=256, seed=seed)).fit(demos)
+            BehaviorCloning(policy, BCConfig(epochs=300, patience=30, batch_size=256, seed=seed)).fit(demos)
             ret = evaluate(policy, "Pendulum-v1", episodes=eval_episodes, seed=eval_seed).mean
             row += [
                 f"{ret:>8.1f}" if kind == "det" else f"{ret:>10.1f}",

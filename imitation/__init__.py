@@ -19,7 +19,7 @@ from imitation.apprenticeship import (
     lq_feature_expectations,
     monte_carlo_feature_expectations,
 )
-from imitation.bc import BCConfig, BCMetrics, BehaviourCloning
+from imitation.bc import BCConfig, BCMetrics, BehaviorCloning
 from imitation.dagger import DAgger, DAggerConfig, DAggerResult, DAggerRound, MixturePolicy
 from imitation.demonstrations import Demonstrations, SpaceSpec, collect_demonstrations
 from imitation.maxent_irl import (
@@ -58,7 +58,7 @@ __all__ = [
     "soft_value_iteration",
     "BCConfig",
     "BCMetrics",
-    "BehaviourCloning",
+    "BehaviorCloning",
     "DAgger",
     "DAggerConfig",
     "DAggerResult",

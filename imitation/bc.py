@@ -60,7 +60,7 @@ DEFAULT_VALIDATION_FRACTION = {"adam": 0.1, "lstsq": 0.0}
 
 @dataclass(frozen=True)
 class BCConfig:
-    """Settings of :class:`BehaviourCloning`."""
+    """Settings of :class:`BehaviorCloning`."""
 
     learning_rate: float = 1e-3
     """Adam step size."""
@@ -127,7 +127,7 @@ class BCConfig:
 
     @property
     def held_out_fraction(self) -> float:
-        """The validation share :meth:`BehaviourCloning.fit` uses: ``validation_fraction``, or where
+        """The validation share :meth:`BehaviorCloning.fit` uses: ``validation_fraction``, or where
         it is ``None`` 0.1 for ``"adam"`` and 0 for ``"lstsq"``."""
         if self.validation_fraction is not None:
             return float(self.validation_fraction)
@@ -136,7 +136,7 @@ class BCConfig:
 
 @dataclass(frozen=True)
 class BCMetrics:
-    """What :meth:`BehaviourCloning.fit` did.
+    """What :meth:`BehaviorCloning.fit` did.
 
     * ``train_loss [epochs run]`` — the optimised objective (with the entropy term), averaged over
       the epoch's minibatches;
@@ -164,10 +164,10 @@ class BCMetrics:
     residual_rms: tuple[float, ...] = ()
 
 
-class BehaviourCloning:
+class BehaviorCloning:
     """Clone demonstrations into ``policy`` (trained in place) with :class:`BCConfig`."""
 
-    name = "BehaviourCloning"
+    name = "BehaviorCloning"
 
     def __init__(self, policy: Any, config: BCConfig | None = None) -> None:
         self.config = BCConfig() if config is None else config
@@ -219,11 +219,11 @@ class BehaviourCloning:
             act = torch.as_tensor(demos.actions.reshape(len(demos), -1), dtype=dtype)
         return obs, act
 
-    def _loss(self, obs: torch.Tensor, act: torch.Tensor, *, regularise: bool) -> torch.Tensor:
+    def _loss(self, obs: torch.Tensor, act: torch.Tensor, *, regularize: bool) -> torch.Tensor:
         if self.stochastic:
             dist = self.policy.distribution(obs)
             loss = -dist.log_prob(act).mean()
-            if regularise and self.config.entropy_coef:
+            if regularize and self.config.entropy_coef:
                 loss = loss - self.config.entropy_coef * dist.entropy().mean()
             return loss
         return ((self.policy(obs) - act) ** 2).mean()
@@ -260,7 +260,7 @@ class BehaviourCloning:
             total = 0.0
             for start in range(0, len(order), cfg.batch_size):
                 idx = order[start : start + cfg.batch_size]
-                loss = self._loss(obs[idx], act[idx], regularise=True)
+                loss = self._loss(obs[idx], act[idx], regularize=True)
                 self.optimizer.zero_grad()
                 loss.backward()
                 # Before the step, so a NaN (a Tanh-Gaussian given an action on its bound) leaves the
@@ -273,7 +273,7 @@ class BehaviourCloning:
             train_losses.append(total / len(order))
             if n_val:
                 with torch.no_grad():
-                    v = float(self._loss(obs[val_idx], act[val_idx], regularise=False))
+                    v = float(self._loss(obs[val_idx], act[val_idx], regularize=False))
                 val_losses.append(v)
                 if v < best:
                     best, best_epoch, since_best = v, epoch, 0
@@ -338,8 +338,8 @@ class BehaviourCloning:
                     policy.linear.bias.copy_(torch.as_tensor(coef[D], dtype=policy.linear.bias.dtype))
         residual = Yt - (design[: len(Xt)] @ coef)
         with torch.no_grad():
-            train = float(self._loss(obs[train_idx], act[train_idx], regularise=False))
-            val = (float(self._loss(obs[val_idx], act[val_idx], regularise=False)),) if len(val_idx) else ()
+            train = float(self._loss(obs[train_idx], act[train_idx], regularize=False))
+            val = (float(self._loss(obs[val_idx], act[val_idx], regularize=False)),) if len(val_idx) else ()
         return BCMetrics(
             train_loss=(train,),
             validation_loss=val,

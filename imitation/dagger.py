@@ -23,7 +23,7 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.vector import VectorEnv
 
-from imitation.bc import BCConfig, BCMetrics, BehaviourCloning
+from imitation.bc import BCConfig, BCMetrics, BehaviorCloning
 from imitation.demonstrations import Demonstrations, SpaceSpec, expert_name
 from mbpg.interfaces import Policy
 from mbpg.learners.base import check_positive, check_unit_interval
@@ -144,7 +144,7 @@ class MixturePolicy:
 
 
 class DAgger:
-    """DAgger from ``expert`` into ``policy`` (trained in place by :class:`BehaviourCloning`) on ``env``.
+    """DAgger from ``expert`` into ``policy`` (trained in place by :class:`BehaviorCloning`) on ``env``.
 
     ``initial`` demonstrations, if given, start the aggregate (they count as expert labels).
     ``eval_env``, if given, is where the learner is evaluated after each round (default ``env``):
@@ -169,7 +169,7 @@ class DAgger:
             raise TypeError(f"config: expected DAggerConfig, got {type(self.config).__name__}")
         if not isinstance(expert, Policy):
             raise TypeError(f"expert: expected an mbpg Policy, got {expert!r}")
-        self.bc = BehaviourCloning(policy, bc_config)
+        self.bc = BehaviorCloning(policy, bc_config)
         self.expert, self.policy, self.env = expert, policy, env
         for what in ("observation_space", "action_space"):
             diff = SpaceSpec.of(getattr(expert, what)).mismatch(SpaceSpec.of(getattr(policy, what)))

@@ -4,7 +4,7 @@ Silver et al. 2016, "Mastering the game of Go with deep neural networks and tree
 484-489 (main text and Methods), with the search expert of a game far smaller than Go standing in for
 the human games:
 
-1. **SL policy network** ``p_sigma``: behaviour cloning (:class:`imitation.BehaviourCloning`,
+1. **SL policy network** ``p_sigma``: behaviour cloning (:class:`imitation.BehaviorCloning`,
    maximum likelihood ``Delta sigma ~ d log p_sigma(a | s) / d sigma``) of the moves of a search
    expert, UCT MCTS with random rollouts (:class:`planners.mcts.MCTS`) playing itself. The label of
    a position is the expert's most visited move; the first ``expert_sample_plies`` moves played are
@@ -53,7 +53,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from imitation.bc import BCConfig, BehaviourCloning
+from imitation.bc import BCConfig, BehaviorCloning
 from imitation.demonstrations import Demonstrations
 from mbpg.checkpoint import atomic_write, save_checkpoint
 from pipelines.alphago_players import (
@@ -338,7 +338,7 @@ def train_sl_policy(
     if cfg.mirror:
         train_demos = mirror_demonstrations(game, train_demos)
     sl = _init(lambda: BoardPolicy(game, hidden_sizes=cfg.hidden_sizes), init_seed)
-    bc = BehaviourCloning(
+    bc = BehaviorCloning(
         sl,
         BCConfig(learning_rate=cfg.bc_learning_rate, epochs=cfg.bc_epochs, batch_size=64, seed=init_seed),
     )

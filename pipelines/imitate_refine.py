@@ -7,7 +7,7 @@ Silver et al. 2016, Nature 529) on any gymnasium task with Box observations:
    a planner by name (:func:`pipelines.experts.make_expert`: LQR, casadi MPC, or sampling MPC on the
    simulator), the user's own :class:`mbpg.Policy`, or a ``.npz`` file of
    :class:`imitation.Demonstrations`;
-2. :class:`imitation.BehaviourCloning` fits the refiner's own policy to them (a stochastic policy's
+2. :class:`imitation.BehaviorCloning` fits the refiner's own policy to them (a stochastic policy's
    mean only; its ``sigma`` at the hand-over is a setting, ``handover_std``);
 3. the refiner (any learner of :data:`mbpg.zoo.LOSS_TERM_ENTRIES`, or a factory of the user's) starts
    from the clone and learns on the real environment, held near it at first by a decaying anchor
@@ -48,7 +48,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from imitation import BCConfig, BehaviourCloning, Demonstrations, collect_demonstrations
+from imitation import BCConfig, BehaviorCloning, Demonstrations, collect_demonstrations
 from mbpg import zoo
 from mbpg.checkpoint import atomic_write
 from mbpg.experiment import Comparison, compare
@@ -205,7 +205,7 @@ def clone_policy(
     trainable_std = isinstance(log_std, torch.nn.Parameter) and log_std.requires_grad
     if trainable_std:
         log_std.requires_grad_(False)
-    bc = BehaviourCloning(
+    bc = BehaviorCloning(
         policy,
         BCConfig(
             learning_rate=config.bc_learning_rate,

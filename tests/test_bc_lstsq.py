@@ -10,7 +10,7 @@ import pytest
 import torch
 
 import mbpg.envs  # noqa: F401  (registers the ids)
-from imitation.bc import BCConfig, BehaviourCloning
+from imitation.bc import BCConfig, BehaviorCloning
 from imitation.demonstrations import collect_demonstrations
 from mbpg.policies import GaussianMLPPolicy, LinearFeedbackPolicy, LinearGaussianPolicy
 
@@ -33,7 +33,7 @@ def test_lstsq_recovers_the_lqr_gain(preset, kind):
         policy = LinearGaussianPolicy(env.observation_space, env.action_space, std=0.3)
     else:
         policy = LinearFeedbackPolicy(env.observation_space, env.action_space)
-    metrics = BehaviourCloning(policy, LSTSQ).fit(demos)
+    metrics = BehaviorCloning(policy, LSTSQ).fit(demos)
     W = policy.gain if kind == "gaussian" else -policy.feedback_gain
     np.testing.assert_allclose(W, -K, rtol=0, atol=1e-3)
     assert max(metrics.residual_rms) < 1e-8 and metrics.best_epoch == 0 and len(metrics.train_loss) == 1
@@ -44,12 +44,12 @@ def test_lstsq_recovers_the_lqr_gain(preset, kind):
 def test_lstsq_fits_on_every_transition_by_default_and_adam_holds_out_ten_percent():
     env, K, demos = expert_demos("scalar", episodes=2)
     policy = LinearFeedbackPolicy(env.observation_space, env.action_space)
-    metrics = BehaviourCloning(policy, BCConfig(method="lstsq")).fit(demos)
+    metrics = BehaviorCloning(policy, BCConfig(method="lstsq")).fit(demos)
     assert (metrics.num_train, metrics.num_validation, metrics.validation_loss) == (len(demos), 0, ())
     assert BCConfig(method="lstsq").held_out_fraction == 0.0 and BCConfig().held_out_fraction == 0.1
-    adam = BehaviourCloning(policy, BCConfig(epochs=1)).fit(demos)
+    adam = BehaviorCloning(policy, BCConfig(epochs=1)).fit(demos)
     assert adam.num_validation == round(0.1 * len(demos)) and len(adam.validation_loss) == 1
-    held = BehaviourCloning(policy, BCConfig(method="lstsq", validation_fraction=0.2)).fit(demos)
+    held = BehaviorCloning(policy, BCConfig(method="lstsq", validation_fraction=0.2)).fit(demos)
     assert held.num_validation == round(0.2 * len(demos)) and len(held.validation_loss) == 1
     with pytest.raises(ValueError, match=r"BCConfig.validation_fraction: expected None .* got 1.0"):
         BCConfig(method="lstsq", validation_fraction=1.0)
@@ -59,11 +59,11 @@ def test_adam_does_not_recover_the_cartpole_gain_but_lstsq_does():
     """The reason for the closed form: Adam moves ~one learning rate per step and K is ~84 in size."""
     env, K, demos = expert_demos("cartpole", episodes=3)
     adam = LinearFeedbackPolicy(env.observation_space, env.action_space)
-    BehaviourCloning(
+    BehaviorCloning(
         adam, BCConfig(learning_rate=0.05, epochs=20, batch_size=256, validation_fraction=0.0)
     ).fit(demos)
     exact = LinearFeedbackPolicy(env.observation_space, env.action_space)
-    BehaviourCloning(exact, LSTSQ).fit(demos)
+    BehaviorCloning(exact, LSTSQ).fit(demos)
     assert np.abs(adam.feedback_gain - K).max() > 1.0
     assert np.abs(exact.feedback_gain - K).max() < 1e-6
 
@@ -77,7 +77,7 @@ def test_lstsq_with_bias_and_noise_matches_the_normal_equations():
     data = dataclasses.replace(demos, actions=noisy)
     policy = LinearGaussianPolicy(env.observation_space, env.action_space, bias=True)
     ridge = 0.5
-    metrics = BehaviourCloning(policy, BCConfig(method="lstsq", ridge=ridge, validation_fraction=0.2)).fit(
+    metrics = BehaviorCloning(policy, BCConfig(method="lstsq", ridge=ridge, validation_fraction=0.2)).fit(
         data
     )
     # Reference: ridge normal equations on the training split (bias unpenalised), via the same split.
@@ -94,7 +94,7 @@ def test_lstsq_with_bias_and_noise_matches_the_normal_equations():
 def test_lstsq_refuses_what_it_cannot_fit():
     env, _, demos = expert_demos("cartpole", episodes=1)
     with pytest.raises(TypeError, match="lstsq.*GaussianMLPPolicy"):
-        BehaviourCloning(GaussianMLPPolicy(env.observation_space, env.action_space), LSTSQ)
+        BehaviorCloning(GaussianMLPPolicy(env.observation_space, env.action_space), LSTSQ)
     with pytest.raises(ValueError, match="BCConfig.method"):
         BCConfig(method="sgd")
     with pytest.raises(ValueError, match="BCConfig.ridge"):
@@ -113,7 +113,7 @@ def test_lstsq_refuses_what_it_cannot_fit():
     )
     policy = LinearFeedbackPolicy(env.observation_space, env.action_space)
     with pytest.raises(ValueError, match="span 3 of the 4 directions"):
-        BehaviourCloning(policy, LSTSQ).fit(one_state)
+        BehaviorCloning(policy, LSTSQ).fit(one_state)
     np.testing.assert_array_equal(policy.feedback_gain, 0.0)  # untouched
-    BehaviourCloning(policy, BCConfig(method="lstsq", ridge=1e-6)).fit(one_state)
+    BehaviorCloning(policy, BCConfig(method="lstsq", ridge=1e-6)).fit(one_state)
     assert np.all(np.isfinite(policy.feedback_gain))

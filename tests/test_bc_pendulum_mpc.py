@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import torch
 
-from imitation import BCConfig, BehaviourCloning, collect_demonstrations
+from imitation import BCConfig, BehaviorCloning, collect_demonstrations
 from mbpg.policies import DeterministicMLPPolicy
 from mbpg.rollout import evaluate
 from planners import pendulum_swing_up_mpc
@@ -26,7 +26,7 @@ def _clone(env: gym.Env, demos, seed: int) -> DeterministicMLPPolicy:
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
         policy = DeterministicMLPPolicy(env.observation_space, env.action_space, hidden_sizes=(64, 64))
-    BehaviourCloning(policy, BCConfig(epochs=300, patience=30, batch_size=256, seed=seed)).fit(demos)
+    BehaviorCloning(policy, BCConfig(epochs=300, patience=30, batch_size=256, seed=seed)).fit(demos)
     return policy
 
 

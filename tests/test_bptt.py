@@ -280,7 +280,7 @@ def test_a_non_finite_gradient_is_refused_and_the_parameters_stay():
     with pytest.raises(NonFiniteUpdateError, match="BackpropThroughModel.*gradient step 3"):
         learner.learn(env, total_steps=20, progress=False)
     np.testing.assert_array_equal(policy.feedback_gain, before)
-    assert not learner.optimiser.state  # Adam's moments are as before the update (none yet)
+    assert not learner.optimizer.state  # Adam's moments are as before the update (none yet)
     assert learner.transitions is None and learner.total_steps == 0  # the refused batch is not kept
 
 

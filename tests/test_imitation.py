@@ -11,7 +11,7 @@ import torch
 from gymnasium import spaces
 
 import mbpg.envs  # noqa: F401  (registers the ids)
-from imitation.bc import BCConfig, BehaviourCloning
+from imitation.bc import BCConfig, BehaviorCloning
 from imitation.dagger import DAgger, DAggerConfig, MixturePolicy
 from imitation.demonstrations import Demonstrations, collect_demonstrations
 from mbpg.policies import LinearFeedbackPolicy, LinearGaussianPolicy, SoftmaxPolicy
@@ -70,7 +70,7 @@ def test_bc_recovers_the_lqr_gain(scalar_demos, kind):
         policy = LinearGaussianPolicy(env.observation_space, env.action_space, std=1.0, learn_std=False)
     else:
         policy = LinearFeedbackPolicy(env.observation_space, env.action_space)
-    metrics = BehaviourCloning(policy, FAST_BC).fit(demos)
+    metrics = BehaviorCloning(policy, FAST_BC).fit(demos)
     W = policy.gain if kind == "gaussian" else -policy.feedback_gain
     np.testing.assert_allclose(W, -K, atol=1e-3)
     assert len(metrics.train_loss) == 200 and metrics.validation_loss == () and not metrics.stopped_early
@@ -83,7 +83,7 @@ def test_bc_categorical_recovers_the_greedy_tabular_expert():
     demos = collect_demonstrations(expert, env, episodes=4, seed=1)
     assert set(np.unique(demos.observations)) == {0, 1}
     learner = SoftmaxPolicy(env.observation_space, env.action_space)
-    BehaviourCloning(learner, BCConfig(learning_rate=0.1, epochs=50, validation_fraction=0.0)).fit(demos)
+    BehaviorCloning(learner, BCConfig(learning_rate=0.1, epochs=50, validation_fraction=0.0)).fit(demos)
     states = np.array([0, 1])
     np.testing.assert_array_equal(
         learner.act(states, deterministic=True), expert.act(states, deterministic=True)
@@ -97,7 +97,7 @@ def test_bc_early_stopping_restores_the_best_epoch(scalar_demos):
     cfg = BCConfig(
         learning_rate=0.05, epochs=300, validation_fraction=0.2, patience=3, entropy_coef=0.01, seed=3
     )
-    metrics = BehaviourCloning(policy, cfg).fit(demos)
+    metrics = BehaviorCloning(policy, cfg).fit(demos)
     assert metrics.num_validation == 30 and metrics.num_train == 120
     assert len(metrics.validation_loss) == len(metrics.train_loss)
     assert metrics.validation_loss[metrics.best_epoch] == min(metrics.validation_loss)
@@ -111,7 +111,7 @@ def test_bc_is_deterministic_given_the_seed(scalar_demos):
     gains = []
     for _ in range(2):
         policy = LinearGaussianPolicy(env.observation_space, env.action_space)
-        BehaviourCloning(policy, BCConfig(epochs=5, seed=7)).fit(demos)
+        BehaviorCloning(policy, BCConfig(epochs=5, seed=7)).fit(demos)
         gains.append(torch.nn.utils.parameters_to_vector(policy.parameters()).detach().numpy())
     np.testing.assert_array_equal(gains[0], gains[1])
 
@@ -167,7 +167,7 @@ def test_mismatched_spaces_are_refused(scalar_demos):
     env = gym.make(LQ, preset="cartpole")
     policy = LinearGaussianPolicy(env.observation_space, env.action_space)
     with pytest.raises(ValueError, match="observation_space differs.*shape"):
-        BehaviourCloning(policy).fit(demos)
+        BehaviorCloning(policy).fit(demos)
     bounded = spaces.Box(-1.0, 1.0, (1,), np.float64)
     scalar = gym.make(LQ)
     with pytest.raises(ValueError, match="action_space differs.*low"):
@@ -189,7 +189,7 @@ def test_config_validation_names_the_field():
         DAggerConfig(beta_schedule="linear")
     env = gym.make(LQ)
     with pytest.raises(ValueError, match="entropy_coef"):
-        BehaviourCloning(
+        BehaviorCloning(
             LinearFeedbackPolicy(env.observation_space, env.action_space), BCConfig(entropy_coef=0.1)
         )
 
@@ -233,7 +233,7 @@ def test_bc_on_discrete_observations_with_a_start():
     import gymnasium as gym
     from gymnasium import spaces as sp
 
-    from imitation import BCConfig, BehaviourCloning, collect_demonstrations
+    from imitation import BCConfig, BehaviorCloning, collect_demonstrations
     from mbpg.policies import SoftmaxPolicy
 
     class Shifted(gym.Env):
@@ -259,7 +259,7 @@ def test_bc_on_discrete_observations_with_a_start():
 
     demos = collect_demonstrations(Expert(), Shifted(), episodes=40, seed=0)
     student = SoftmaxPolicy(Shifted.observation_space, Shifted.action_space)
-    BehaviourCloning(student, BCConfig(learning_rate=0.5, epochs=50, seed=0)).fit(demos)
+    BehaviorCloning(student, BCConfig(learning_rate=0.5, epochs=50, seed=0)).fit(demos)
     np.testing.assert_array_equal(student.act(np.array([3, 4]), deterministic=True), [1, 0])
 
 
@@ -268,9 +268,9 @@ def test_bc_counts_its_optimizer_steps(scalar_demos):
     env = gym.make(LQ)
     policy = LinearFeedbackPolicy(env.observation_space, env.action_space)
     cfg = BCConfig(epochs=3, batch_size=64, validation_fraction=0.0, patience=None)
-    metrics = BehaviourCloning(policy, cfg).fit(demos)
+    metrics = BehaviorCloning(policy, cfg).fit(demos)
     assert metrics.optimizer_steps == 3 * 3  # 150 transitions in batches of 64: 3 per epoch
-    lstsq = BehaviourCloning(policy, BCConfig(method="lstsq", validation_fraction=0.0)).fit(demos)
+    lstsq = BehaviorCloning(policy, BCConfig(method="lstsq", validation_fraction=0.0)).fit(demos)
     assert lstsq.optimizer_steps == 0
 
 

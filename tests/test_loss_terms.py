@@ -23,7 +23,7 @@ from mbpg.learners import (
     TD3,
     TRPO,
     A2CConfig,
-    BehaviourCloningTerm,
+    BehaviorCloningTerm,
     DDPGConfig,
     KLAnchor,
     LossContext,
@@ -193,9 +193,9 @@ def test_squared_distance_anchor_on_a_hand_built_batch():
     assert float(value.detach()) == pytest.approx(0.5 * 2.0 * 2.125, rel=1e-12)
 
 
-def test_behaviour_cloning_gradient_is_the_bc_loss_gradient():
+def test_behavior_cloning_gradient_is_the_bc_loss_gradient():
     policy = cartpole_policy()
-    term = BehaviourCloningTerm(DEMOS_CARTPOLE, coef=0.3, batch_size=16, seed=5)
+    term = BehaviorCloningTerm(DEMOS_CARTPOLE, coef=0.3, batch_size=16, seed=5)
     term.bind(stochastic_learner(policy))
     obs = torch.zeros(3, 4)
     value = term(LossContext(policy=policy, obs=obs, distribution=policy.distribution(obs)))
@@ -210,10 +210,10 @@ def test_behaviour_cloning_gradient_is_the_bc_loss_gradient():
     assert not torch.equal(term.sample()[0], o)
 
 
-def test_behaviour_cloning_of_a_deterministic_policy_is_td3_bc_squared_error():
+def test_behavior_cloning_of_a_deterministic_policy_is_td3_bc_squared_error():
     policy = pendulum_actor()
     demos = SimpleNamespace(observations=DEMOS_PENDULUM[0], actions=DEMOS_PENDULUM[1])  # as Demonstrations
-    term = BehaviourCloningTerm(demos, coef=0.4, batch_size=8, seed=1)
+    term = BehaviorCloningTerm(demos, coef=0.4, batch_size=8, seed=1)
     term.bind(dpg_learner(policy))
     obs = torch.zeros(4, 3)
     q = torch.tensor([1.0, -2.0, 3.0, -6.0])  # mean |Q| = 3
@@ -334,8 +334,8 @@ def test_trpo_subtracts_the_term_from_the_surrogate_it_ascends(monkeypatch):
 
 
 def test_trpo_line_search_sees_the_same_bc_rows_at_every_trial():
-    term = BehaviourCloningTerm(DEMOS_CARTPOLE, coef=1.0, batch_size=8, seed=2)
-    cfg = TRPOConfig(n_steps=64, n_critic_updates=1, target_kl=1e-6, line_search_max_iter=5)
+    term = BehaviorCloningTerm(DEMOS_CARTPOLE, coef=1.0, batch_size=8, seed=2)
+    cfg = TRPOConfig(n_steps=64, n_critic_updates=1, target_kl=1e-6, line_search_max_iterations=5)
     learner = TRPO(cartpole_policy(), cfg, loss_terms=[term])
     sampler = Sampler("CartPole-v1", seed=0)
     for _ in range(2):
@@ -406,14 +406,14 @@ def build(kind, seed=3):
         cfg = PPOConfig(n_steps=64, batch_size=32, n_epochs=2, value_hidden_sizes=(16,), seed=seed)
         terms = [
             KLAnchor(perturbed(policy), coef=1.0, decay=0.8),
-            BehaviourCloningTerm(DEMOS_CARTPOLE, coef=0.5, decay=0.9, batch_size=16, seed=seed),
+            BehaviorCloningTerm(DEMOS_CARTPOLE, coef=0.5, decay=0.9, batch_size=16, seed=seed),
         ]
         return PPO(policy, cfg, loss_terms=terms), "CartPole-v1"
     policy = DeterministicMLPPolicy(PENDULUM.observation_space, PENDULUM.action_space, hidden_sizes=(16,))
     cfg = TD3Config(learning_starts=50, batch_size=16, buffer_size=1000, critic_hidden_sizes=(16,), seed=seed)
     terms = [
         SquaredDistanceAnchor(perturbed(policy), coef=0.4, decay=0.99),
-        BehaviourCloningTerm(DEMOS_PENDULUM, coef=0.2, decay=0.99, batch_size=16, seed=seed),
+        BehaviorCloningTerm(DEMOS_PENDULUM, coef=0.2, decay=0.99, batch_size=16, seed=seed),
     ]
     return TD3(policy, cfg, loss_terms=terms), "Pendulum-v1"
 
@@ -461,7 +461,7 @@ def test_killed_run_with_loss_terms_resumes_bitwise(kind, tmp_path):
     assert 0 < resumed_at < a.iteration
     for x, y in zip(a.loss_terms, b.loss_terms, strict=True):
         assert x.coef == y.coef and x.coef < 0.5
-        if isinstance(x, BehaviourCloningTerm):
+        if isinstance(x, BehaviorCloningTerm):
             assert torch.equal(x.generator.get_state(), y.generator.get_state())
     keys = [k for u in ra.updates for k in u.values if k.startswith("loss_term/")]
     assert {k.split("/")[1] for k in keys} == {t.name for t in a.loss_terms}
@@ -506,7 +506,7 @@ def test_a_checkpoint_with_other_terms_is_refused_and_the_learner_is_unchanged(t
         with pytest.raises(
             ValueError,
             match=r"terms\.pt: the checkpoint's loss terms are \['kl_anchor' \(KLAnchor\), "
-            rf"'behaviour_cloning' \(BehaviourCloningTerm\)\], this PPO learner's are {names}",
+            rf"'behavior_cloning' \(BehaviorCloningTerm\)\], this PPO learner's are {names}",
         ):
             plain.load(tmp_path / "terms.pt")
         assert torch.equal(params(plain.policy), before[0]) and torch.equal(params(plain.critic), before[1])
@@ -522,8 +522,8 @@ def test_a_checkpoint_with_other_terms_is_refused_and_the_learner_is_unchanged(t
 
 
 def test_a_bc_state_from_other_demonstrations_is_refused():
-    term = BehaviourCloningTerm(DEMOS_CARTPOLE, coef=1.0, seed=0)
-    other = BehaviourCloningTerm((DEMOS_CARTPOLE[0][:10], DEMOS_CARTPOLE[1][:10]), coef=1.0, seed=0)
+    term = BehaviorCloningTerm(DEMOS_CARTPOLE, coef=1.0, seed=0)
+    other = BehaviorCloningTerm((DEMOS_CARTPOLE[0][:10], DEMOS_CARTPOLE[1][:10]), coef=1.0, seed=0)
     with pytest.raises(ValueError, match="drawn from 40 demonstration rows, this term has 10"):
         other.load_state_dict(term.state_dict())
 
@@ -565,16 +565,16 @@ def test_terms_that_do_not_fit_are_refused_naming_the_term_and_the_misfit():
     with pytest.raises(
         ValueError, match=r"demonstrations' observations expected shape \[N, 4\].*got \[40, 3\]"
     ):
-        PPO(policy, loss_terms=[BehaviourCloningTerm(DEMOS_PENDULUM, coef=1.0, seed=0)])
+        PPO(policy, loss_terms=[BehaviorCloningTerm(DEMOS_PENDULUM, coef=1.0, seed=0)])
     with pytest.raises(ValueError, match=r"demonstrations' actions expected indices \[N\] in \[0, 2\)"):
         PPO(
             policy,
-            loss_terms=[BehaviourCloningTerm((DEMOS_CARTPOLE[0], DEMOS_CARTPOLE[1] + 2), coef=1, seed=0)],
+            loss_terms=[BehaviorCloningTerm((DEMOS_CARTPOLE[0], DEMOS_CARTPOLE[1] + 2), coef=1, seed=0)],
         )
     with pytest.raises(TypeError, match="demonstrations expected an object with observations and actions"):
-        BehaviourCloningTerm(np.zeros((3, 4)), coef=1.0, seed=0)
+        BehaviorCloningTerm(np.zeros((3, 4)), coef=1.0, seed=0)
     with pytest.raises(ValueError, match="batch_size expected a positive integer, got 0"):
-        BehaviourCloningTerm(DEMOS_CARTPOLE, coef=1.0, seed=0, batch_size=0)
+        BehaviorCloningTerm(DEMOS_CARTPOLE, coef=1.0, seed=0, batch_size=0)
 
 
 def test_learners_refuse_bad_term_lists_and_bad_term_values():

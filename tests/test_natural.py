@@ -172,11 +172,11 @@ def test_conjugate_gradient_solves_a_positive_definite_system():
     M = rng.normal(size=(6, 6))
     M = torch.as_tensor(M @ M.T + 0.1 * np.eye(6))
     b = torch.as_tensor(rng.normal(size=6))
-    x = conjugate_gradient(lambda v: M @ v, b, iters=50, tol=1e-20)
+    x = conjugate_gradient(lambda v: M @ v, b, max_iterations=50, tolerance=1e-20)
     np.testing.assert_allclose(x.numpy(), np.linalg.solve(M.numpy(), b.numpy()), rtol=1e-8)
     np.testing.assert_allclose(damped_solve(M, b, 1e-3).numpy(), np.linalg.solve(M + 1e-3 * torch.eye(6), b))
-    with pytest.raises(ValueError, match="iters"):
-        conjugate_gradient(lambda v: v, b, iters=0)
+    with pytest.raises(ValueError, match="max_iterations"):
+        conjugate_gradient(lambda v: v, b, max_iterations=0)
 
 
 @pytest.mark.parametrize(

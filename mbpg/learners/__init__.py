@@ -29,7 +29,7 @@ BackpropThroughModel       analytic gradients through a model (SVG/PILCO)  deter
 =========================  ==============================================  =====================
 
 Loss terms (:mod:`mbpg.learners.loss_terms`: :class:`KLAnchor`, :class:`SquaredDistanceAnchor`,
-:class:`BehaviourCloningTerm`, or any :class:`LossTerm`) are added to the policy loss of PPO, A2C,
+:class:`BehaviorCloningTerm`, or any :class:`LossTerm`) are added to the policy loss of PPO, A2C,
 TRPO, DDPG and TD3 through their ``loss_terms=`` keyword.
 """
 
@@ -49,7 +49,7 @@ from mbpg.learners.finite_difference import (
 from mbpg.learners.importance_sampling import ImportanceSampledPG, ImportanceSampledPGConfig
 from mbpg.learners.likelihood_ratio import GPOMDP, LikelihoodRatioConfig, Reinforce
 from mbpg.learners.loss_terms import (
-    BehaviourCloningTerm,
+    BehaviorCloningTerm,
     KLAnchor,
     LossContext,
     LossTerm,
@@ -93,7 +93,7 @@ __all__ = [
     "A2CConfig",
     "COPDACQConfig",
     "BatchLearner",
-    "BehaviourCloningTerm",
+    "BehaviorCloningTerm",
     "KLAnchor",
     "LossContext",
     "LossTerm",

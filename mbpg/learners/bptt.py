@@ -258,7 +258,7 @@ def imagined_return(
     return total
 
 
-class _Behaviour:
+class _Behavior:
     """The real-world behaviour: uniformly random actions first, then the policy (a deterministic
     one plus Gaussian noise if configured), with the learner's seeded generators."""
 
@@ -367,21 +367,21 @@ class BackpropThroughModel(BatchLearner):
             )
         self.model = model
         self.reward_fn = reward_fn
-        self.optimiser = torch.optim.Adam(policy.parameters(), lr=config.learning_rate)
+        self.optimizer = torch.optim.Adam(policy.parameters(), lr=config.learning_rate)
         self.value: torch.nn.Module | None = None
-        self.value_optimiser: torch.optim.Optimizer | None = None
+        self.value_optimizer: torch.optim.Optimizer | None = None
         if config.terminal_value:
             dtype = next(policy.parameters()).dtype
             gen = torch.Generator().manual_seed(config.seed + 5)
             self.value = _value_mlp(n, config.value_hidden_sizes, dtype=dtype, generator=gen)
-            self.value_optimiser = torch.optim.Adam(self.value.parameters(), lr=config.value_learning_rate)
+            self.value_optimizer = torch.optim.Adam(self.value.parameters(), lr=config.value_learning_rate)
         self.rng = np.random.default_rng(config.seed + 2)
         self.act_generator = torch.Generator().manual_seed(config.seed + 3)
         self.imagination_generator = torch.Generator().manual_seed(config.seed + 4)
         self.fit_count = 0
         self._data: Transitions | None = None
         super().__init__(policy, config)
-        self._behaviour = _Behaviour(self)
+        self._behavior = _Behavior(self)
 
     @property
     def transitions(self) -> Transitions | None:
@@ -391,7 +391,7 @@ class BackpropThroughModel(BatchLearner):
     def collect(self, sampler: Any) -> Batch:
         # A batch is sampled at once, so the switch from random actions to the policy happens at a
         # batch boundary (initial_steps is rounded up to whole batches).
-        return sampler.sample(self._behaviour, steps=self.config.batch_steps)
+        return sampler.sample(self._behavior, steps=self.config.batch_steps)
 
     def update(self, batch: Batch) -> dict[str, float]:
         new = Transitions.from_batch(batch)
@@ -407,11 +407,11 @@ class BackpropThroughModel(BatchLearner):
         starts_all = torch.as_tensor(data.states, dtype=dtype)
         params = [p for p in self._policy.parameters() if p.requires_grad]
         # Kept so that a non-finite step later in this update can restore everything before raising.
-        saved = (copy.deepcopy(self._policy.state_dict()), copy.deepcopy(self.optimiser.state_dict()))
+        saved = (copy.deepcopy(self._policy.state_dict()), copy.deepcopy(self.optimizer.state_dict()))
         if self.value is not None:
             saved += (
                 copy.deepcopy(self.value.state_dict()),
-                copy.deepcopy(self.value_optimiser.state_dict()),
+                copy.deepcopy(self.value_optimizer.state_dict()),
             )
         cfg = self.config
         returns, norms, value_losses = [], [], []
@@ -434,14 +434,14 @@ class BackpropThroughModel(BatchLearner):
                 terminal_value=self.value,
             )
             ret = per_start.mean()
-            self.optimiser.zero_grad()
+            self.optimizer.zero_grad()
             (-ret).backward()
             norm = torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)
             finite = {"imagined_return": ret, "gradient_norm": norm}
             if self.value is not None:
                 # Regress V(o_0) on the bootstrapped return (the backward above also reached V's
                 # parameters through V(o_H): cleared first, V moves by its own loss only).
-                self.value_optimiser.zero_grad()
+                self.value_optimizer.zero_grad()
                 value_loss = ((self.value(starts).reshape(-1) - per_start.detach()) ** 2).mean()
                 value_loss.backward()
                 finite["value_loss"] = value_loss
@@ -449,16 +449,16 @@ class BackpropThroughModel(BatchLearner):
                 check_finite(self.name, self.iteration, **finite)
             except NonFiniteUpdateError as error:
                 self._policy.load_state_dict(saved[0])
-                self.optimiser.load_state_dict(saved[1])
-                self.optimiser.zero_grad()
+                self.optimizer.load_state_dict(saved[1])
+                self.optimizer.zero_grad()
                 if self.value is not None:
                     self.value.load_state_dict(saved[2])
-                    self.value_optimiser.load_state_dict(saved[3])
-                    self.value_optimiser.zero_grad()
+                    self.value_optimizer.load_state_dict(saved[3])
+                    self.value_optimizer.zero_grad()
                 raise NonFiniteUpdateError(f"{error} (at gradient step {k} of this update)") from None
-            self.optimiser.step()
+            self.optimizer.step()
             if self.value is not None:
-                self.value_optimiser.step()
+                self.value_optimizer.step()
                 value_losses.append(float(value_loss.detach()))
             returns.append(float(ret.detach()))
             norms.append(float(norm))
@@ -478,7 +478,7 @@ class BackpropThroughModel(BatchLearner):
         stored = transitions_state(self._data)
         state = {
             "transitions": stored,
-            "optimiser": self.optimiser.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
             "fit_count": self.fit_count,
             "rng": numpy_generator_state(self.rng),
             "act_generator": self.act_generator.get_state(),
@@ -486,7 +486,7 @@ class BackpropThroughModel(BatchLearner):
         }
         if self.value is not None:
             state["value"] = self.value.state_dict()
-            state["value_optimiser"] = self.value_optimiser.state_dict()
+            state["value_optimizer"] = self.value_optimizer.state_dict()
         if isinstance(self.model, EnsembleModel):
             state["model"] = self.model.state_dict()
             state["model_sample_generator"] = self.model._sample_generator.get_state()
@@ -494,7 +494,7 @@ class BackpropThroughModel(BatchLearner):
 
     def load_extra_state(self, state: dict[str, Any]) -> None:
         self._data = transitions_from_state(state["transitions"])
-        self.optimiser.load_state_dict(state["optimiser"])
+        self.optimizer.load_state_dict(state["optimizer"])
         self.fit_count = int(state["fit_count"])
         restore_numpy_generator(self.rng, state["rng"])
         self.act_generator.set_state(state["act_generator"])
@@ -506,7 +506,7 @@ class BackpropThroughModel(BatchLearner):
             )
         if self.value is not None:
             self.value.load_state_dict(state["value"])
-            self.value_optimiser.load_state_dict(state["value_optimiser"])
+            self.value_optimizer.load_state_dict(state["value_optimizer"])
         if isinstance(self.model, EnsembleModel):
             if "model" not in state:
                 raise ValueError(f"{self.name}: the checkpoint holds no ensemble, but this learner has one")

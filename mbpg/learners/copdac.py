@@ -87,7 +87,7 @@ class COPDACQConfig:
         return self.n_steps * self.num_envs
 
 
-class _Behaviour:
+class _Behavior:
     """``beta(.|s) = mu(s) + sigma N(0, I)``, clipped to the action bounds, as a Policy."""
 
     def __init__(self, learner: COPDACQ) -> None:
@@ -126,15 +126,15 @@ class COPDACQ(BatchLearner):
         self.value = LinearValue(policy.observation_space, features=config.state_features)
         self.critic_weight = torch.zeros(flat_parameters(policy).numel(), dtype=torch.float64)
         """``w [D]``, one weight per policy parameter."""
-        self._behaviour = _Behaviour(self)
+        self._behavior = _Behavior(self)
 
     @property
-    def behaviour(self) -> _Behaviour:
+    def behavior(self) -> _Behavior:
         """The exploring behaviour policy (a Policy)."""
-        return self._behaviour
+        return self._behavior
 
     def collect(self, sampler: Any) -> Batch:
-        return sampler.sample(self._behaviour, steps=self.config.batch_steps)
+        return sampler.sample(self._behavior, steps=self.config.batch_steps)
 
     def jacobians(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(mu(s) [M, act_dim], d mu / d theta [M, act_dim, D])`` per sample."""
@@ -148,11 +148,6 @@ class COPDACQ(BatchLearner):
         jac, out = vmap(jacrev(mu, has_aux=True), in_dims=(None, 0))(params, obs)
         flat = torch.cat([jac[n].reshape(len(obs), out.shape[1], -1) for n in params], dim=2)
         return out.double(), flat.double()
-
-    def compatible_features(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """``phi(s, a) = grad_theta mu(s) (a - mu(s))``: ``[M, D]``."""
-        mu, jac = self.jacobians(obs)
-        return torch.einsum("mad,ma->md", jac, actions.double().reshape(mu.shape) - mu)
 
     def update(self, batch: Batch) -> dict[str, float]:
         cfg, f = self.config, batch.flat()

@@ -14,7 +14,7 @@ initial uniformly random steps are drawn from the learner's own seeded generator
 Loss terms (:mod:`mbpg.learners.loss_terms`, ``TD3(policy, config, loss_terms=(...))``) are added to
 the actor's loss ``-mean Q(s, mu(s))`` at every actor step, e.g.
 :class:`~mbpg.learners.loss_terms.SquaredDistanceAnchor` (TD3+BC's pull towards a cloned policy) or
-:class:`~mbpg.learners.loss_terms.BehaviourCloningTerm`; their ``after_update`` runs after every
+:class:`~mbpg.learners.loss_terms.BehaviorCloningTerm`; their ``after_update`` runs after every
 actor step.
 """
 
@@ -320,12 +320,7 @@ class DDPG(BatchLearner):
 
     def load_extra_state(self, state: dict[str, Any]) -> None:
         # Checked before anything is loaded: a refused checkpoint leaves the learner as it was.
-        if "anchor" in state:
-            raise ValueError(
-                f"{self.name}: the checkpoint was written with anchor_policy=, which loss_terms="
-                "(SquaredDistanceAnchor(...),) has replaced; it cannot be loaded into this version"
-            )
-        self.load_loss_terms_state(state.get("loss_terms"), self.name)
+        self.load_loss_terms_state(state["loss_terms"], self.name)
         self.critics.load_state_dict(state["critics"])
         self.actor_target.load_state_dict(state["actor_target"])
         self.critic_target.load_state_dict(state["critic_target"])

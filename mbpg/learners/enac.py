@@ -83,9 +83,9 @@ class ENACConfig:
     """Regression solve: ``"direct"``, ``"cg"`` or ``"auto"`` (direct up to ``direct_max_dim``)."""
     direct_max_dim: int = 512
     """Largest parameter count solved directly under ``solver="auto"``."""
-    cg_iters: int = 20
+    cg_max_iterations: int = 20
     """Conjugate-gradient iterations."""
-    cg_tol: float = 1e-10
+    cg_tolerance: float = 1e-10
     """Conjugate-gradient stop on the squared residual."""
     num_envs: int = 8
     """Parallel environments the episodes are drawn from."""
@@ -98,8 +98,10 @@ class ENACConfig:
                 raise ValueError(
                     f"ENACConfig.{field}: expected one of {allowed}, got {getattr(self, field)!r}"
                 )
-        check_positive(self, "learning_rate", "max_kl", "ridge", "damping", "cg_tol")
-        check_positive(self, "batch_episodes", "num_envs", "direct_max_dim", "cg_iters", integer=True)
+        check_positive(self, "learning_rate", "max_kl", "ridge", "damping", "cg_tolerance")
+        check_positive(
+            self, "batch_episodes", "num_envs", "direct_max_dim", "cg_max_iterations", integer=True
+        )
         if self.batch_episodes < 2:
             raise ValueError(
                 f"ENACConfig.batch_episodes: expected at least 2 (the regression fits w and a constant), "
@@ -143,8 +145,8 @@ class ENAC(BatchLearner):
                 c,
                 damping=lam,
                 fisher_product=lambda v: phi_c.T @ (phi_c @ v) / E,
-                cg_iters=cfg.cg_iters,
-                cg_tol=cfg.cg_tol,
+                cg_max_iterations=cfg.cg_max_iterations,
+                cg_tolerance=cfg.cg_tolerance,
             )
         J = float(R.mean() - phi.mean(dim=0) @ w)
         return w, {

@@ -197,8 +197,8 @@ class ImportanceSampledPG(BatchLearner):
         with torch.no_grad():
             step = log_probs(self._policy, new).double().numpy()
         recorded = np.where(new.mask, new.log_probs, 0.0)
-        tol = 1e4 * torch.finfo(next(self._policy.parameters()).dtype).eps
-        if not np.all(np.abs(step - recorded) <= tol * (1.0 + np.abs(recorded))):
+        tolerance = 1e4 * torch.finfo(next(self._policy.parameters()).dtype).eps
+        if not np.all(np.abs(step - recorded) <= tolerance * (1.0 + np.abs(recorded))):
             raise ValueError(
                 f"{self.name}: the batch's log-probs differ from the current policy's (largest gap "
                 f"{np.nanmax(np.abs(step - recorded)):.3g}); add_batch needs a batch collected by the "

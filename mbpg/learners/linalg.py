@@ -22,27 +22,27 @@ import torch
 def conjugate_gradient(
     matvec: Callable[[torch.Tensor], torch.Tensor],
     b: torch.Tensor,
-    iters: int = 10,
-    tol: float = 1e-10,
+    max_iterations: int = 10,
+    tolerance: float = 1e-10,
 ) -> torch.Tensor:
     """Approximate ``x = M^-1 b`` for a symmetric positive-definite ``M`` given only ``v -> M v``.
 
-    ``b [D]``; at most ``iters`` iterations (exact after ``D`` in exact arithmetic); stops when the
-    squared residual ``|b - M x|^2`` falls below ``tol``. Starts from ``x = 0``, so after one
+    ``b [D]``; at most ``max_iterations`` iterations (exact after ``D`` in exact arithmetic); stops
+    when the squared residual ``|b - M x|^2`` falls below ``tolerance``. Starts from ``x = 0``, so after one
     iteration ``x`` is the steepest-descent step along ``b`` and ``b' x > 0`` always. A direction of
     non-positive curvature (``p' M p <= 0``, impossible for a damped Fisher but possible for a buggy
     ``matvec``) stops the iteration with the current ``x`` rather than dividing by it.
     """
-    if iters < 1:
-        raise ValueError(f"iters: expected a positive integer, got {iters}")
-    if tol < 0:
-        raise ValueError(f"tol: expected a non-negative number, got {tol}")
+    if max_iterations < 1:
+        raise ValueError(f"max_iterations: expected a positive integer, got {max_iterations}")
+    if tolerance < 0:
+        raise ValueError(f"tolerance: expected a non-negative number, got {tolerance}")
     x = torch.zeros_like(b)
     r = b.clone()
     p = b.clone()
     rr = torch.dot(r, r)
-    for _ in range(iters):
-        if rr <= tol:
+    for _ in range(max_iterations):
+        if rr <= tolerance:
             break
         Mp = matvec(p)
         curvature = torch.dot(p, Mp)

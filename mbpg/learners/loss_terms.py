@@ -25,7 +25,7 @@ The terms here are the imitate-then-refine pulls towards a policy cloned from de
   behaviour cloning on the anchor and the policy must keep covering what the anchor does;
 * :class:`SquaredDistanceAnchor`: the deterministic counterpart for DDPG/TD3, scaled as TD3+BC
   (Fujimoto & Gu 2021, "A minimalist approach to offline reinforcement learning", Eq. 3);
-* :class:`BehaviourCloningTerm`: behaviour cloning on a minibatch of demonstrations, the augmented
+* :class:`BehaviorCloningTerm`: behaviour cloning on a minibatch of demonstrations, the augmented
   loss of DAPG (Rajeswaran et al. 2018, "Learning complex dexterous manipulation with deep
   reinforcement learning and demonstrations", Eq. 6) for stochastic policies and TD3+BC's
   squared error for deterministic ones.
@@ -332,7 +332,7 @@ class SquaredDistanceAnchor(_AnchorTerm):
         return self.coef * ctx.q_values.detach().abs().mean() * distance
 
 
-class BehaviourCloningTerm(_DecayingTerm):
+class BehaviorCloningTerm(_DecayingTerm):
     """Behaviour cloning on a minibatch of demonstrations, drawn anew at every call.
 
     Each call draws ``batch_size`` rows ``(s_d, a_d)`` uniformly with replacement from the
@@ -368,10 +368,10 @@ class BehaviourCloningTerm(_DecayingTerm):
         decay: float = 1.0,
         batch_size: int = 256,
         seed: int,
-        name: str = "behaviour_cloning",
+        name: str = "behavior_cloning",
     ) -> None:
         super().__init__(coef=coef, decay=decay, name=name)
-        label = f"BehaviourCloningTerm {name!r}"
+        label = f"BehaviorCloningTerm {name!r}"
         if isinstance(batch_size, bool) or not isinstance(batch_size, (int, np.integer)) or batch_size < 1:
             raise ValueError(f"{label}: batch_size expected a positive integer, got {batch_size!r}")
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
@@ -411,7 +411,7 @@ class BehaviourCloningTerm(_DecayingTerm):
 
     def bind(self, learner: Any) -> None:
         policy = learner.policy
-        label = f"BehaviourCloningTerm {self.name!r}"
+        label = f"BehaviorCloningTerm {self.name!r}"
         obs_space, act_space = policy.observation_space, policy.action_space
         if isinstance(obs_space, spaces.Discrete):
             obs_shape: tuple[int, ...] = ()
@@ -461,7 +461,7 @@ class BehaviourCloningTerm(_DecayingTerm):
 
     def __call__(self, ctx: LossContext) -> torch.Tensor:
         if self._deterministic is None:
-            raise RuntimeError(f"BehaviourCloningTerm {self.name!r}: used before bind(learner)")
+            raise RuntimeError(f"BehaviorCloningTerm {self.name!r}: used before bind(learner)")
         obs, actions = self.sample()
         if not self._deterministic:
             return self.coef * -ctx.policy.log_prob(obs, actions).mean()
@@ -476,7 +476,7 @@ class BehaviourCloningTerm(_DecayingTerm):
         _require_keys(self, state, ("coef", "generator", "rows"))
         if int(state["rows"]) != self.num_demonstrations:
             raise ValueError(
-                f"BehaviourCloningTerm {self.name!r}: the saved state was drawn from {int(state['rows'])} "
+                f"BehaviorCloningTerm {self.name!r}: the saved state was drawn from {int(state['rows'])} "
                 f"demonstration rows, this term has {self.num_demonstrations}"
             )
         self.generator.set_state(state["generator"])

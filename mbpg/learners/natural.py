@@ -90,8 +90,8 @@ def natural_gradient(
     damping: float,
     fisher: torch.Tensor | None = None,
     fisher_product: Callable[[torch.Tensor], torch.Tensor] | None = None,
-    cg_iters: int = 20,
-    cg_tol: float = 1e-10,
+    cg_max_iterations: int = 20,
+    cg_tolerance: float = 1e-10,
 ) -> torch.Tensor:
     """``(F + damping I)^-1 g``: directly from ``fisher [D, D]``, or by CG on ``fisher_product``.
 
@@ -101,7 +101,12 @@ def natural_gradient(
         raise ValueError("natural_gradient: give exactly one of fisher and fisher_product")
     if fisher is not None:
         return damped_solve(fisher, gradient, damping)
-    return conjugate_gradient(lambda v: fisher_product(v) + damping * v, gradient, cg_iters, cg_tol)
+    return conjugate_gradient(
+        lambda v: fisher_product(v) + damping * v,
+        gradient,
+        max_iterations=cg_max_iterations,
+        tolerance=cg_tolerance,
+    )
 
 
 def kl_step_size(gradient: torch.Tensor, direction: torch.Tensor, max_kl: float) -> float:
@@ -138,9 +143,9 @@ class NaturalPGConfig:
     ``direct_max_dim`` parameters)."""
     direct_max_dim: int = 512
     """Largest parameter count solved directly under ``solver="auto"``."""
-    cg_iters: int = 20
+    cg_max_iterations: int = 20
     """Conjugate-gradient iterations."""
-    cg_tol: float = 1e-10
+    cg_tolerance: float = 1e-10
     """Conjugate-gradient stop on the squared residual."""
     num_envs: int = 8
     """Parallel environments the episodes are drawn from."""
@@ -158,8 +163,10 @@ class NaturalPGConfig:
                 raise ValueError(
                     f"NaturalPGConfig.{field}: expected one of {allowed}, got {getattr(self, field)!r}"
                 )
-        check_positive(self, "max_kl", "learning_rate", "damping", "cg_tol")
-        check_positive(self, "batch_episodes", "num_envs", "direct_max_dim", "cg_iters", integer=True)
+        check_positive(self, "max_kl", "learning_rate", "damping", "cg_tolerance")
+        check_positive(
+            self, "batch_episodes", "num_envs", "direct_max_dim", "cg_max_iterations", integer=True
+        )
         check_unit_interval(self, "discount")
 
 
@@ -190,8 +197,8 @@ def solve_natural(
     damping: float,
     solver: str,
     direct_max_dim: int,
-    cg_iters: int,
-    cg_tol: float,
+    cg_max_iterations: int,
+    cg_tolerance: float,
 ) -> tuple[torch.Tensor, Callable[[torch.Tensor], torch.Tensor], float]:
     """``(d, v -> F v, lambda)``: the damped natural direction of ``gradient`` under the score Fisher
     (:func:`fisher_operator` for the arguments)."""
@@ -201,7 +208,13 @@ def solve_natural(
     if F is not None:
         return natural_gradient(gradient, damping=lam, fisher=F), fvp, lam
     return (
-        natural_gradient(gradient, damping=lam, fisher_product=fvp, cg_iters=cg_iters, cg_tol=cg_tol),
+        natural_gradient(
+            gradient,
+            damping=lam,
+            fisher_product=fvp,
+            cg_max_iterations=cg_max_iterations,
+            cg_tolerance=cg_tolerance,
+        ),
         fvp,
         lam,
     )
@@ -244,8 +257,8 @@ class NaturalPG(BatchLearner):
             damping=cfg.damping,
             solver=cfg.solver,
             direct_max_dim=cfg.direct_max_dim,
-            cg_iters=cfg.cg_iters,
-            cg_tol=cfg.cg_tol,
+            cg_max_iterations=cfg.cg_max_iterations,
+            cg_tolerance=cfg.cg_tolerance,
         )
         return d, g, {"fisher_product": fvp, "damping": lam, **info}
 

@@ -13,7 +13,7 @@ Per update, on ``n_steps`` steps from each of ``num_envs`` environments:
 Loss terms (:mod:`mbpg.learners.loss_terms`: ``PPO(policy, config, loss_terms=(...))``) are added to
 ``L`` on every minibatch, e.g. :class:`~mbpg.learners.loss_terms.KLAnchor` (a decaying
 ``KL(pi_anchor || pi)`` that keeps a policy cloned by behaviour cloning from collapsing while RL
-starts) or :class:`~mbpg.learners.loss_terms.BehaviourCloningTerm` (DAPG's augmented loss); their
+starts) or :class:`~mbpg.learners.loss_terms.BehaviorCloningTerm` (DAPG's augmented loss); their
 ``after_update`` runs once per update.
 
 The figures CleanRL logs are reported: ``approx_kl`` (the ``(rho - 1) - log rho`` estimator),
@@ -338,11 +338,6 @@ class PPO(BatchLearner):
         return state
 
     def load_extra_state(self, state: dict[str, Any]) -> None:
-        if "anchor" in state:
-            raise ValueError(
-                f"{self.name}: the checkpoint was written with anchor_policy=, which loss_terms="
-                "(KLAnchor(...),) has replaced; it cannot be loaded into this version"
-            )
         self.critic.load_state_dict(state["critic"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.generator.set_state(state["generator"])

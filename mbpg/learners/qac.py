@@ -86,14 +86,6 @@ class QAC(OnlineActorCritic):
             raise ValueError(f"QACConfig.features: expected a tensor [{len(obs)}, F], got {out!r:.80}")
         return out.double()
 
-    def q_value(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """``Q_w(s, a) = phi(s, a)^T w (+ V_v(s))``: ``[B]``."""
-        q = self.features(obs, actions) @ self.critic_weight
-        if self.baseline is not None:
-            with torch.no_grad():
-                q = q + self.baseline(obs)
-        return q
-
     def update(self, batch: Batch) -> dict[str, float]:
         cfg, f = self.config, batch.flat()
         obs, next_obs = torch.as_tensor(f["obs"]), torch.as_tensor(f["next_obs"])

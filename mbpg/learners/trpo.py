@@ -18,7 +18,7 @@ gradient ``g`` gives the step direction ``F^-1 g`` (the Fisher matrix stays the 
 line search accepts the first trial where that whole objective improves and the KL bound holds.
 Every trial re-evaluates the terms at the trial's parameters starting from the state they had when
 ``g`` was computed (:meth:`~mbpg.learners.base.BatchLearner.loss_terms_snapshot`), so a term that
-draws a minibatch (:class:`~mbpg.learners.loss_terms.BehaviourCloningTerm`) sees the same rows at
+draws a minibatch (:class:`~mbpg.learners.loss_terms.BehaviorCloningTerm`) sees the same rows at
 ``theta_old`` and at every trial, and draws once per update however many trials run; only the
 evaluation at ``theta_old`` is logged.
 """
@@ -66,13 +66,13 @@ class TRPOConfig:
     """Discount ``gamma``."""
     gae_lambda: float = 0.95
     """GAE's ``lambda``."""
-    cg_max_steps: int = 15
+    cg_max_iterations: int = 15
     """Conjugate-gradient iterations for ``F^-1 g``."""
     cg_damping: float = 0.1
     """``lambda`` of the damped Fisher ``F + lambda I``."""
     line_search_shrink: float = 0.8
     """Factor by which each line-search trial shortens the step."""
-    line_search_max_iter: int = 10
+    line_search_max_iterations: int = 10
     """Line-search trials before the update is rejected."""
     critic_learning_rate: float = 1e-3
     """Adam step size of the critic."""
@@ -93,8 +93,8 @@ class TRPOConfig:
             self,
             "n_steps",
             "num_envs",
-            "cg_max_steps",
-            "line_search_max_iter",
+            "cg_max_iterations",
+            "line_search_max_iterations",
             "n_critic_updates",
             "critic_batch_size",
             integer=True,
@@ -189,7 +189,7 @@ class TRPO(BatchLearner):
             hv = torch.autograd.grad(kl_grad @ vec, params, retain_graph=True)
             return torch.cat([x.reshape(-1) for x in hv]) + cfg.cg_damping * vec
 
-        direction = conjugate_gradient(fisher_vector, g, iters=cfg.cg_max_steps)
+        direction = conjugate_gradient(fisher_vector, g, max_iterations=cfg.cg_max_iterations)
         shs = float(direction @ fisher_vector(direction))
         check_finite(self.name, self.iteration, step_direction=direction, curvature=shs)
         step = np.sqrt(2 * cfg.target_kl / max(shs, 1e-12))
@@ -197,7 +197,7 @@ class TRPO(BatchLearner):
         base = float(loss.detach())
         accepted, kl_after, improvement, trials = False, 0.0, 0.0, 0
         with torch.no_grad():
-            for _ in range(cfg.line_search_max_iter):
+            for _ in range(cfg.line_search_max_iterations):
                 trials += 1
                 set_flat_parameters(self._policy, theta_old + step * direction)
                 self.restore_loss_terms(terms_at_start)
