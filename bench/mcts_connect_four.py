@@ -26,14 +26,14 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from planners.games import ConnectFour  # noqa: E402
-from planners.mcts import MCTS  # noqa: E402
+from planners.mcts import MCTS, MCTSConfig  # noqa: E402
 
 
 class Timed:
     """An MCTS player that keeps count of its simulations and search time."""
 
     def __init__(self, game: ConnectFour, simulations: int, seed: int) -> None:
-        self.mcts = MCTS(game, num_simulations=simulations, seed=seed)
+        self.mcts = MCTS(game, MCTSConfig(num_simulations=simulations, seed=seed))
         self.simulations = 0
         self.seconds = 0.0
 

@@ -11,7 +11,7 @@ each:
   ``--quick`` also ipopt with an L-BFGS Hessian, SQP with osqp for its QPs, and SQP with casadi's
   jit through gcc (where gcc is on the path);
 * ``do-mpc`` 5.1.2 — the same NLP (discrete model with the same unclipped step, the same stage and
-  terminal costs, the same bounds, horizon 30, ipopt with the same ``max_iter``, ``tol`` and
+  terminal costs, the same bounds, horizon 30, ipopt with the same iteration limit, tolerance and
   ``mu_init``), its own warm start (the previous solution); it is fed the unwrapped angle so a 2 pi
   jump of the observation does not spoil its warm start (ours re-wraps its warm start itself);
 * ``CEM`` and ``MPPI`` (:mod:`planners.sampling_mpc`) on the same model with the plain reward
@@ -53,13 +53,13 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from mbpg.models.pendulum import PendulumModel  # noqa: E402
-from planners.mpc import pendulum_swing_up_mpc  # noqa: E402
-from planners.sampling_mpc import CEM, MPPI  # noqa: E402
+from planners.mpc import MPCConfig, pendulum_swing_up_mpc  # noqa: E402
+from planners.sampling_mpc import CEM, MPPI, CEMConfig, MPPIConfig  # noqa: E402
 
 HORIZON = 30
 ENERGY_WEIGHT = 0.9
-MAX_ITER = 100
-TOL = 1e-8
+MAX_ITERATIONS = 100
+TOLERANCE = 1e-8
 MU_INIT = 1e-3  # pendulum_swing_up_mpc's default; given to do-mpc too, so only the implementations differ
 SAME_PLAN = 1e-3  # plans whose actions are all this close are the same local solution
 COST_FLOOR = 1e-3  # costs near the upright rest are ~0: relative gaps are taken against at least this
@@ -92,8 +92,8 @@ class DoMPCController:
             "ipopt.print_level": 0,
             "ipopt.sb": "yes",
             "print_time": 0,
-            "ipopt.max_iter": MAX_ITER,
-            "ipopt.tol": TOL,
+            "ipopt.max_iter": MAX_ITERATIONS,
+            "ipopt.tol": TOLERANCE,
             "ipopt.mu_init": MU_INIT,
         }
         # After setup do-mpc's expressions are in its own symbols: rebuild the costs from them.
@@ -167,12 +167,7 @@ def run_episode(env, seed, act, reset, after=None):
 def our_modes(model, env, quick):
     """The solver modes of :class:`planners.mpc.MPC` on the same swing-up NLP, by table name."""
     common = dict(
-        horizon=HORIZON,
-        energy_weight=ENERGY_WEIGHT,
-        max_iter=MAX_ITER,
-        tol=TOL,
-        observation_space=env.observation_space,
-        action_space=env.action_space,
+        energy_weight=ENERGY_WEIGHT, observation_space=env.observation_space, action_space=env.action_space
     )
     modes = {
         "sqp (default)": dict(solver="sqp"),
@@ -202,7 +197,8 @@ def our_modes(model, env, quick):
     planners = {}
     for name, options in modes.items():
         with tempfile.TemporaryDirectory() as scratch, contextlib.chdir(scratch):
-            planners[name] = pendulum_swing_up_mpc(model, **common, **options)
+            config = MPCConfig(horizon=HORIZON, max_iterations=MAX_ITERATIONS, tolerance=TOLERANCE, **options)
+            planners[name] = pendulum_swing_up_mpc(model, config, **common)
     return planners
 
 
@@ -252,15 +248,11 @@ def main() -> None:
         methods[do_name] = (do.act, do.reset)
     planners = dict(ours)
     if not args.no_sampling:
-        sampling = dict(
-            horizon=HORIZON,
-            num_samples=200,
-            observation_space=env.observation_space,
-            action_space=env.action_space,
-            seed=0,
-        )
-        planners["CEM (200x4)"] = cem = CEM(model, num_elites=20, iterations=4, **sampling)
-        planners["MPPI (200x2)"] = mppi = MPPI(model, iterations=2, temperature=1.0, **sampling)
+        spaces_ = dict(observation_space=env.observation_space, action_space=env.action_space)
+        sampling = dict(horizon=HORIZON, num_samples=200, seed=0)
+        cem = CEM(model, CEMConfig(num_elites=20, iterations=4, **sampling), **spaces_)
+        mppi = MPPI(model, MPPIConfig(iterations=2, temperature=1.0, **sampling), **spaces_)
+        planners["CEM (200x4)"], planners["MPPI (200x2)"] = cem, mppi
         methods["CEM (200x4)"] = (cem.act, lambda obs: cem.reset())
         methods["MPPI (200x2)"] = (mppi.act, lambda obs: mppi.reset())
 

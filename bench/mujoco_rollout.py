@@ -37,7 +37,7 @@ import mujoco
 import numpy as np
 
 from mbpg.models.mujoco_model import MujocoModel, UnstableSimulationError
-from planners import simulator_mpc
+from planners import CEMConfig, MPPIConfig, simulator_mpc
 
 
 def per_row_step(model: MujocoModel, x: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -205,8 +205,14 @@ def main() -> None:
     policies = {
         "zero action": (ZeroPolicy(env.action_space), "-"),
         "random": (RandomPolicy(env.action_space, 0), "-"),
-        "MPPI": (simulator_mpc(env, "mppi", seed=0, **mppi), ", ".join(f"{k}={v}" for k, v in mppi.items())),
-        "CEM": (simulator_mpc(env, "cem", seed=0, **cem), ", ".join(f"{k}={v}" for k, v in cem.items())),
+        "MPPI": (
+            simulator_mpc(env, "mppi", MPPIConfig(seed=0, **mppi)),
+            ", ".join(f"{k}={v}" for k, v in mppi.items()),
+        ),
+        "CEM": (
+            simulator_mpc(env, "cem", CEMConfig(seed=0, **cem)),
+            ", ".join(f"{k}={v}" for k, v in cem.items()),
+        ),
     }
     for name, (policy, settings) in policies.items():
         returns, wall, cpu = episodes(policy, env, count, steps)
@@ -221,7 +227,7 @@ def main() -> None:
     obs, _ = env.reset(seed=100)
     acts = 3 if args.quick else 5
     for use in (True, False):
-        planner = simulator_mpc(env, "mppi", seed=0, use_model_rollout=use, **mppi)
+        planner = simulator_mpc(env, "mppi", MPPIConfig(seed=0, use_model_rollout=use, **mppi))
         wall, cpu, _ = timed(lambda p=planner: p.act(obs), acts)
         print(f"| {'model.rollout' if use else 'model.step x H'} | {wall:.4f} | {cpu:.4f} |")
     env.close()

@@ -24,7 +24,7 @@ from torch import nn
 from imitation.demonstrations import Demonstrations, SpaceSpec
 from mbpg.policies import CategoricalMLPPolicy
 from planners.games import ConnectFour
-from planners.mcts import MCTS
+from planners.mcts import MCTS, MCTSConfig
 
 # -- networks -----------------------------------------------------------------------------------------
 
@@ -295,7 +295,7 @@ def expert_demonstrations(
     move; the first ``sample_plies`` moves played are drawn from the visit counts instead."""
     obs, labels, rewards, lengths = [], [], [], []
     for g in range(games):
-        mcts = MCTS(game, num_simulations=simulations, seed=seed + g)
+        mcts = MCTS(game, MCTSConfig(num_simulations=simulations, seed=seed + g))
         state, n = game.initial_state(), 0
         while not game.is_terminal(state):
             res = mcts.search(state)

@@ -14,9 +14,10 @@ planner that knows the model" for the task at hand. :func:`make_expert` builds o
   (:func:`planners.simulator_mpc`), Pendulum-v1's analytic model, or the model of a linear-quadratic
   environment.
 
-``options`` set the planner's own keywords (``horizon``, ``num_samples``, ...): a planner with a
-short horizon or few samples is a weaker, cheaper expert, the stand-in for a demonstrator with
-limited foresight or compute.
+``options`` set fields of the planner's config (:class:`planners.MPCConfig`,
+:class:`planners.MPPIConfig`, :class:`planners.CEMConfig`: ``horizon``, ``num_samples``, ...; for
+``"mpc"`` also ``energy_weight``): a planner with a short horizon or few samples is a weaker, cheaper
+expert, the stand-in for a demonstrator with limited foresight or compute.
 """
 
 from __future__ import annotations
@@ -33,6 +34,9 @@ from gymnasium import spaces
 
 #: The planner names :func:`make_expert` knows.
 EXPERT_NAMES = ("lqr", "mpc", "mppi", "cem")
+
+#: The options of ``"mpc"`` that are not :class:`planners.MPCConfig` fields (the swing-up's cost).
+MPC_KEYWORDS = ("energy_weight",)
 
 # InvertedPendulum-v5's pole geom leans 1 mm over 0.6 m: the upright rest is at theta = -atan(1/600).
 _INVERTED_PENDULUM_UPRIGHT = -math.atan(1.0 / 600.0)
@@ -112,37 +116,53 @@ def _mpc(env: gym.Env, options: Mapping[str, Any]) -> Any:
             f"expert: 'mpc' (casadi) needs a model written in casadi: Pendulum-v1, got "
             f"{env_name(env)!r}; {_what_works(env)}"
         )
-    from planners import pendulum_swing_up_mpc
+    from planners import MPCConfig, pendulum_swing_up_mpc
 
+    config, rest = _config_and_rest(MPCConfig, options, MPC_KEYWORDS)
     return pendulum_swing_up_mpc(
-        observation_space=env.observation_space, action_space=env.action_space, **options
+        config=config, observation_space=env.observation_space, action_space=env.action_space, **rest
     )
 
 
 def _sampling(env: gym.Env, method: str, options: Mapping[str, Any], seed: int) -> Any:
-    from planners import CEM, MPPI
+    from planners import CEM, MPPI, CEMConfig, MPPIConfig
 
     if not isinstance(env.action_space, spaces.Box):
         raise ValueError(
             f"expert: {method!r} samples continuous action sequences; {env_name(env)!r} has "
             f"{env.action_space}"
         )
+    config_cls = CEMConfig if method == "cem" else MPPIConfig
     if is_mujoco(env):
         from planners import simulator_mpc
+        from planners.sampling_mpc import SIMULATOR_DEFAULTS
 
-        return simulator_mpc(env, method=method, seed=seed, **options)
+        config, _ = _config_and_rest(config_cls, {**SIMULATOR_DEFAULTS, "seed": seed, **options}, ())
+        return simulator_mpc(env, method, config)
     model = _known_model(env)
-    cls = CEM if method == "cem" else MPPI
     defaults: dict[str, Any] = {"horizon": 20, "num_samples": 200, "iterations": 3 if method == "cem" else 1}
-    if method == "cem":
-        defaults["num_elites"] = 20
-    return cls(
-        model,
-        **{**defaults, **options},
-        observation_space=env.observation_space,
-        action_space=env.action_space,
-        seed=seed,
-    )
+    config, _ = _config_and_rest(config_cls, {**defaults, "seed": seed, **options}, ())
+    cls = CEM if method == "cem" else MPPI
+    return cls(model, config, observation_space=env.observation_space, action_space=env.action_space)
+
+
+def _config_and_rest(
+    config_cls: Any, options: Mapping[str, Any], keywords: tuple[str, ...]
+) -> tuple[Any, dict[str, Any]]:
+    """``options`` split into ``config_cls(**fields)`` and the planner's other ``keywords``; any other
+    name raises ``ValueError`` listing what the planner takes."""
+    from dataclasses import fields
+
+    names = {f.name for f in fields(config_cls)}
+    unknown = sorted(set(options) - names - set(keywords))
+    if unknown:
+        raise ValueError(
+            f"expert_options: {unknown} are not options of this planner; expected fields of "
+            f"{config_cls.__name__} ({', '.join(sorted(names))})"
+            + (f" or {', '.join(keywords)}" if keywords else "")
+        )
+    config = config_cls(**{k: v for k, v in options.items() if k in names})
+    return config, {k: v for k, v in options.items() if k not in names}
 
 
 def _known_model(env: gym.Env) -> Any:
@@ -166,9 +186,9 @@ def _known_model(env: gym.Env) -> Any:
 def make_expert(env: gym.Env, name: str, *, seed: int = 0, options: Mapping[str, Any] | None = None) -> Any:
     """The planner ``name`` (one of :data:`EXPERT_NAMES`) for ``env`` (a made gymnasium env), a Policy.
 
-    ``options`` are the planner's keywords (for ``"mppi"``/``"cem"``: ``horizon``, ``num_samples``,
-    ``iterations``, ...). Raises ``ValueError`` naming the task and what would work where the planner
-    cannot be built for it.
+    ``options`` are fields of the planner's config (for ``"mppi"``/``"cem"``: ``horizon``,
+    ``num_samples``, ``iterations``, ...; ``seed`` defaults to ``seed``). Raises ``ValueError`` naming
+    the task and what would work where the planner cannot be built for it, or an unknown option.
     """
     options = dict(options or {})
     if name == "lqr":

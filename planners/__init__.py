@@ -2,17 +2,23 @@
 
 Every planner implements :class:`mbpg.Planner`: ``plan(obs) -> PlanResult`` and ``act(obs)``, the
 first planned action, so it can be evaluated, compared and used as an expert like any policy.
+Like the learners, each tunable planner takes its problem (model, costs, spaces) as arguments and its
+tuning as a frozen config, ``config=`` (None: the config's defaults): :class:`MPCConfig`,
+:class:`CEMConfig`, :class:`MPPIConfig`, :class:`ILQRConfig`, :class:`MCTSConfig`.
 """
 
 import gymnasium as _gym
 
 from mbpg.interfaces import Planner
 from mbpg.results import PlanResult
+from planners.finite_horizon_lqr import FiniteHorizonLQR
 from planners.games import ConnectFour, ConnectFourEnv, GameState
-from planners.lqr import ILQR, LQR, FiniteHorizonLQR, ILQRSolution, LQRResult, QuadraticCost
-from planners.mcts import MCTS, ContinuousModelSearch, DiscreteModelSearch, SearchResult, visit_policy
-from planners.mpc import MPC, PlanningError, pendulum_swing_up_mpc, torch_mlp_to_casadi
-from planners.sampling_mpc import CEM, MPPI, simulator_mpc
+from planners.ilqr import ILQR, ILQRConfig, ILQRSolution, QuadraticCost, pendulum_swing_up_cost
+from planners.lqr import LQR, LQRResult
+from planners.mcts import MCTS, MCTSConfig, SearchResult, visit_policy
+from planners.mpc import MPC, MPCConfig, PlanningError, pendulum_swing_up_mpc, torch_mlp_to_casadi
+from planners.sampling_mpc import CEM, MPPI, CEMConfig, MPPIConfig, SamplingMPCConfig, simulator_mpc
+from planners.search_models import ContinuousModelSearch, DiscreteModelSearch
 from planners.tabular import (
     TabularModel,
     ValueIteration,
@@ -29,6 +35,13 @@ if "planners/ConnectFour-v0" not in _gym.registry:
 
 __all__ = [
     "CEM",
+    "CEMConfig",
+    "ILQRConfig",
+    "MCTSConfig",
+    "MPCConfig",
+    "MPPIConfig",
+    "SamplingMPCConfig",
+    "pendulum_swing_up_cost",
     "MCTS",
     "ConnectFour",
     "ConnectFourEnv",

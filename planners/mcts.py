@@ -25,7 +25,7 @@ on its path (*backup*).
   to move there, and a child where the other player moves contributes ``-V``:
   ``G = r + discount * (+-) G_child``.
 * Values may be min-max normalised over the tree for the selection rule (MuZero, Schrittwieser et
-  al. 2020, Appendix B) when rewards are not in [-1, 1] (``normalize_values=True``).
+  al. 2020, Appendix B) when rewards are not in [-1, 1] (``MCTSConfig(normalize_values=True)``).
 
 Search model protocol (what ``MCTS(model)`` needs; :class:`planners.games.ConnectFour` has it all):
 
@@ -35,7 +35,7 @@ Search model protocol (what ``MCTS(model)`` needs; :class:`planners.games.Connec
 * Discrete actions: ``num_actions`` and ``legal_actions(state)`` -> indices in
   ``[0, num_actions)``, none when the state is terminal. Continuous actions: ``action_space`` (a
   Box) and ``sample_action(state, rng) -> [m]`` (uniform in the box); progressive widening is used.
-* Optional: ``discount`` (default 1; ``MCTS(discount=)`` overrides); ``to_play(state) -> int``
+* Optional: ``discount`` (default 1; ``MCTSConfig(discount=)`` overrides); ``to_play(state) -> int``
   (present: a two-player zero-sum game with negamax backup); ``observation(state)`` (what the prior
   policy, rollout policy and value function see, e.g. the canonical board of the player to move;
   required with any of them); ``state_from_obs(obs)`` (used by ``plan``/``act``; without it the
@@ -70,25 +70,28 @@ from gymnasium import spaces
 
 from mbpg.interfaces import StochasticPolicy
 from mbpg.results import PlanResult
+from planners._config import (
+    Configured,
+    check_choice,
+    check_integers,
+    check_number,
+    check_seed,
+    finite_number,
+    positive_int,
+)
+from planners.search_models import ContinuousModelSearch, DiscreteModelSearch
 
 MODES = ("uct", "puct")
 
-
-def _positive_int(value: Any, *, name: str, allow_none: bool = False) -> int | None:
-    if value is None and allow_none:
-        return None
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise ValueError(f"{name}: expected a positive integer, got {value!r}")
-    return int(value)
-
-
-def _number(value: Any, *, name: str, low: float, high: float = math.inf, open_low: bool = False) -> float:
-    ok = not isinstance(value, bool) and isinstance(value, (int, float, np.integer, np.floating))
-    ok = ok and math.isfinite(value) and (value > low if open_low else value >= low) and value <= high
-    if not ok:
-        bound = f"{'>' if open_low else '>='} {low}" + (f" and <= {high}" if high < math.inf else "")
-        raise ValueError(f"{name}: expected a finite number {bound}, got {value!r}")
-    return float(value)
+__all__ = [
+    "MCTS",
+    "MCTSConfig",
+    "ContinuousModelSearch",
+    "DiscreteModelSearch",
+    "Node",
+    "SearchResult",
+    "visit_policy",
+]
 
 
 def visit_policy(visit_counts: np.ndarray, temperature: float) -> np.ndarray:
@@ -97,7 +100,7 @@ def visit_policy(visit_counts: np.ndarray, temperature: float) -> np.ndarray:
     n = np.asarray(visit_counts, dtype=np.float64)
     if n.ndim != 1 or n.size == 0 or (n < 0).any() or n.sum() <= 0:
         raise ValueError(f"visit_counts: expected non-negative counts with a positive sum, got {n}")
-    t = _number(temperature, name="temperature", low=0.0)
+    t = finite_number(temperature, name="temperature", low=0.0)
     if t == 0.0:
         out = np.zeros_like(n)
         out[int(np.argmax(n))] = 1.0
@@ -144,7 +147,7 @@ class SearchResult:
 
     def policy(self, temperature: float) -> np.ndarray:
         """``N^(1/temperature)`` normalised; temperature 0 is one-hot at ``best_action``."""
-        if _number(temperature, name="temperature", low=0.0) == 0.0:
+        if finite_number(temperature, name="temperature", low=0.0) == 0.0:
             out = np.zeros(len(self.visit_counts))
             out[self.best_index] = 1.0
             return out
@@ -197,207 +200,95 @@ class Node:
         self.children.append(None)
 
 
-class DiscreteModelSearch:
-    """A single-agent :class:`~mbpg.interfaces.DynamicsModel` with a finite set of actions, as an
-    MCTS search model.
+@dataclass(frozen=True)
+class MCTSConfig:
+    """Tuning of :class:`MCTS`: the search budget, the selection rule, the leaf values, the root
+    noise, progressive widening and the seed (the model and the networks are given to :class:`MCTS`)."""
 
-    Args:
-        model: ``state_dim``, ``action_dim``, batched numpy ``step``; ``reward(state, action,
-            next_state)`` unless ``reward`` is given.
-        actions: ``[A, action_dim]`` candidate action vectors (action ``i`` is ``actions[i]``), or
-            an integer ``A`` for the actions ``[[0], [1], ..., [A - 1]]``.
-        discount: the discount of returns.
-        divergence_threshold: ``|next_state|`` beyond which a transition counts as diverged.
-        observation_space: the Policy's observation space (default a Box ``[state_dim]``).
-    """
+    num_simulations: int = 100
+    """Simulations per search."""
+    mode: str = "uct"
+    """``"uct"`` (UCB1) or ``"puct"`` (priors; AlphaZero's rule)."""
+    exploration: float | None = None
+    """``c`` of the selection rule (None: sqrt(2) for UCT, 1.25 for PUCT)."""
+    discount: float | None = None
+    """In [0, 1]; None: ``model.discount`` (default 1). With discount 0 no rollouts are run."""
+    max_depth: int | None = None
+    """Planning horizon: nodes this deep are leaves of value 0 (None: none)."""
+    rollout_depth: int = 100
+    """Steps of each rollout at most (also cut at ``max_depth``)."""
+    mixing: float | None = None
+    """AlphaGo's ``lambda`` in ``(1 - lambda) v + lambda z``, in [0, 1] (None: 0 with a value_fn, no
+    rollouts; 1 without, rollouts only)."""
+    dirichlet_alpha: float | None = None
+    """Root noise ``(1 - eps) P + eps Dir(alpha)``, > 0 (None: no noise); PUCT on discrete models."""
+    dirichlet_epsilon: float = 0.25
+    """``eps`` of the root noise, in [0, 1]."""
+    temperature: float = 0.0
+    """``tau`` of ``act`` (samples ``N^(1/tau)``; 0 plays the most visited action)."""
+    widening_k: float = 1.0
+    """``k`` of progressive widening ``ceil(k n^alpha)`` (continuous models), > 0."""
+    widening_alpha: float = 0.5
+    """``alpha`` of progressive widening, in [0, 1]."""
+    normalize_values: bool = False
+    """Min-max normalize Q over the tree in the selection rule (MuZero)."""
+    seed: int | None = None
+    """Seed of tie-breaking, rollouts, noise, widening and acting (None: fresh entropy)."""
 
-    def __init__(
-        self,
-        model: Any,
-        actions: Any,
-        *,
-        discount: float = 1.0,
-        reward: Any = None,
-        divergence_threshold: float = 1e6,
-        observation_space: spaces.Space | None = None,
-    ) -> None:
-        self.model = model
-        self.state_dim, self.action_dim = int(model.state_dim), int(model.action_dim)
-        if isinstance(actions, (int, np.integer)) and not isinstance(actions, bool):
-            actions = np.arange(_positive_int(actions, name="actions"), dtype=np.float64)[:, None]
-        acts = np.asarray(actions, dtype=np.float64)
-        if acts.ndim != 2 or acts.shape[1] != self.action_dim or len(acts) == 0:
+    def __post_init__(self) -> None:
+        check_integers(self, "num_simulations", "rollout_depth")
+        check_integers(self, "max_depth", allow_none=True)
+        check_choice(self, "mode", MODES)
+        check_number(self, "exploration", low=0.0, allow_none=True)
+        check_number(self, "discount", low=0.0, high=1.0, allow_none=True)
+        check_number(self, "mixing", low=0.0, high=1.0, allow_none=True)
+        check_number(self, "dirichlet_alpha", low=0.0, open_low=True, allow_none=True)
+        check_number(self, "dirichlet_epsilon", low=0.0, high=1.0)
+        check_number(self, "temperature", low=0.0)
+        check_number(self, "widening_k", low=0.0, open_low=True)
+        check_number(self, "widening_alpha", low=0.0, high=1.0)
+        check_seed(self)
+        if self.dirichlet_alpha is not None and self.mode != "puct":
             raise ValueError(
-                f"actions: expected [A, {self.action_dim}] action vectors, got shape {acts.shape}"
+                f"MCTSConfig.dirichlet_alpha: root noise perturbs PUCT priors; expected mode='puct', got "
+                f"mode={self.mode!r}"
             )
-        self.action_vectors = acts
-        self.num_actions = len(acts)
-        self._legal = list(range(self.num_actions))
-        self.discount = _number(discount, name="discount", low=0.0, high=1.0)
-        self.reward = _model_reward(model, reward)
-        self.divergence_threshold = _number(
-            divergence_threshold, name="divergence_threshold", low=0.0, open_low=True
-        )
-        self.observation_space = observation_space or spaces.Box(
-            -np.inf, np.inf, (self.state_dim,), np.float64
-        )
-        self.action_space = spaces.Discrete(self.num_actions)
-
-    def legal_actions(self, state: Any) -> list[int]:
-        return self._legal
-
-    def step(self, state: np.ndarray, action: int) -> tuple[np.ndarray, float, bool]:
-        return _model_step(self, state, self.action_vectors[action])
-
-    def observation(self, state: np.ndarray) -> np.ndarray:
-        observe = getattr(self.model, "observe", None)
-        return np.asarray(observe(state) if callable(observe) else state)
-
-    def state_from_obs(self, obs: Any) -> np.ndarray:
-        return _state_from_obs(self, obs)
-
-    def state_vector(self, state: np.ndarray) -> np.ndarray:
-        return state
 
 
-class ContinuousModelSearch:
-    """A single-agent DynamicsModel with Box actions, as an MCTS search model (progressive widening).
-
-    Args are those of :class:`DiscreteModelSearch` except ``action_space``: the Box that widening
-    samples from (uniformly, unless ``MCTS(widening_policy=)`` is given); it must be bounded.
-    """
-
-    def __init__(
-        self,
-        model: Any,
-        action_space: spaces.Box,
-        *,
-        discount: float = 1.0,
-        reward: Any = None,
-        divergence_threshold: float = 1e6,
-        observation_space: spaces.Space | None = None,
-    ) -> None:
-        self.model = model
-        self.state_dim, self.action_dim = int(model.state_dim), int(model.action_dim)
-        if not isinstance(action_space, spaces.Box) or action_space.shape != (self.action_dim,):
-            raise ValueError(
-                f"action_space: expected a Box of shape ({self.action_dim},), got {action_space!r}"
-            )
-        if not action_space.is_bounded():
-            raise ValueError(f"action_space: expected finite bounds to sample from, got {action_space!r}")
-        self.action_space = action_space
-        self._low = action_space.low.astype(np.float64)
-        self._high = action_space.high.astype(np.float64)
-        self.discount = _number(discount, name="discount", low=0.0, high=1.0)
-        self.reward = _model_reward(model, reward)
-        self.divergence_threshold = _number(
-            divergence_threshold, name="divergence_threshold", low=0.0, open_low=True
-        )
-        self.observation_space = observation_space or spaces.Box(
-            -np.inf, np.inf, (self.state_dim,), np.float64
-        )
-
-    def sample_action(self, state: Any, rng: np.random.Generator) -> np.ndarray:
-        return rng.uniform(self._low, self._high)
-
-    def clip_action(self, action: np.ndarray) -> np.ndarray:
-        return np.clip(np.asarray(action, dtype=np.float64).reshape(self.action_dim), self._low, self._high)
-
-    def step(self, state: np.ndarray, action: np.ndarray) -> tuple[np.ndarray, float, bool]:
-        return _model_step(self, state, action)
-
-    observation = DiscreteModelSearch.observation
-    state_from_obs = DiscreteModelSearch.state_from_obs
-    state_vector = DiscreteModelSearch.state_vector
-
-
-def _model_reward(model: Any, reward: Any) -> Any:
-    if reward is None:
-        reward = getattr(model, "reward", None)
-        if not callable(reward):
-            raise TypeError(
-                f"reward: the model {type(model).__name__} has no reward(state, action, next_state); "
-                f"pass reward="
-            )
-    elif not callable(reward):
-        raise TypeError(f"reward: expected a function (state, action, next_state) -> [B], got {reward!r}")
-    return reward
-
-
-def _model_step(adapter: Any, state: np.ndarray, action: np.ndarray) -> tuple[np.ndarray, float, bool]:
-    x, u = state[None], np.asarray(action, dtype=np.float64)[None]
-    with np.errstate(over="ignore", invalid="ignore"):  # divergence is reported just below
-        nxt = np.asarray(adapter.model.step(x, u), dtype=np.float64)[0]
-        r = float(np.asarray(adapter.reward(x, u, nxt[None]), dtype=np.float64).reshape(-1)[0])
-    if not (np.isfinite(nxt).all() and (np.abs(nxt) <= adapter.divergence_threshold).all()):
-        r = math.nan
-    return nxt, r, False
-
-
-def _state_from_obs(adapter: Any, obs: Any) -> np.ndarray:
-    from_obs = getattr(adapter.model, "state_from_obs", None)
-    o = np.asarray(obs, dtype=np.float64)
-    state = np.asarray(from_obs(o) if callable(from_obs) else o, dtype=np.float64)
-    if state.shape != (adapter.state_dim,):
-        raise ValueError(f"obs: its state has shape {state.shape}, expected ({adapter.state_dim},)")
-    return state
-
-
-class MCTS:
+class MCTS(Configured):
     """Monte-Carlo tree search over a search model (see the module docstring), usable as a Planner.
 
     Args:
         model: a search model: a game (:class:`planners.games.ConnectFour`), a
             :class:`DiscreteModelSearch` or a :class:`ContinuousModelSearch`.
-        num_simulations: simulations per search.
-        mode: ``"uct"`` (UCB1) or ``"puct"`` (priors; AlphaZero's rule).
-        exploration: ``c`` (default sqrt(2) for UCT, 1.25 for PUCT).
-        discount: overrides ``model.discount`` (default 1). With discount 0 no rollouts are run.
-        max_depth: planning horizon: nodes this deep are leaves of value 0 (default: none).
-        rollout_depth: steps of each rollout at most (also cut at ``max_depth``).
+        config: :class:`MCTSConfig` (None: its defaults).
         rollout_policy: ``"random"`` (uniform over legal actions) or a StochasticPolicy over Discrete
             actions, fed ``model.observation(state)``; its probabilities are masked to legal actions.
         prior_policy: PUCT priors: a StochasticPolicy over Discrete actions (its ``distribution``'s
-            ``probs``, masked to legal actions and renormalised); ``None``: uniform.
+            ``probs``, masked to legal actions and renormalized); ``None``: uniform.
         value_fn: leaf values ``V(obs [B, ...]) -> [B]`` (torch or numpy), from the perspective of
             the player to move, e.g. :class:`mbpg.learners.critics.ValueNetwork`.
-        mixing: AlphaGo's ``lambda`` in ``(1 - lambda) v + lambda z``; default 0 with a value_fn
-            (no rollouts), 1 without (rollouts only).
-        dirichlet_alpha, dirichlet_epsilon: root noise ``(1 - eps) P + eps Dir(alpha)``; ``None``
-            alpha for none. PUCT mode on discrete models only (a widening root has no children yet).
-        temperature: ``tau`` of ``act`` (samples ``N^(1/tau)``; 0 plays the most visited action).
-        widening_k, widening_alpha: progressive widening ``ceil(k n^alpha)`` (continuous models).
         widening_policy: a StochasticPolicy with a Box action space to sample new children from
             (clipped to the box); ``None``: ``model.sample_action`` (uniform).
-        normalize_values: min-max normalise Q over the tree in the selection rule.
-        seed: an int or a ``numpy.random.Generator``.
+        observation_space, action_space: the Policy's spaces (default the model's).
     """
+
+    config_class = MCTSConfig
 
     def __init__(
         self,
         model: Any,
+        config: MCTSConfig | None = None,
         *,
-        num_simulations: int = 100,
-        mode: str = "uct",
-        exploration: float | None = None,
-        discount: float | None = None,
-        max_depth: int | None = None,
-        rollout_depth: int = 100,
         rollout_policy: Any = "random",
         prior_policy: StochasticPolicy | None = None,
         value_fn: Any = None,
-        mixing: float | None = None,
-        dirichlet_alpha: float | None = None,
-        dirichlet_epsilon: float = 0.25,
-        temperature: float = 0.0,
-        widening_k: float = 1.0,
-        widening_alpha: float = 0.5,
         widening_policy: StochasticPolicy | None = None,
-        normalize_values: bool = False,
         observation_space: spaces.Space | None = None,
         action_space: spaces.Space | None = None,
-        seed: int | np.random.Generator | None = None,
     ) -> None:
+        config = self.checked_config(config)
+        self.config = config
         self.model = model
         if not callable(getattr(model, "step", None)):
             raise TypeError(f"model: expected a search model with step(state, action), got {model!r}")
@@ -408,26 +299,37 @@ class MCTS:
                 f"(continuous actions, progressive widening), {type(model).__name__} has neither"
             )
         if not self.continuous:
-            self.num_actions = _positive_int(getattr(model, "num_actions", None), name="model.num_actions")
-        self.num_simulations = _positive_int(num_simulations, name="num_simulations")
-        if mode not in MODES:
-            raise ValueError(f"mode: expected one of {MODES}, got {mode!r}")
-        self.mode = mode
-        default_c = math.sqrt(2.0) if mode == "uct" else 1.25
-        self.exploration = _number(
-            default_c if exploration is None else exploration, name="exploration", low=0.0
-        )
-        self.discount = _number(
-            getattr(model, "discount", 1.0) if discount is None else discount,
-            name="discount",
-            low=0.0,
-            high=1.0,
-        )
-        self.max_depth = _positive_int(max_depth, name="max_depth", allow_none=True)
-        self.rollout_depth = _positive_int(rollout_depth, name="rollout_depth")
+            self.num_actions = positive_int(getattr(model, "num_actions", None), name="model.num_actions")
+        self.num_simulations, self.mode = config.num_simulations, config.mode
+        default_c = math.sqrt(2.0) if config.mode == "uct" else 1.25
+        self.exploration = float(default_c if config.exploration is None else config.exploration)
+        model_discount = getattr(model, "discount", 1.0) if config.discount is None else config.discount
+        self.discount = finite_number(model_discount, name="model.discount", low=0.0, high=1.0)
+        self.max_depth, self.rollout_depth = config.max_depth, config.rollout_depth
         self._to_play = getattr(model, "to_play", None) if callable(getattr(model, "to_play", None)) else None
         self._observation = getattr(model, "observation", None)
+        self._init_networks(rollout_policy, prior_policy, value_fn, widening_policy)
+        self.dirichlet_alpha = None if config.dirichlet_alpha is None else float(config.dirichlet_alpha)
+        if self.dirichlet_alpha is not None and self.continuous:
+            raise ValueError(
+                "MCTSConfig.dirichlet_alpha: root noise needs a discrete-action model (legal_actions)"
+            )
+        self.dirichlet_epsilon = float(config.dirichlet_epsilon)
+        self.temperature = float(config.temperature)
+        self.widening_k, self.widening_alpha = float(config.widening_k), float(config.widening_alpha)
+        self.normalize_values = bool(config.normalize_values)
+        self.observation_space = observation_space or getattr(model, "observation_space", None)
+        self.action_space = action_space or getattr(model, "action_space", None)
+        if self.observation_space is None or self.action_space is None:
+            raise ValueError("observation_space, action_space: the model has none; pass them")
+        self.rng = np.random.default_rng(config.seed)
+        self.last_root: Node | None = None
+        self._lo, self._hi = math.inf, -math.inf
 
+    def _init_networks(
+        self, rollout_policy: Any, prior_policy: Any, value_fn: Any, widening_policy: Any
+    ) -> None:
+        """Checks the policies and the value function against the model and the config."""
         for name, pol in (("rollout_policy", rollout_policy), ("prior_policy", prior_policy)):
             if pol is None or (name == "rollout_policy" and pol == "random"):
                 continue
@@ -439,33 +341,23 @@ class MCTS:
         if rollout_policy is None:
             raise ValueError("rollout_policy: expected 'random' or a StochasticPolicy, got None")
         self.rollout_policy = None if rollout_policy == "random" else rollout_policy
-        if prior_policy is not None and mode != "puct":
-            raise ValueError("prior_policy: priors are used by mode='puct' only; pass mode='puct'")
+        if prior_policy is not None and self.mode != "puct":
+            raise ValueError(
+                "prior_policy: priors are used by mode='puct' only; pass MCTSConfig(mode='puct')"
+            )
         self.prior_policy = prior_policy
         if value_fn is not None:
             if not callable(value_fn):
                 raise TypeError(f"value_fn: expected a callable obs [B, ...] -> [B], got {value_fn!r}")
             self._require_observation("value_fn")
         self.value_fn = value_fn
-        default_mixing = 0.0 if value_fn is not None else 1.0
-        self.mixing = _number(default_mixing if mixing is None else mixing, name="mixing", low=0.0, high=1.0)
+        mixing = self.config.mixing
+        self.mixing = float((0.0 if value_fn is not None else 1.0) if mixing is None else mixing)
         if value_fn is None and self.mixing != 1.0:
             raise ValueError(
-                f"mixing: without a value_fn leaves are valued by rollouts only (1.0), got {mixing!r}"
+                f"MCTSConfig.mixing: without a value_fn leaves are valued by rollouts only (1.0), "
+                f"got {mixing!r}"
             )
-        self.dirichlet_alpha = (
-            None
-            if dirichlet_alpha is None
-            else _number(dirichlet_alpha, name="dirichlet_alpha", low=0.0, open_low=True)
-        )
-        if self.dirichlet_alpha is not None and mode != "puct":
-            raise ValueError("dirichlet_alpha: root noise perturbs PUCT priors; pass mode='puct'")
-        if self.dirichlet_alpha is not None and self.continuous:
-            raise ValueError("dirichlet_alpha: root noise needs a discrete-action model (legal_actions)")
-        self.dirichlet_epsilon = _number(dirichlet_epsilon, name="dirichlet_epsilon", low=0.0, high=1.0)
-        self.temperature = _number(temperature, name="temperature", low=0.0)
-        self.widening_k = _number(widening_k, name="widening_k", low=0.0, open_low=True)
-        self.widening_alpha = _number(widening_alpha, name="widening_alpha", low=0.0, high=1.0)
         if widening_policy is not None:
             if not self.continuous:
                 raise ValueError("widening_policy: progressive widening is for continuous-action models")
@@ -478,14 +370,6 @@ class MCTS:
                 )
             self._require_observation("widening_policy")
         self.widening_policy = widening_policy
-        self.normalize_values = bool(normalize_values)
-        self.observation_space = observation_space or getattr(model, "observation_space", None)
-        self.action_space = action_space or getattr(model, "action_space", None)
-        if self.observation_space is None or self.action_space is None:
-            raise ValueError("observation_space, action_space: the model has none; pass them")
-        self.rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
-        self.last_root: Node | None = None
-        self._lo, self._hi = math.inf, -math.inf
 
     def _require_observation(self, name: str) -> None:
         if not callable(getattr(self.model, "observation", None)):
@@ -567,7 +451,7 @@ class MCTS:
         sims = (
             self.num_simulations
             if num_simulations is None
-            else _positive_int(num_simulations, name="num_simulations")
+            else positive_int(num_simulations, name="num_simulations")
         )
         start = time.perf_counter()
         self._lo, self._hi = math.inf, -math.inf
@@ -647,7 +531,7 @@ class MCTS:
             node.add_edge(a, 0.0)
             node.P = np.full(len(node.actions), 1.0 / len(node.actions))
 
-    def _normalised_q(self, node: Node) -> np.ndarray:
+    def _normalized_q(self, node: Node) -> np.ndarray:
         N = node.N
         q = np.divide(node.W, N, out=np.zeros_like(node.W), where=N > 0)
         if self.normalize_values and self._hi > self._lo:
@@ -664,9 +548,9 @@ class MCTS:
             untried = np.flatnonzero(alive & (N == 0))
             if untried.size:
                 return int(untried[self.rng.integers(untried.size)])
-            score = self._normalised_q(node) + c * np.sqrt(math.log(N.sum()) / np.maximum(N, 1.0))
+            score = self._normalized_q(node) + c * np.sqrt(math.log(N.sum()) / np.maximum(N, 1.0))
         else:
-            score = self._normalised_q(node) + c * node.P * math.sqrt(1.0 + N.sum()) / (1.0 + N)
+            score = self._normalized_q(node) + c * node.P * math.sqrt(1.0 + N.sum()) / (1.0 + N)
         score = np.where(alive, score, -np.inf)
         best = np.flatnonzero(score == score.max())
         return int(best[0] if best.size == 1 else best[self.rng.integers(best.size)])

@@ -16,14 +16,14 @@ The NLP is built once in the vector ``w = [vec(X); vec(U)]`` with ``x0`` as its 
 box bounds as bounds on ``w``, and handed to casadi's ``nlpsol``; each step calls that Function
 directly, warm-started from the previous solution and its multipliers shifted by one step (the last
 knot repeated; a casadi Function does the shift, so nothing leaves casadi between steps). Three
-solvers, ``MPC(solver=...)``:
+solvers, ``MPCConfig(solver=...)``:
 
 * ``"sqp"`` (default) — sequential quadratic programming (Nocedal & Wright 2006, *Numerical
   Optimization*, ch. 18: the local SQP method, Algorithm 18.1, with a line search on a merit
   function as in Algorithm 18.3) by casadi's
   ``sqpmethod``: the exact Hessian of the Lagrangian, whose diagonal blocks (one per stage
   ``(x_k, u_k)``, multiple shooting makes it block diagonal) have their eigenvalues clipped to be
-  positive, and each QP solved by casadi's active-set ``qrqp``. Iterates to ``tol`` like ipopt, so
+  positive, and each QP solved by casadi's active-set ``qrqp``. Iterates to ``tolerance`` like ipopt, so
   it finds the same local solution; from a warm start close to it one or two QPs suffice. Where
   the line search stalls (casadi's ``Search_Direction_Becomes_Too_Small``), full SQP steps go on
   from the stalled iterate and their convergence test decides.
@@ -33,7 +33,7 @@ solvers, ``MPC(solver=...)``:
   with the measured state entering the QP linearly through the constraint ``x_0 = x0`` (their
   initial value embedding). It does not iterate to convergence, so the plan's dynamics defects are
   of second order in the step rather than zero; the first step of a trajectory, and the step after
-  any failure, solve with ``"sqp"`` to ``tol`` instead. A step counts as failed when the SQP method
+  any failure, solve with ``"sqp"`` to ``tolerance`` instead. A step counts as failed when the SQP method
   reports anything but convergence or its iteration limit, or when the QP step violates the
   linearised constraints or the bounds by more than :data:`RTI_FEASIBILITY_TOL` (the SQP method
   does not report a failed QP as such after one iteration).
@@ -50,7 +50,7 @@ has ``success=False``, the solver's ``return_status``, and a fallback, in this o
 3. ``"zero"`` — the zero action (projected into the action bounds).
 
 The failed iterate is never applied. Each fallback is counted in :attr:`MPC.fallback_count`;
-``strict=True`` raises :class:`PlanningError` instead.
+``MPCConfig(strict=True)`` raises :class:`PlanningError` instead.
 """
 
 from __future__ import annotations
@@ -58,19 +58,29 @@ from __future__ import annotations
 import math
 import time
 from collections import Counter
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import casadi
 import numpy as np
 from gymnasium import spaces
-from torch import nn
 
 from mbpg import lq
 from mbpg.results import PlanResult
 from mbpg.validation import check_symmetric
+from planners._config import Configured, check_choice, check_integers, check_number
 from planners._rows import first_actions_by_row, observation_state
+from planners.casadi_models import ensemble_to_casadi, torch_mlp_to_casadi
+
+__all__ = [
+    "MPC",
+    "MPCConfig",
+    "PlanningError",
+    "ensemble_to_casadi",
+    "pendulum_swing_up_mpc",
+    "torch_mlp_to_casadi",
+]
 
 SHIFTED_PLAN, LQR_ACTION, ZERO_ACTION = "shifted_plan", "lqr", "zero"
 NON_FINITE_STATE = "Invalid_Initial_State: non-finite state (solver not called)"
@@ -94,105 +104,6 @@ class PlanningError(RuntimeError):
         self.status = status
 
 
-def torch_mlp_to_casadi(module: nn.Module, *, residual: bool = False) -> Callable[[Any, Any], Any]:
-    """A casadi function ``(x, u) -> next state`` from a torch MLP on ``concat(x, u)``.
-
-    ``module`` is an ``nn.Sequential`` of ``nn.Linear`` layers and ``Tanh`` / ``ReLU`` / ``Sigmoid``
-    / ``Identity`` activations; the weights are copied (as float64) when this is called, so a
-    later training step does not change the returned function. ``residual=True`` predicts the
-    state difference: ``x + module([x, u])``. Works on casadi ``SX``/``MX`` columns and numbers.
-    """
-    if not isinstance(module, nn.Sequential):
-        raise TypeError(f"module: expected an nn.Sequential, got {type(module).__name__}")
-    layers: list[tuple[str, Any]] = []
-    for index, layer in enumerate(module):
-        if isinstance(layer, nn.Linear):
-            weight = casadi.DM(layer.weight.detach().cpu().double().numpy())
-            bias = layer.bias.detach().cpu().double().numpy() if layer.bias is not None else None
-            layers.append(("linear", (weight, None if bias is None else casadi.DM(bias))))
-        elif isinstance(layer, (nn.Tanh, nn.ReLU, nn.Sigmoid, nn.Identity)):
-            layers.append((type(layer).__name__, None))
-        else:
-            raise TypeError(
-                f"module[{index}]: expected nn.Linear, nn.Tanh, nn.ReLU, nn.Sigmoid or nn.Identity, "
-                f"got {type(layer).__name__}"
-            )
-    linears = [params for kind, params in layers if kind == "linear"]
-    if not linears:
-        raise ValueError("module: expected at least one nn.Linear layer, got none")
-    in_dim = linears[0][0].shape[1]
-
-    def mlp(x: Any, u: Any) -> Any:
-        h = casadi.vertcat(x, u)
-        if h.shape[0] != in_dim:
-            raise ValueError(
-                f"x, u: expected {in_dim} inputs in total for the first Linear layer, got {h.shape[0]}"
-            )
-        for kind, params in layers:
-            if kind == "linear":
-                weight, bias = params
-                h = casadi.mtimes(weight, h) + (bias if bias is not None else 0)
-            elif kind == "Tanh":
-                h = casadi.tanh(h)
-            elif kind == "ReLU":
-                h = casadi.fmax(h, 0)
-            elif kind == "Sigmoid":
-                h = 1 / (1 + casadi.exp(-h))
-        return x + h if residual else h
-
-    return mlp
-
-
-def ensemble_to_casadi(ensemble: Any, member: int | str = "mean") -> casadi.Function:
-    """The mean prediction of a fitted :class:`mbpg.models.EnsembleModel` as a casadi Function.
-
-    ``f(x [n, 1], u [m, 1]) -> x' [n, 1]``, with everything :meth:`EnsembleModel.step` does: inputs
-    normalised by the ensemble's ``in_mean``/``in_std``, the members' SiLU layers, the mean half of
-    the Gaussian head (the variance is left out: a planner on it plans on the mean), the output
-    de-normalised by ``out_std``/``out_mean`` and added to ``x`` (the network predicts the state
-    difference). ``member`` is a member index ``0 <= e < E`` or ``"mean"``, the average of the
-    members' predictions (what ``EnsembleModel.step`` returns). The weights are copied as float64
-    when this is called: later training does not change the function, and a float32 ensemble is
-    matched to float32 rounding only. The Function is callable on ``SX``/``MX``/numbers, so it
-    fits :class:`MPC`'s ``dynamics``.
-    """
-    from mbpg.models.learned import EnsembleModel
-
-    if not isinstance(ensemble, EnsembleModel):
-        raise TypeError(f"ensemble: expected an mbpg.models.EnsembleModel, got {type(ensemble).__name__}")
-    if not bool(ensemble.fitted):
-        raise ValueError("ensemble: not fitted (its normalisers are unset); call fit(transitions) first")
-    E, n, m = ensemble.ensemble_size, ensemble.state_dim, ensemble.action_dim
-    if isinstance(member, str):
-        if member != "mean":
-            raise ValueError(f"member: expected an index in [0, {E}) or 'mean', got {member!r}")
-        members = list(range(E))
-    elif isinstance(member, (int, np.integer)) and not isinstance(member, bool) and 0 <= member < E:
-        members = [int(member)]
-    else:
-        raise ValueError(f"member: expected an index in [0, {E}) or 'mean', got {member!r}")
-
-    def numpy(t: Any) -> np.ndarray:
-        return t.detach().cpu().double().numpy()
-
-    in_mean, in_std = numpy(ensemble.in_mean), numpy(ensemble.in_std)
-    out_mean, out_std = numpy(ensemble.out_mean), numpy(ensemble.out_std)
-    layers = [*ensemble.hidden, ensemble.head]
-    x, u = casadi.SX.sym("x", n), casadi.SX.sym("u", m)
-    z = (casadi.vertcat(x, u) - casadi.DM(in_mean)) / casadi.DM(in_std)
-    total = 0
-    for e in members:
-        h = z
-        for index, layer in enumerate(layers):
-            # EnsembleLinear computes h @ W[e] + b[e] with W [E, in, out]: column form W[e]' h + b[e]'.
-            h = casadi.mtimes(casadi.DM(numpy(layer.weight[e]).T), h) + casadi.DM(numpy(layer.bias[e, 0]))
-            if index < len(layers) - 1:
-                h = h / (1 + casadi.exp(-h))  # SiLU, x sigmoid(x)
-        total = total + h[:n]
-    delta = (total / len(members)) * casadi.DM(out_std) + casadi.DM(out_mean)
-    return casadi.Function("ensemble_step", [x, u], [x + delta], ["x", "u"], ["next_x"])
-
-
 def _bounds(value: Any, default: np.ndarray, dim: int, *, name: str) -> np.ndarray:
     if value is None:
         return default
@@ -214,7 +125,49 @@ class _Slot:
     converged: bool = False  # the last step was a successful solve (the RTI solver may go on from it)
 
 
-class MPC:
+@dataclass(frozen=True)
+class MPCConfig:
+    """Tuning of :class:`MPC`: the horizon, the solver and its options (the problem, i.e. the model,
+    costs, bounds and spaces, is given to :class:`MPC` itself)."""
+
+    horizon: int = 30
+    """Number of planned actions ``H``."""
+    solver: str = DEFAULT_SOLVER
+    """``"sqp"``, ``"rti"`` or ``"ipopt"``, as in the module docstring."""
+    rti_iterations: int = 1
+    """SQP iterations per step with ``solver="rti"`` (Diehl et al. 2005 take one)."""
+    compiled: bool = True
+    """With ``solver="ipopt"``: call the ``nlpsol`` Function (True) or go through casadi ``Opti``."""
+    max_iterations: int = 100
+    """The solver's iteration limit."""
+    tolerance: float = 1e-8
+    """ipopt's ``tol``; the SQP method's ``tol_pr`` and ``tol_du`` (constraint violation, Lagrangian
+    gradient)."""
+    expand: bool = True
+    """Expand the NLP's expressions to casadi SX (faster function evaluations)."""
+    strict: bool = False
+    """Raise :class:`PlanningError` on failure instead of falling back."""
+    ipopt_options: Mapping[str, Any] = field(default_factory=dict)
+    """Further ipopt options by ipopt's own names (``{"mu_init": 1e-3}``); only with ``"ipopt"``."""
+    solver_options: Mapping[str, Any] = field(default_factory=dict)
+    """Further casadi ``nlpsol`` options (``{"jit": True, "compiler": "shell"}``; ``{"qpsol": "osqp"}``
+    for the SQP method's QPs)."""
+
+    def __post_init__(self) -> None:
+        check_integers(self, "horizon", "rti_iterations", "max_iterations")
+        check_number(self, "tolerance", low=0.0, open_low=True)
+        check_choice(self, "solver", SOLVERS)
+        for name in ("ipopt_options", "solver_options"):
+            if not isinstance(getattr(self, name), Mapping):
+                raise ValueError(f"MPCConfig.{name}: expected a dict of options, got {getattr(self, name)!r}")
+        if self.ipopt_options and self.solver != "ipopt":
+            raise ValueError(
+                f"MPCConfig.ipopt_options: only used with solver='ipopt', got {sorted(self.ipopt_options)} "
+                f"with solver={self.solver!r}"
+            )
+
+
+class MPC(Configured):
     """Nonlinear MPC on any model with ``casadi_step`` (or given ``dynamics``), as a Planner.
 
     Args:
@@ -222,47 +175,37 @@ class MPC:
             ``casadi_step(x, u)`` (unless ``dynamics`` is given); ``state_from_obs`` is used where
             present (the planner works on observations), ``linearize`` for the LQR terminal cost
             and fallback, ``angle_dims`` (2 pi-periodic state dimensions) to re-wrap the warm start.
-        horizon: number of planned actions ``H``.
+        config: :class:`MPCConfig` (None: its defaults).
         observation_space, action_space: the spaces of the environment; by default an unbounded
             Box of the state and a Box of the action bounds.
         Q, R: ``[n, n]`` PSD and ``[m, m]`` PD weights of the quadratic stage cost about
-            ``state_ref``/``action_ref`` (zero by default). Needed for the quadratic stage cost,
-            the ``"lqr"`` terminal cost, and the LQR fallback.
+            ``x_ref [n]``/``u_ref [m]`` (zero by default). Needed for the quadratic stage cost, the
+            ``"lqr"`` terminal cost, and the LQR fallback.
         stage_cost: a function ``(x [n, 1], u [m, 1]) -> casadi scalar`` replacing the quadratic one.
         terminal_cost: ``"lqr"`` (default where ``Q``, ``R`` and ``model.linearize`` exist; the Riccati
             ``P`` of the linearisation at the reference, by :func:`mbpg.lq.dlqr`), ``None``, a matrix
-            ``P [n, n]`` about ``state_ref``, or a function ``x [n, 1] -> casadi scalar``.
+            ``P [n, n]`` about ``x_ref``, or a function ``x [n, 1] -> casadi scalar``.
         state_low, state_high, action_low, action_high: box bounds (scalars or ``[dim]``; ``+-inf``
             for none); by default the model's ``state_low``/... attributes, the action space's bounds.
             The state bounds hold at every knot including the first, so an initial state outside
             them makes the NLP infeasible (a failure, reported as such).
         dynamics: ``(x, u) -> next x`` in casadi, instead of ``model.casadi_step`` (for example
             ``lambda x, u: pendulum.casadi_step(x, u, clip=False)``, or :func:`torch_mlp_to_casadi`).
-        strict: raise :class:`PlanningError` on failure instead of falling back.
-        solver: ``"sqp"`` (default), ``"rti"`` or ``"ipopt"``, as in the module docstring.
-        rti_iterations: SQP iterations per step with ``solver="rti"`` (Diehl et al. 2005 take one).
-        compiled: with ``solver="ipopt"``, call the ``nlpsol`` Function directly (``True``) or go
-            through casadi ``Opti`` and ``opti.solve()`` (``False``); the other solvers ignore it.
-        max_iter, tol: the solver's iteration limit and tolerance (ipopt's ``tol``; the SQP method's
-            ``tol_pr`` and ``tol_du``, the largest constraint violation and Lagrangian gradient).
-        expand: expand the NLP's expressions to casadi SX (faster function evaluations).
-        ipopt_options: further ipopt options by ipopt's own names (``{"mu_init": 1e-3}``); only with
-            ``solver="ipopt"``.
-        solver_options: further casadi ``nlpsol`` options (``{"jit": True, "compiler": "shell"}``;
-            ``{"qpsol": "osqp"}`` for the SQP method's QPs).
     """
+
+    config_class = MPCConfig
 
     def __init__(
         self,
         model: Any,
+        config: MPCConfig | None = None,
         *,
-        horizon: int,
         observation_space: spaces.Box | None = None,
         action_space: spaces.Box | None = None,
         Q: Any = None,
         R: Any = None,
-        state_ref: Any = None,
-        action_ref: Any = None,
+        x_ref: Any = None,
+        u_ref: Any = None,
         stage_cost: Callable[[Any, Any], Any] | None = None,
         terminal_cost: Any = "lqr",
         state_low: Any = None,
@@ -270,58 +213,42 @@ class MPC:
         action_low: Any = None,
         action_high: Any = None,
         dynamics: Callable[[Any, Any], Any] | None = None,
-        strict: bool = False,
-        solver: str = DEFAULT_SOLVER,
-        rti_iterations: int = 1,
-        compiled: bool = True,
-        max_iter: int = 100,
-        tol: float = 1e-8,
-        expand: bool = True,
-        ipopt_options: dict[str, Any] | None = None,
-        solver_options: dict[str, Any] | None = None,
     ) -> None:
-        if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
-            raise ValueError(f"horizon: expected a positive integer, got {horizon!r}")
-        if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
-            raise ValueError(f"max_iter: expected a positive integer, got {max_iter!r}")
-        if not (isinstance(tol, (int, float)) and math.isfinite(tol) and tol > 0):
-            raise ValueError(f"tol: expected a positive number, got {tol!r}")
-        if solver not in SOLVERS:
-            raise ValueError(f"solver: expected one of {', '.join(map(repr, SOLVERS))}, got {solver!r}")
-        if (
-            isinstance(rti_iterations, bool)
-            or not isinstance(rti_iterations, (int, np.integer))
-            or rti_iterations < 1
-        ):
-            raise ValueError(f"rti_iterations: expected a positive integer, got {rti_iterations!r}")
-        if ipopt_options and solver != "ipopt":
-            raise ValueError(
-                f"ipopt_options: only used with solver='ipopt', got {sorted(ipopt_options)} with "
-                f"solver={solver!r}"
-            )
+        config = self.checked_config(config)
         if dynamics is None and not callable(getattr(model, "casadi_step", None)):
             raise TypeError(
                 f"model: expected a model with casadi_step(x, u) or a dynamics function, got "
                 f"{type(model).__name__} without casadi_step"
             )
+        self.config = config
         self.model = model
-        self.horizon = int(horizon)
+        self.horizon = config.horizon
         self.n = n = int(model.state_dim)
         self.m = m = int(model.action_dim)
-        self.strict = bool(strict)
-        self.solver = str(solver)
-        self.rti_iterations = int(rti_iterations)
-        self.ipopt_options = dict(ipopt_options or {})
-        self.compiled = bool(compiled)
+        self.strict = config.strict
+        self.solver = config.solver
+        self.rti_iterations = config.rti_iterations
+        self.ipopt_options = dict(config.ipopt_options)
+        self.compiled = config.compiled
         self.dynamics = dynamics if dynamics is not None else model.casadi_step
         self.angle_dims = tuple(int(d) for d in getattr(model, "angle_dims", ()))
+        self.x_ref = _bounds(x_ref, np.zeros(n), n, name="x_ref")
+        self.u_ref = _bounds(u_ref, np.zeros(m), m, name="u_ref")
+        if not (np.isfinite(self.x_ref).all() and np.isfinite(self.u_ref).all()):
+            raise ValueError(f"x_ref, u_ref: expected finite values, got {self.x_ref}, {self.u_ref}")
+        terminal_cost = self._init_costs(Q, R, stage_cost, terminal_cost)
+        self._init_bounds(observation_space, action_space, state_low, state_high, action_low, action_high)
+        self._state_from_obs = getattr(model, "state_from_obs", None)
+        self._build(stage_cost, terminal_cost)
+        self._slots: dict[int, _Slot] = {}
+        self.fallback_count = 0
+        self.fallbacks: Counter[str] = Counter()
+        self.solve_count = 0
 
-        self.state_ref = _bounds(state_ref, np.zeros(n), n, name="state_ref")
-        self.action_ref = _bounds(action_ref, np.zeros(m), m, name="action_ref")
-        if not (np.isfinite(self.state_ref).all() and np.isfinite(self.action_ref).all()):
-            raise ValueError(
-                f"state_ref, action_ref: expected finite values, got {self.state_ref}, {self.action_ref}"
-            )
+    def _init_costs(self, Q: Any, R: Any, stage_cost: Any, terminal_cost: Any) -> Any:
+        """Checks ``Q``, ``R``; the LQR gain ``K [m, n]`` and value ``P [n, n]`` of the linearisation at
+        the reference where there is one; returns the terminal cost with ``"lqr"`` resolved to ``P``."""
+        n, m, model = self.n, self.m, self.model
         if (Q is None) != (R is None):
             raise ValueError("Q, R: expected both weight matrices or neither, got only one")
         self.Q = self.R = None
@@ -330,83 +257,65 @@ class MPC:
             self.R = check_symmetric(R, name="R", shape=(m, m), definite=True)
         if stage_cost is None and self.Q is None:
             raise ValueError("stage_cost: expected a function (x, u) -> cost, or Q and R, got neither")
-
-        # LQR of the linearisation at the reference: terminal weight P and fallback gain K.
         self.lqr_gain: np.ndarray | None = None
         self.lqr_value: np.ndarray | None = None
         if self.Q is not None and callable(getattr(model, "linearize", None)):
-            A, B = model.linearize(self.state_ref, self.action_ref)
+            A, B = model.linearize(self.x_ref, self.u_ref)
             try:
                 self.lqr_gain, self.lqr_value = lq.dlqr(A, B, self.Q, self.R)
             except ValueError:
                 if isinstance(terminal_cost, str) and terminal_cost == "lqr":
                     raise
-        if isinstance(terminal_cost, str):
-            if terminal_cost != "lqr":
-                raise ValueError(
-                    f"terminal_cost: expected 'lqr', None, a matrix or a function, got {terminal_cost!r}"
-                )
-            if self.lqr_value is None:
-                raise ValueError(
-                    "terminal_cost='lqr': needs Q, R and a model with linearize(state, action); pass "
-                    "terminal_cost=None, a matrix P or a function instead"
-                )
-            terminal_cost = self.lqr_value
+        if not isinstance(terminal_cost, str):
+            return terminal_cost
+        if terminal_cost != "lqr":
+            raise ValueError(
+                f"terminal_cost: expected 'lqr', None, a matrix or a function, got {terminal_cost!r}"
+            )
+        if self.lqr_value is None:
+            raise ValueError(
+                "terminal_cost='lqr': needs Q, R and a model with linearize(state, action); pass "
+                "terminal_cost=None, a matrix P or a function instead"
+            )
+        return self.lqr_value
 
+    def _init_bounds(self, observation_space, action_space, state_low, state_high, action_low, action_high):
+        """The box bounds ``[n]``/``[m]`` (arguments, else the model's, else the action space's) and
+        the spaces."""
+        n, m, model = self.n, self.m, self.model
         default_action = (np.full(m, -np.inf), np.full(m, np.inf))
         if action_space is not None:
             if not isinstance(action_space, spaces.Box) or action_space.shape != (m,):
                 raise ValueError(f"action_space: expected a Box of shape ({m},), got {action_space}")
             default_action = (action_space.low.astype(np.float64), action_space.high.astype(np.float64))
-        self.action_low = _bounds(
-            action_low, _attr(model, "action_low", default_action[0], m), m, name="action_low"
-        )
-        self.action_high = _bounds(
-            action_high, _attr(model, "action_high", default_action[1], m), m, name="action_high"
-        )
-        self.state_low = _bounds(
-            state_low, _attr(model, "state_low", np.full(n, -np.inf), n), n, name="state_low"
-        )
-        self.state_high = _bounds(
-            state_high, _attr(model, "state_high", np.full(n, np.inf), n), n, name="state_high"
-        )
+        low_a = _attr(model, "action_low", default_action[0], m)
+        high_a = _attr(model, "action_high", default_action[1], m)
+        self.action_low = _bounds(action_low, low_a, m, name="action_low")
+        self.action_high = _bounds(action_high, high_a, m, name="action_high")
+        low_s = _attr(model, "state_low", np.full(n, -np.inf), n)
+        high_s = _attr(model, "state_high", np.full(n, np.inf), n)
+        self.state_low = _bounds(state_low, low_s, n, name="state_low")
+        self.state_high = _bounds(state_high, high_s, n, name="state_high")
         for low, high, name in (
             (self.action_low, self.action_high, "action"),
             (self.state_low, self.state_high, "state"),
         ):
             if (low > high).any():
                 raise ValueError(f"{name}_low, {name}_high: expected low <= high, got {low} and {high}")
-        self.action_space = (
-            action_space
-            if action_space is not None
-            else spaces.Box(self.action_low, self.action_high, (m,), np.float64)
-        )
-        self.observation_space = (
-            observation_space
-            if observation_space is not None
-            else spaces.Box(-np.inf, np.inf, (n,), np.float64)
-        )
-        self._state_from_obs = getattr(model, "state_from_obs", None)
-
-        self._build(
-            stage_cost,
-            terminal_cost,
-            max_iter,
-            tol,
-            expand,
-            dict(ipopt_options or {}),
-            dict(solver_options or {}),
-        )
-        self._slots: dict[int, _Slot] = {}
-        self.fallback_count = 0
-        self.fallbacks: Counter[str] = Counter()
-        self.solve_count = 0
+        if action_space is None:
+            action_space = spaces.Box(self.action_low, self.action_high, (m,), np.float64)
+        self.action_space = action_space
+        if observation_space is None:
+            observation_space = spaces.Box(-np.inf, np.inf, (n,), np.float64)
+        self.observation_space = observation_space
 
     # -- building the NLP once ---------------------------------------------------------------------
 
-    def _build(self, stage_cost, terminal_cost, max_iter, tol, expand, ipopt_options, solver_options) -> None:
+    def _build(self, stage_cost, terminal_cost) -> None:
         n, m, H = self.n, self.m, self.horizon
-        xr = casadi.DM(self.state_ref)
+        cfg = self.config
+        max_iterations, tolerance, expand = cfg.max_iterations, cfg.tolerance, cfg.expand
+        xr = casadi.DM(self.x_ref)
         stage = stage_cost if stage_cost is not None else self._quadratic_stage
         if terminal_cost is None:
             terminal = None
@@ -436,17 +345,17 @@ class MPC:
         xs, us = casadi.SX.sym("x", n), casadi.SX.sym("u", m)
         self._step_fn = casadi.Function("mpc_step", [xs, us], [self.dynamics(xs, us)])
 
-        common = dict(solver_options)
+        common = dict(cfg.solver_options)
         common.update({"expand": bool(expand), "print_time": False})
         if self.solver == "ipopt":
             options = dict(common)
-            options.update({"ipopt." + key: value for key, value in ipopt_options.items()})
+            options.update({"ipopt." + key: value for key, value in cfg.ipopt_options.items()})
             options.update(
                 {
                     "ipopt.print_level": 0,
                     "ipopt.sb": "yes",
-                    "ipopt.max_iter": int(max_iter),
-                    "ipopt.tol": float(tol),
+                    "ipopt.max_iter": int(max_iterations),
+                    "ipopt.tol": float(tolerance),
                 }
             )
             if self.compiled:
@@ -466,7 +375,9 @@ class MPC:
                 "print_status": False,
             }
             options.update(common)
-            options.update({"max_iter": int(max_iter), "tol_pr": float(tol), "tol_du": float(tol)})
+            options.update(
+                {"max_iter": int(max_iterations), "tol_pr": float(tolerance), "tol_du": float(tolerance)}
+            )
             self._nlpsol = casadi.nlpsol("mpc_sqp", "sqpmethod", nlp, options)
             # Full steps from where the line search stalled: the step's QP multipliers are taken whole.
             options["max_iter_ls"] = 0
@@ -477,7 +388,7 @@ class MPC:
         self._build_helpers(nlp, expand)
 
     def _quadratic_stage(self, x: Any, u: Any) -> Any:
-        dx, du = x - casadi.DM(self.state_ref), u - casadi.DM(self.action_ref)
+        dx, du = x - casadi.DM(self.x_ref), u - casadi.DM(self.u_ref)
         return casadi.bilin(casadi.DM(self.Q), dx, dx) + casadi.bilin(casadi.DM(self.R), du, du)
 
     def _build_opti(self, stage, terminal, options) -> None:
@@ -585,7 +496,7 @@ class MPC:
     def _fresh_slot(self, x0: np.ndarray) -> _Slot:
         H = self.horizon
         X = np.tile(np.where(np.isfinite(x0), x0, 0.0), H + 1)
-        U = np.tile(np.clip(self.action_ref, self.action_low, self.action_high), H)
+        U = np.tile(np.clip(self.u_ref, self.action_low, self.action_high), H)
         zeros = casadi.DM.zeros
         return _Slot(w=casadi.DM(np.concatenate([X, U])), lam_w=zeros(self._nw), lam_g=zeros(self._ng))
 
@@ -689,7 +600,7 @@ class MPC:
 
     def _fail(self, x0: np.ndarray, warm: _Slot, status: str, start: float) -> PlanResult:
         if self.strict:
-            raise PlanningError(f"MPC: the solve failed with status {status!r} (strict=True)", status)
+            raise PlanningError(f"MPC: the solve failed with status {status!r} (MPCConfig.strict)", status)
         H = self.horizon
         finite = bool(np.isfinite(x0).all())
         if warm.plan is not None and warm.plan_age + 1 < H:
@@ -698,10 +609,10 @@ class MPC:
             actions = np.vstack([shifted, np.repeat(shifted[-1:], warm.plan_age, axis=0)])
             fallback = SHIFTED_PLAN
         elif self.lqr_gain is not None and finite:
-            dx = x0 - self.state_ref
+            dx = x0 - self.x_ref
             for d in self.angle_dims:
                 dx[d] = (dx[d] + np.pi) % (2 * np.pi) - np.pi
-            u = np.clip(self.action_ref - self.lqr_gain @ dx, self.action_low, self.action_high)
+            u = np.clip(self.u_ref - self.lqr_gain @ dx, self.action_low, self.action_high)
             actions, fallback = np.tile(u, (H, 1)), LQR_ACTION
         else:
             actions = np.tile(np.clip(np.zeros(self.m), self.action_low, self.action_high), (H, 1))
@@ -749,12 +660,11 @@ def _bound_row(opti: casadi.Opti, row: Any, low: float, high: float) -> None:
 
 def pendulum_swing_up_mpc(
     model: Any = None,
+    config: MPCConfig | None = None,
     *,
-    horizon: int = 30,
     energy_weight: float = 0.9,
     observation_space: spaces.Box | None = None,
     action_space: spaces.Box | None = None,
-    **options: Any,
 ) -> MPC:
     """MPC for gymnasium's Pendulum-v1 swing-up on :class:`~mbpg.models.pendulum.PendulumModel`.
 
@@ -764,14 +674,15 @@ def pendulum_swing_up_mpc(
     default 0.9 is ``0.1 (e - e_up)^2`` in the per-inertia units ``e = theta_dot^2 / 2 + 15 cos``):
     without it the horizon-30 plan gets stuck at full torque from some starts. Dynamics unclipped
     with ``|u| <= 2`` and ``|theta_dot| <= 8`` as bounds (see the model's docstring). ``Q, R`` are the
-    cost's quadratic part at the upright rest, for the LQR fallback. ``options`` go to :class:`MPC`
-    (``solver="sqp"`` by default); with ``solver="ipopt"``, ipopt's ``mu_init`` is 1e-3 unless
+    cost's quadratic part at the upright rest, for the LQR fallback. ``config``: :class:`MPCConfig`
+    (None: its defaults, horizon 30); with ``solver="ipopt"``, ipopt's ``mu_init`` is 1e-3 unless
     ``ipopt_options`` sets it (the shifted warm start is close to the solution, so the barrier
     parameter can start small).
     """
     from mbpg.models.pendulum import PendulumModel
 
     model = PendulumModel() if model is None else model
+    config = MPCConfig() if config is None else config
     if not (isinstance(energy_weight, (int, float)) and math.isfinite(energy_weight) and energy_weight >= 0):
         raise ValueError(f"energy_weight: expected a non-negative number, got {energy_weight!r}")
     zero = casadi.DM.zeros(1)
@@ -784,11 +695,11 @@ def pendulum_swing_up_mpc(
         observation_space = spaces.Box(-high, high, dtype=np.float32)
     if action_space is None:
         action_space = spaces.Box(-model.max_torque, model.max_torque, (1,), np.float32)
-    if options.get("solver", DEFAULT_SOLVER) == "ipopt":
-        options["ipopt_options"] = {"mu_init": 1e-3, **(options.get("ipopt_options") or {})}
+    if config.solver == "ipopt":
+        config = replace(config, ipopt_options={"mu_init": 1e-3, **config.ipopt_options})
     return MPC(
         model,
-        horizon=horizon,
+        config,
         observation_space=observation_space,
         action_space=action_space,
         Q=np.diag([1.0, 0.1]),
@@ -796,5 +707,4 @@ def pendulum_swing_up_mpc(
         stage_cost=model.casadi_cost,
         terminal_cost=terminal,
         dynamics=lambda x, u: model.casadi_step(x, u, clip=False),
-        **options,
     )

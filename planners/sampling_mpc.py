@@ -22,9 +22,9 @@ the whole horizon; a sample's return is the mean over its particles.
 Batched rollouts: a model with ``rollout(states [B, n], actions [B, H, m]) -> [B, H, n]`` (the
 states after each step, e.g. :meth:`mbpg.models.MujocoModel.rollout`, one ``mujoco.rollout`` call)
 is rolled out over the whole horizon in one call instead of ``H`` calls of ``step``
-(``use_model_rollout=None`` decides by that capability; ensembles and ``torch_model=True`` always
-step). The returns are computed from the states the same way, so a model whose ``rollout`` agrees
-with its ``step`` gives the same plan on either path.
+(``use_model_rollout=None`` in the config decides by that capability; ensembles and
+``torch_model=True`` always step). The returns are computed from the states the same way, so a
+model whose ``rollout`` agrees with its ``step`` gives the same plan on either path.
 
 Divergence: a rollout whose state becomes non-finite or exceeds ``divergence_threshold`` in
 absolute value is cut at that step and gets return ``-inf`` (the worst), so it is never an elite
@@ -43,8 +43,8 @@ true: that step's reward counts, ``termination_penalty`` is subtracted once, and
 from __future__ import annotations
 
 import abc
-import math
 import time
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -52,11 +52,14 @@ import torch
 from gymnasium import spaces
 
 from mbpg.results import PlanResult
+from planners._config import Configured, check_integers, check_number, check_seed, check_stds
 from planners._rows import first_actions_by_row, observation_state
 
 SHIFTED_MEAN = "shifted_mean"
 #: The ``method`` names of :func:`simulator_mpc`.
 SIMULATOR_MPC_METHODS = ("mppi", "cem")
+#: The config fields of :func:`simulator_mpc` when no config is given.
+SIMULATOR_DEFAULTS = {"horizon": 30, "num_samples": 200}
 
 
 def _positive_int(value: Any, *, name: str) -> int:
@@ -65,53 +68,181 @@ def _positive_int(value: Any, *, name: str) -> int:
     return int(value)
 
 
-def _positive_float(value: Any, *, name: str) -> float:
-    if (
-        isinstance(value, bool)
-        or not isinstance(value, (int, float, np.floating))
-        or not (math.isfinite(value) and value > 0)
-    ):
-        raise ValueError(f"{name}: expected a positive finite number, got {value!r}")
-    return float(value)
+@dataclass(frozen=True)
+class SamplingMPCConfig:
+    """Tuning shared by :class:`CEM` and :class:`MPPI` (their configs add their own knobs)."""
+
+    horizon: int = 30
+    """Planned steps ``H``."""
+    num_samples: int = 400
+    """Sequences sampled per iteration ``N``."""
+    iterations: int = 1
+    """Distribution updates per plan."""
+    particles: int = 1
+    """Rollouts per sample (``> 1`` for ensembles or stochastic models)."""
+    divergence_threshold: float = 1e6
+    """``|state|`` beyond which a rollout is cut as diverged."""
+    termination_penalty: float = 0.0
+    """Subtracted once from the return of a rollout whose episode ends (see the module docstring)."""
+    use_model_rollout: bool | None = None
+    """``None``: roll out with ``model.rollout(states [B, n], actions [B, H, m]) -> [B, H, n]`` in one
+    call where the model has it (not for ensembles or torch models); ``False`` always steps;
+    ``True`` requires it."""
+    seed: int | None = None
+    """Seed of the sampling noise (None: fresh entropy)."""
+
+    def __post_init__(self) -> None:
+        check_integers(self, "horizon", "num_samples", "iterations", "particles")
+        check_number(self, "divergence_threshold", low=0.0, open_low=True)
+        check_number(self, "termination_penalty")
+        if self.use_model_rollout not in (None, True, False):
+            raise ValueError(
+                f"{type(self).__name__}.use_model_rollout: expected None, True or False, got "
+                f"{self.use_model_rollout!r}"
+            )
+        check_seed(self)
 
 
-class _SamplingMPC(abc.ABC):
-    """Shared plumbing of :class:`CEM` and :class:`MPPI`: spaces, rollouts, warm starts, slots."""
+@dataclass(frozen=True)
+class CEMConfig(SamplingMPCConfig):
+    """Tuning of :class:`CEM` (PETS' optimizer, Chua et al. 2018): the shared sampling knobs and the
+    elite refit ``mu <- alpha mu + (1 - alpha) mu_elite``."""
+
+    iterations: int = 5
+    """Refits per plan."""
+    num_elites: int | None = None
+    """The best ``E`` samples that refit the distribution, at most ``num_samples`` (None:
+    ``num_samples // 10``, at least 1)."""
+    smoothing: float = 0.1
+    """``alpha`` of the refit (the same for ``sigma``), in [0, 1)."""
+    init_std: float | tuple[float, ...] | None = None
+    """Sampling standard deviation at the start of each plan, one or ``[m]`` (None: a quarter of
+    the action range)."""
+    min_std: float = 1e-3
+    """Floor of the refitted standard deviation (keeps exploring)."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        check_integers(self, "num_elites", allow_none=True)
+        if self.num_elites is not None and self.num_elites > self.num_samples:
+            raise ValueError(
+                f"CEMConfig.num_elites: expected at most num_samples={self.num_samples}, "
+                f"got {self.num_elites}"
+            )
+        check_number(self, "smoothing", low=0.0, high=1.0, open_high=True)
+        check_number(self, "min_std", low=0.0)
+        check_stds(self, "init_std")
+
+    @property
+    def std(self) -> Any:
+        """The initial sampling standard deviation (``init_std``)."""
+        return self.init_std
+
+    @property
+    def elites(self) -> int:
+        """``num_elites``, or ``max(1, num_samples // 10)`` where it is None."""
+        return self.num_elites if self.num_elites is not None else max(1, self.num_samples // 10)
+
+
+@dataclass(frozen=True)
+class MPPIConfig(SamplingMPCConfig):
+    """Tuning of :class:`MPPI` (Williams et al. 2017): the shared sampling knobs, the temperature and
+    the perturbations' standard deviation."""
+
+    iterations: int = 1
+    """Weighted updates per plan (1 in the paper's receding-horizon form)."""
+    temperature: float = 1.0
+    """``lambda`` of the weights ``exp((S_i - max S) / lambda)``; smaller is greedier."""
+    noise_std: float | tuple[float, ...] | None = None
+    """Standard deviation of the perturbations, one or ``[m]`` (None: a quarter of the action range)."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        check_number(self, "temperature", low=0.0, open_low=True)
+        check_stds(self, "noise_std")
+
+    @property
+    def std(self) -> Any:
+        """The sampling standard deviation (``noise_std``)."""
+        return self.noise_std
+
+
+class _SamplingMPC(Configured, abc.ABC):
+    """Shared plumbing of :class:`CEM` and :class:`MPPI`: spaces, rollouts, warm starts, slots.
+
+    Args (both planners):
+        model: ``state_dim``, ``action_dim``, batched ``step`` (numpy, or torch with
+            ``torch_model=True``); ``reward(state, action, next_state)`` unless ``reward`` is given;
+            ``state_from_obs`` where observations are not states; optionally an ensemble
+            (``ensemble_size`` and ``step_members``, see the module docstring).
+        config: the planner's config (:class:`CEMConfig`, :class:`MPPIConfig`; None: its defaults).
+        observation_space, action_space: the env's Boxes (default: unbounded states, the bounds).
+        reward: ``(state [B, n], action [B, m], next_state [B, n]) -> [B]``, in place of the model's.
+        terminal_reward: ``state [B, n] -> [B]`` added at the end of the horizon.
+        action_low, action_high: sampling bounds ``[m]`` (default the model's, else the space's).
+        torch_model: call ``model.step`` / ``reward`` with torch tensors (float64, no grad).
+        termination: ``(state [B, n], action [B, m], next_state [B, n]) -> bool [B]``, where the
+            task's episodes end (see the module docstring); ``None``: they never do.
+        state_from_obs: ``obs -> state [n]``, in place of the model's ``state_from_obs``.
+        read_state: ``() -> state [n]``: the planner plans from the state this returns (e.g. an
+            env's exact simulator state) instead of mapping the observation; ``act`` then takes
+            one observation at a time.
+    """
 
     name = "sampling"
+    config_class: type[SamplingMPCConfig] = SamplingMPCConfig
 
     def __init__(
         self,
         model: Any,
+        config: SamplingMPCConfig | None = None,
         *,
-        horizon: int,
-        num_samples: int,
-        iterations: int,
-        observation_space: spaces.Box | None,
-        action_space: spaces.Box | None,
-        reward: Any,
-        terminal_reward: Any,
-        action_low: Any,
-        action_high: Any,
-        init_std: Any,
-        particles: int,
-        divergence_threshold: float,
-        torch_model: bool,
-        seed: int | np.random.Generator | None,
+        observation_space: spaces.Box | None = None,
+        action_space: spaces.Box | None = None,
+        reward: Any = None,
+        terminal_reward: Any = None,
+        action_low: Any = None,
+        action_high: Any = None,
+        torch_model: bool = False,
         termination: Any = None,
-        termination_penalty: float = 0.0,
         state_from_obs: Any = None,
         read_state: Any = None,
-        use_model_rollout: bool | None = None,
     ) -> None:
+        config = self.checked_config(config)
+        self.config = config
         self.model = model
-        self.horizon = _positive_int(horizon, name="horizon")
-        self.num_samples = _positive_int(num_samples, name="num_samples")
-        self.iterations = _positive_int(iterations, name="iterations")
-        self.particles = _positive_int(particles, name="particles")
-        self.divergence_threshold = _positive_float(divergence_threshold, name="divergence_threshold")
+        self.horizon, self.num_samples, self.iterations = (
+            config.horizon,
+            config.num_samples,
+            config.iterations,
+        )
+        self.particles = config.particles
+        self.divergence_threshold = float(config.divergence_threshold)
+        self.termination_penalty = float(config.termination_penalty)
         self.torch_model = bool(torch_model)
         self.n, self.m = int(model.state_dim), int(model.action_dim)
+        self._init_functions(reward, terminal_reward, termination)
+        self._init_rollouts(config.use_model_rollout)
+        self._init_actions(action_space, action_low, action_high, config.std)
+        self.observation_space = (
+            observation_space
+            if observation_space is not None
+            else spaces.Box(-np.inf, np.inf, (self.n,), np.float64)
+        )
+        for name, fn in (("state_from_obs", state_from_obs), ("read_state", read_state)):
+            if fn is not None and not callable(fn):
+                raise TypeError(f"{name}: expected a function, got {fn!r}")
+        self._state_from_obs = (
+            state_from_obs if state_from_obs is not None else getattr(model, "state_from_obs", None)
+        )
+        self.read_state = read_state
+        self.rng = np.random.default_rng(config.seed)
+        self._means: dict[int, np.ndarray] = {}
+        self.last_diverged = 0
+        self.fallback_count = 0
+
+    def _init_functions(self, reward: Any, terminal_reward: Any, termination: Any) -> None:
+        model = self.model
         if reward is None:
             reward = getattr(model, "reward", None)
             if not callable(reward):
@@ -129,13 +260,9 @@ class _SamplingMPC(abc.ABC):
                 f"{termination!r}"
             )
         self.termination = termination
-        if (
-            isinstance(termination_penalty, bool)
-            or not isinstance(termination_penalty, (int, float, np.floating, np.integer))
-            or not math.isfinite(termination_penalty)
-        ):
-            raise ValueError(f"termination_penalty: expected a finite number, got {termination_penalty!r}")
-        self.termination_penalty = float(termination_penalty)
+
+    def _init_rollouts(self, use_model_rollout: bool | None) -> None:
+        model = self.model
         self.ensemble_size = getattr(model, "ensemble_size", None)
         if self.ensemble_size is not None:
             self.ensemble_size = _positive_int(self.ensemble_size, name="model.ensemble_size")
@@ -145,28 +272,31 @@ class _SamplingMPC(abc.ABC):
         if use_model_rollout is None:
             use_model_rollout = has_rollout and self.ensemble_size is None and not self.torch_model
         elif use_model_rollout:
+            name = f"{type(self.config).__name__}.use_model_rollout"
             if not has_rollout:
                 raise TypeError(
-                    f"use_model_rollout: the model {type(model).__name__} has no "
-                    f"rollout(states, actions); pass use_model_rollout=None or False"
+                    f"{name}: the model {type(model).__name__} has no rollout(states, actions); pass "
+                    f"SamplingMPCConfig(use_model_rollout=None or False)"
                 )
             if self.ensemble_size is not None or self.torch_model:
                 raise ValueError(
-                    "use_model_rollout: expected None or False for an ensemble or a torch model "
-                    "(those are stepped), got True"
+                    f"{name}: expected None or False for an ensemble or a torch model (those are "
+                    f"stepped), got True"
                 )
         #: Whether rollouts call ``model.rollout`` once (True) or ``model.step`` per step.
         self.use_model_rollout = bool(use_model_rollout)
 
-        low, high = np.full(self.m, -np.inf), np.full(self.m, np.inf)
+    def _init_actions(self, action_space: Any, action_low: Any, action_high: Any, init_std: Any) -> None:
+        model, m = self.model, self.m
+        low, high = np.full(m, -np.inf), np.full(m, np.inf)
         if action_space is not None:
-            if not isinstance(action_space, spaces.Box) or action_space.shape != (self.m,):
-                raise ValueError(f"action_space: expected a Box of shape ({self.m},), got {action_space}")
+            if not isinstance(action_space, spaces.Box) or action_space.shape != (m,):
+                raise ValueError(f"action_space: expected a Box of shape ({m},), got {action_space}")
             low, high = action_space.low.astype(np.float64), action_space.high.astype(np.float64)
         low = getattr(model, "action_low", low) if action_low is None else action_low
         high = getattr(model, "action_high", high) if action_high is None else action_high
-        self.action_low = np.broadcast_to(np.asarray(low, dtype=np.float64), (self.m,)).copy()
-        self.action_high = np.broadcast_to(np.asarray(high, dtype=np.float64), (self.m,)).copy()
+        self.action_low = np.broadcast_to(np.asarray(low, dtype=np.float64), (m,)).copy()
+        self.action_high = np.broadcast_to(np.asarray(high, dtype=np.float64), (m,)).copy()
         if (
             np.isnan(self.action_low).any()
             or np.isnan(self.action_high).any()
@@ -175,35 +305,21 @@ class _SamplingMPC(abc.ABC):
             raise ValueError(
                 f"action_low, action_high: expected low <= high, got {self.action_low}, {self.action_high}"
             )
+        field = "init_std" if isinstance(self.config, CEMConfig) else "noise_std"
+        std_name = f"{type(self.config).__name__}.{field}"
         if init_std is None:
             span = self.action_high - self.action_low
             if not np.isfinite(span).all():
-                raise ValueError("init_std: expected a value when the action bounds are not finite")
+                raise ValueError(f"{std_name}: expected a value when the action bounds are not finite")
             init_std = span / 4.0
-        self.init_std = np.broadcast_to(np.asarray(init_std, dtype=np.float64), (self.m,)).copy()
-        if not (np.isfinite(self.init_std).all() and (self.init_std > 0).all()):
-            raise ValueError(f"init_std: expected positive finite values, got {self.init_std}")
+        if np.ndim(init_std) == 1 and np.size(init_std) not in (1, m):
+            raise ValueError(f"{std_name}: expected one value or {m} (one per action), got {init_std!r}")
+        self.init_std = np.broadcast_to(np.asarray(init_std, dtype=np.float64), (m,)).copy()
         self.action_space = (
             action_space
             if action_space is not None
-            else spaces.Box(self.action_low, self.action_high, (self.m,), np.float64)
+            else spaces.Box(self.action_low, self.action_high, (m,), np.float64)
         )
-        self.observation_space = (
-            observation_space
-            if observation_space is not None
-            else spaces.Box(-np.inf, np.inf, (self.n,), np.float64)
-        )
-        for name, fn in (("state_from_obs", state_from_obs), ("read_state", read_state)):
-            if fn is not None and not callable(fn):
-                raise TypeError(f"{name}: expected a function, got {fn!r}")
-        self._state_from_obs = (
-            state_from_obs if state_from_obs is not None else getattr(model, "state_from_obs", None)
-        )
-        self.read_state = read_state
-        self.rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
-        self._means: dict[int, np.ndarray] = {}
-        self.last_diverged = 0
-        self.fallback_count = 0
 
     # -- Planner interface -------------------------------------------------------------------------
 
@@ -353,7 +469,7 @@ class _SamplingMPC(abc.ABC):
         mean = self._initial_mean(slot)
         if not np.isfinite(x0).all():
             return self._failure(x0, mean, slot, "non-finite initial state (no rollout)", start)
-        mean, diverged, iterations = self._optimise(x0, mean)
+        mean, diverged, iterations = self._optimize(x0, mean)
         self.last_diverged = diverged
         if mean is None:
             return self._failure(
@@ -396,105 +512,29 @@ class _SamplingMPC(abc.ABC):
         )
 
     @abc.abstractmethod
-    def _optimise(self, x0: np.ndarray, mean: np.ndarray) -> tuple[np.ndarray | None, int, int]:
+    def _optimize(self, x0: np.ndarray, mean: np.ndarray) -> tuple[np.ndarray | None, int, int]:
         """Improve the sequence ``mean [H, m]`` from ``x0``: ``(mean or None if every sample
         diverged, number of diverged samples, iterations run)``."""
 
 
 class CEM(_SamplingMPC):
-    """Cross-entropy-method MPC (PETS' optimiser) on any batched model.
+    """Cross-entropy-method MPC (PETS' optimizer; Rubinstein 1999) on any batched model.
 
-    Args:
-        model: ``state_dim``, ``action_dim``, batched ``step`` (numpy, or torch with
-            ``torch_model=True``); ``reward(state, action, next_state)`` unless ``reward`` is given;
-            ``state_from_obs`` where observations are not states; optionally an ensemble
-            (``ensemble_size`` and ``step_members``, see the module docstring).
-        horizon: planned steps ``H``.
-        num_samples: sequences sampled per iteration ``N``.
-        num_elites: the best ``E`` samples that refit the distribution.
-        iterations: refits per plan.
-        smoothing: ``alpha`` in ``mu <- alpha mu + (1 - alpha) mu_elite`` (same for ``sigma``), in [0, 1).
-        init_std: the sampling standard deviation at the start of each plan (default a quarter of
-            the action range).
-        min_std: floor of the refitted standard deviation (keeps exploring).
-        particles: rollouts per sample (``> 1`` for ensembles or stochastic models).
-        divergence_threshold: ``|state|`` beyond which a rollout is cut as diverged.
-        torch_model: call ``model.step`` / ``reward`` with torch tensors (float64, no grad).
-        seed: an int or a ``numpy.random.Generator`` for the sampling noise.
-        termination: ``(state [B, n], action [B, m], next_state [B, n]) -> bool [B]``, where the
-            task's episodes end (see the module docstring); ``None``: they never do.
-        termination_penalty: subtracted once from the return of a rollout whose episode ends.
-        state_from_obs: ``obs -> state [n]``, in place of the model's ``state_from_obs``.
-        read_state: ``() -> state [n]``: the planner plans from the state this returns (e.g. an
-            env's exact simulator state) instead of mapping the observation; ``act`` then takes
-            one observation at a time.
-        use_model_rollout: ``None`` rolls out with ``model.rollout(states [B, n], actions [B, H, m])
-            -> [B, H, n]`` in one call where the model has it (not for ensembles or torch models),
-            ``False`` always steps, ``True`` requires it.
+    ``CEM(model, CEMConfig(...), reward=..., ...)``: the arguments are those of the shared base
+    (model, spaces, reward, termination, ``read_state``, ...; see :class:`_SamplingMPC`), the
+    tuning is :class:`CEMConfig`.
     """
 
     name = "CEM"
+    config_class = CEMConfig
 
-    def __init__(
-        self,
-        model: Any,
-        *,
-        horizon: int,
-        num_samples: int = 400,
-        num_elites: int = 40,
-        iterations: int = 5,
-        smoothing: float = 0.1,
-        init_std: Any = None,
-        min_std: float = 1e-3,
-        observation_space: spaces.Box | None = None,
-        action_space: spaces.Box | None = None,
-        reward: Any = None,
-        terminal_reward: Any = None,
-        action_low: Any = None,
-        action_high: Any = None,
-        particles: int = 1,
-        divergence_threshold: float = 1e6,
-        torch_model: bool = False,
-        seed: int | np.random.Generator | None = None,
-        termination: Any = None,
-        termination_penalty: float = 0.0,
-        state_from_obs: Any = None,
-        read_state: Any = None,
-        use_model_rollout: bool | None = None,
-    ) -> None:
-        super().__init__(
-            model,
-            horizon=horizon,
-            num_samples=num_samples,
-            iterations=iterations,
-            observation_space=observation_space,
-            action_space=action_space,
-            reward=reward,
-            terminal_reward=terminal_reward,
-            action_low=action_low,
-            action_high=action_high,
-            init_std=init_std,
-            particles=particles,
-            divergence_threshold=divergence_threshold,
-            torch_model=torch_model,
-            seed=seed,
-            termination=termination,
-            termination_penalty=termination_penalty,
-            state_from_obs=state_from_obs,
-            read_state=read_state,
-            use_model_rollout=use_model_rollout,
-        )
-        self.num_elites = _positive_int(num_elites, name="num_elites")
-        if self.num_elites > self.num_samples:
-            raise ValueError(f"num_elites: expected at most num_samples={self.num_samples}, got {num_elites}")
-        if not (0.0 <= smoothing < 1.0):
-            raise ValueError(f"smoothing: expected a number in [0, 1), got {smoothing!r}")
-        self.smoothing = float(smoothing)
-        self.min_std = float(min_std)
-        if not (math.isfinite(self.min_std) and self.min_std >= 0):
-            raise ValueError(f"min_std: expected a non-negative number, got {min_std!r}")
+    def __init__(self, model: Any, config: CEMConfig | None = None, **kwargs: Any) -> None:
+        super().__init__(model, config, **kwargs)
+        self.num_elites = self.config.elites
+        self.smoothing = float(self.config.smoothing)
+        self.min_std = float(self.config.min_std)
 
-    def _optimise(self, x0: np.ndarray, mean: np.ndarray) -> tuple[np.ndarray | None, int, int]:
+    def _optimize(self, x0: np.ndarray, mean: np.ndarray) -> tuple[np.ndarray | None, int, int]:
         std = np.tile(self.init_std, (self.horizon, 1))
         diverged_total = 0
         for it in range(self.iterations):
@@ -513,66 +553,20 @@ class CEM(_SamplingMPC):
 
 
 class MPPI(_SamplingMPC):
-    """Model-predictive path integral control (Williams et al. 2017) on any batched model.
+    """Model-predictive path integral control (Williams et al. 2017, Alg. 2) on any batched model.
 
-    Args are those of :class:`CEM` (``termination``, ``read_state``, ``use_model_rollout`` ...) except:
-        temperature: ``lambda`` of the weights ``exp((S_i - max S) / lambda)``; smaller is greedier.
-        noise_std: standard deviation of the perturbations (default a quarter of the action range).
-        iterations: weighted updates per plan (1 in the paper's receding-horizon form).
+    ``MPPI(model, MPPIConfig(...), reward=..., ...)``: the arguments are those of :class:`CEM`, the
+    tuning is :class:`MPPIConfig`.
     """
 
     name = "MPPI"
+    config_class = MPPIConfig
 
-    def __init__(
-        self,
-        model: Any,
-        *,
-        horizon: int,
-        num_samples: int = 400,
-        temperature: float = 1.0,
-        noise_std: Any = None,
-        iterations: int = 1,
-        observation_space: spaces.Box | None = None,
-        action_space: spaces.Box | None = None,
-        reward: Any = None,
-        terminal_reward: Any = None,
-        action_low: Any = None,
-        action_high: Any = None,
-        particles: int = 1,
-        divergence_threshold: float = 1e6,
-        torch_model: bool = False,
-        seed: int | np.random.Generator | None = None,
-        termination: Any = None,
-        termination_penalty: float = 0.0,
-        state_from_obs: Any = None,
-        read_state: Any = None,
-        use_model_rollout: bool | None = None,
-    ) -> None:
-        super().__init__(
-            model,
-            horizon=horizon,
-            num_samples=num_samples,
-            iterations=iterations,
-            observation_space=observation_space,
-            action_space=action_space,
-            reward=reward,
-            terminal_reward=terminal_reward,
-            action_low=action_low,
-            action_high=action_high,
-            init_std=noise_std,
-            particles=particles,
-            divergence_threshold=divergence_threshold,
-            torch_model=torch_model,
-            seed=seed,
-            termination=termination,
-            termination_penalty=termination_penalty,
-            state_from_obs=state_from_obs,
-            read_state=read_state,
-            use_model_rollout=use_model_rollout,
-        )
-        self.temperature = _positive_float(temperature, name="temperature")
+    def __init__(self, model: Any, config: MPPIConfig | None = None, **kwargs: Any) -> None:
+        super().__init__(model, config, **kwargs)
+        self.temperature = float(self.config.temperature)
 
-    def _optimise(self, x0: np.ndarray, mean: np.ndarray) -> tuple[np.ndarray | None, int, int]:
+    def _optimize(self, x0: np.ndarray, mean: np.ndarray) -> tuple[np.ndarray | None, int, int]:
         diverged_total = 0
         for it in range(self.iterations):
             samples = self._sample(mean, self.init_std)
@@ -622,22 +616,50 @@ def _simulator_task(env: Any, model: Any) -> tuple[Any, Any, Any]:
     return task.state_reward, task.state_termination if task.can_terminate else None, task.state_from_obs
 
 
+def _simulator_config(method: str, config: SamplingMPCConfig | None) -> SamplingMPCConfig:
+    """``config``, checked against ``method``; None: the method's config with :data:`SIMULATOR_DEFAULTS`."""
+    cls = CEMConfig if method == "cem" else MPPIConfig
+    if config is None:
+        return cls(**SIMULATOR_DEFAULTS)
+    if not isinstance(config, cls):
+        raise TypeError(f"config: method={method!r} takes a {cls.__name__}, got {type(config).__name__}")
+    return config
+
+
+def _state_reader(state_env: Any, model: Any) -> Any:
+    """``() -> concat(qpos, qvel, act)`` of ``state_env``'s simulator, checked against ``model``."""
+    import mujoco
+
+    base = getattr(state_env, "unwrapped", state_env)
+    data = getattr(base, "data", None)
+    if not isinstance(data, mujoco.MjData) or (data.qpos.size, data.qvel.size, data.act.size) != (
+        model.nq,
+        model.nv,
+        model.na,
+    ):
+        raise TypeError(
+            f"state_env: expected a MuJoCo env with nq={model.nq}, nv={model.nv}, na={model.na} "
+            f"(the simulator of env), got {type(base).__name__}"
+        )
+
+    def read_state() -> np.ndarray:
+        d = base.data  # looked up at every call: the env owns it
+        return np.concatenate([d.qpos, d.qvel, d.act])
+
+    return read_state
+
+
 def simulator_mpc(
     env: Any,
     method: str = "mppi",
+    config: SamplingMPCConfig | None = None,
     *,
-    horizon: int = 30,
-    num_samples: int = 200,
-    iterations: int | None = None,
-    seed: int | np.random.Generator | None = None,
     state_env: Any = None,
     state_from_obs: Any = None,
-    termination_penalty: float = 0.0,
     nthread: int = 1,
-    **options: Any,
 ) -> CEM | MPPI:
     """MPPI or CEM on the true simulator of a gymnasium MuJoCo env: a :class:`~mbpg.Planner` (a
-    Policy, ``act(obs) -> action``), e.g. an expert for behaviour cloning.
+    Policy, ``act(obs) -> action``), e.g. an expert for behavior cloning.
 
     The model is :meth:`mbpg.models.MujocoModel.from_env` with ``on_warning="nan"`` (a sample on
     which MuJoCo warns is cut as diverged) and ``nthread`` threads; every plan rolls all samples'
@@ -656,48 +678,27 @@ def simulator_mpc(
     Args:
         env: a made gymnasium MuJoCo env (wrappers allowed) of a task ``task_functions`` supports.
         method: ``"mppi"`` (:class:`MPPI`, Williams et al. 2017) or ``"cem"`` (:class:`CEM`, the
-            optimiser of PETS, Chua et al. 2018).
-        horizon, num_samples, iterations: ``H``, ``N`` and the updates per plan (``None``: the
-            method's default, 1 for MPPI and 5 for CEM).
-        seed: an int or a ``numpy.random.Generator`` for the sampling noise.
+            optimizer of PETS, Chua et al. 2018).
+        config: an :class:`MPPIConfig` or :class:`CEMConfig` matching ``method``; None: the
+            method's config with :data:`SIMULATOR_DEFAULTS`.
         state_env: plan from this env's simulator state (see above).
         state_from_obs: ``obs -> state``, in place of the task's.
-        termination_penalty: subtracted from a sample's return when its episode ends.
         nthread: threads of the simulator's rollouts.
-        options: further arguments of :class:`MPPI` (``temperature``, ``noise_std``) or :class:`CEM`
-            (``num_elites``, default ``max(1, num_samples // 10)``; ``smoothing``, ...).
 
     Raises:
         ValueError: for a ``method`` other than :data:`SIMULATOR_MPC_METHODS`, or an env whose task
             is not supported (naming it and the supported ones).
-        TypeError: for an env that is not a MuJoCo env, or a ``state_env`` whose simulator differs.
+        TypeError: for an env that is not a MuJoCo env, a ``state_env`` whose simulator differs, or
+            a config of the other method.
     """
-    import mujoco
-
     from mbpg.models.mujoco_model import MujocoModel
 
     if method not in SIMULATOR_MPC_METHODS:
         raise ValueError(f"method: expected one of {list(SIMULATOR_MPC_METHODS)}, got {method!r}")
+    config = _simulator_config(method, config)
     model = MujocoModel.from_env(env, on_warning="nan", nthread=nthread)
     reward, termination, task_state_from_obs = _simulator_task(env, model)
-    read_state = None
-    if state_env is not None:
-        base = getattr(state_env, "unwrapped", state_env)
-        data = getattr(base, "data", None)
-        if not isinstance(data, mujoco.MjData) or (data.qpos.size, data.qvel.size, data.act.size) != (
-            model.nq,
-            model.nv,
-            model.na,
-        ):
-            raise TypeError(
-                f"state_env: expected a MuJoCo env with nq={model.nq}, nv={model.nv}, na={model.na} "
-                f"(the simulator of env), got {type(base).__name__}"
-            )
-
-        def read_state() -> np.ndarray:
-            d = base.data  # looked up at every call: the env owns it
-            return np.concatenate([d.qpos, d.qvel, d.act])
-
+    read_state = None if state_env is None else _state_reader(state_env, model)
     if state_from_obs is None:
         state_from_obs = task_state_from_obs
     if state_from_obs is None and read_state is None:
@@ -705,21 +706,14 @@ def simulator_mpc(
             "state_from_obs: the observation of this env does not determine the state and the task "
             "has no state_from_obs; pass state_from_obs= or state_env="
         )
-    common: dict[str, Any] = dict(
-        horizon=horizon,
-        num_samples=num_samples,
+    cls = CEM if method == "cem" else MPPI
+    return cls(
+        model,
+        config,
         observation_space=env.observation_space,
         action_space=env.action_space,
         reward=reward,
         termination=termination,
-        termination_penalty=termination_penalty,
         state_from_obs=state_from_obs,
         read_state=read_state,
-        seed=seed,
     )
-    if iterations is not None:
-        common["iterations"] = iterations
-    if method == "cem":
-        options.setdefault("num_elites", max(1, int(num_samples) // 10))
-        return CEM(model, **common, **options)
-    return MPPI(model, **common, **options)

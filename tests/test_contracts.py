@@ -219,9 +219,8 @@ def _ilqr():
     model = PendulumModel()
     return planners.ILQR(
         model,
-        planners.lqr.pendulum_swing_up_cost(),
-        horizon=10,
-        max_iterations=5,
+        planners.pendulum_swing_up_cost(),
+        planners.ILQRConfig(horizon=10, max_iterations=5),
         action_low=-2.0,
         action_high=2.0,
     )
@@ -232,18 +231,16 @@ PENDULUM = gym.make("Pendulum-v1")
 
 def _mpc():
     return planners.pendulum_swing_up_mpc(
-        horizon=8, observation_space=PENDULUM.observation_space, action_space=PENDULUM.action_space
+        config=planners.MPCConfig(horizon=8),
+        observation_space=PENDULUM.observation_space,
+        action_space=PENDULUM.action_space,
     )
 
 
 def _cem():
     return planners.CEM(
         PendulumModel(),
-        horizon=8,
-        num_samples=32,
-        num_elites=4,
-        iterations=2,
-        seed=0,
+        planners.CEMConfig(horizon=8, num_samples=32, num_elites=4, iterations=2, seed=0),
         observation_space=PENDULUM.observation_space,
         action_space=PENDULUM.action_space,
     )
@@ -252,9 +249,7 @@ def _cem():
 def _mppi():
     return planners.MPPI(
         PendulumModel(),
-        horizon=8,
-        num_samples=32,
-        seed=0,
+        planners.MPPIConfig(horizon=8, num_samples=32, seed=0),
         observation_space=PENDULUM.observation_space,
         action_space=PENDULUM.action_space,
     )
@@ -264,8 +259,7 @@ def _mcts():
     env = planners.ConnectFourEnv(preset="connect_three")
     return planners.MCTS(
         env.unwrapped.game,
-        num_simulations=30,
-        seed=0,
+        planners.MCTSConfig(num_simulations=30, seed=0),
         observation_space=env.observation_space,
         action_space=env.action_space,
     )

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from mbpg.models import EnsembleModel, PendulumModel, Transitions
-from planners.mpc import MPC, ensemble_to_casadi
+from planners.mpc import MPC, MPCConfig, ensemble_to_casadi
 
 
 def _random_pendulum_transitions(num, seed):
@@ -101,14 +101,12 @@ def test_mpc_plans_on_the_converted_ensemble(pendulum_ensemble):
 
     mpc = MPC(
         model,
-        horizon=8,
+        MPCConfig(horizon=8, max_iterations=50, tolerance=1e-6),
         observation_space=env.observation_space,
         action_space=env.action_space,
         stage_cost=stage,
         terminal_cost=None,
         dynamics=dynamics,
-        max_iter=50,
-        tol=1e-6,
     )
     obs, _ = env.reset(seed=0)
     first = mpc.act(obs)
@@ -159,7 +157,13 @@ def test_mpc_takes_the_lqr_terminal_cost_of_an_ensemble_fitted_to_a_linear_syste
     A, B = model.linearize(np.zeros(2), np.zeros(1))
     np.testing.assert_allclose(A, A_true, atol=0.05)
     np.testing.assert_allclose(B, B_true, atol=0.05)
-    mpc = MPC(model, horizon=5, Q=np.eye(2), R=np.eye(1), dynamics=ensemble_to_casadi(model), max_iter=50)
+    mpc = MPC(
+        model,
+        MPCConfig(horizon=5, max_iterations=50),
+        Q=np.eye(2),
+        R=np.eye(1),
+        dynamics=ensemble_to_casadi(model),
+    )
     assert mpc.lqr_value is not None  # the Riccati solution of the learned linearisation
     result = mpc.plan(np.array([1.0, 0.0]))
     assert result.success and result.actions[0, 0] < 0  # pushes the position back towards 0

@@ -11,7 +11,7 @@ from mbpg.interfaces import DynamicsModel, capabilities
 from mbpg.models.learned import EnsembleModel, FitMetrics, LinearRegressionModel, Transitions
 from mbpg.models.pendulum import PendulumModel
 from mbpg.rollout import Batch
-from planners.sampling_mpc import CEM
+from planners.sampling_mpc import CEM, CEMConfig
 from tests.toy_envs import BoundedDriftEnv
 
 
@@ -299,15 +299,10 @@ def test_cem_plans_on_the_ensemble_with_trajectory_sampling(fitted):
     try:
         planner = CEM(
             model,
-            horizon=5,
-            num_samples=20,
-            num_elites=5,
-            iterations=2,
-            particles=3,
+            CEMConfig(horizon=5, num_samples=20, num_elites=5, iterations=2, particles=3, seed=0),
             reward=PendulumModel().reward,
             action_low=-2.0,
             action_high=2.0,
-            seed=0,
         )
         result = planner.plan(np.array([0.5, 0.0]))
     finally:

@@ -15,10 +15,11 @@ from mbpg.models import CartPoleModel, LinearModel
 from mbpg.models.pendulum import PendulumModel, angle_normalize
 from mbpg.results import PlanResult
 from mbpg.rollout import evaluate
-from planners.lqr import (
+from planners import (
     ILQR,
     LQR,
     FiniteHorizonLQR,
+    ILQRConfig,
     LQRResult,
     QuadraticCost,
     pendulum_swing_up_cost,
@@ -277,7 +278,7 @@ def _planners():
             horizon=7,
         ),
         "finite-horizon": FiniteHorizonLQR(A, B, Q, R, horizon=7),
-        "ilqr": ILQR(model, QuadraticCost(Q, R), horizon=7),
+        "ilqr": ILQR(model, QuadraticCost(Q, R), ILQRConfig(horizon=7)),
     }
 
 
@@ -408,7 +409,7 @@ def test_ilqr_on_a_linear_quadratic_problem_is_the_finite_horizon_lqr():
     x0 = np.array([1.0, -2.0, 0.5])
     exact = fh.plan(x0)
     # Unregularised, one Newton step solves an LQ problem; the next sees nothing left to gain.
-    ilqr = ILQR(model, cost, horizon=8, mu_init=0.0)
+    ilqr = ILQR(model, cost, ILQRConfig(horizon=8, mu_init=0.0))
     result = ilqr.plan(x0)
     assert result.success and ilqr.last_results[0].iterations == 2, result.status
     np.testing.assert_allclose(result.actions, exact.actions, atol=1e-10)
@@ -417,16 +418,16 @@ def test_ilqr_on_a_linear_quadratic_problem_is_the_finite_horizon_lqr():
     assert result.cost == pytest.approx(exact.cost, rel=1e-12)
     # Regularised (mu_init = 1, the default), the damped steps converge to the same plan: the
     # cost to the relative tolerance, the actions to about its square root (a quadratic minimum).
-    result = ILQR(model, cost, horizon=8).plan(x0)
+    result = ILQR(model, cost, ILQRConfig(horizon=8)).plan(x0)
     assert result.success, result.status
     assert result.cost == pytest.approx(exact.cost, rel=1e-6)
-    result = ILQR(model, cost, horizon=8, tolerance=1e-14).plan(x0)
+    result = ILQR(model, cost, ILQRConfig(horizon=8, tolerance=1e-14)).plan(x0)
     np.testing.assert_allclose(result.actions, exact.actions, atol=1e-6)
 
 
 def test_ilqr_respects_action_bounds_and_warm_starts_by_shifting():
     model = PendulumModel()
-    ilqr = ILQR(model, pendulum_swing_up_cost(), horizon=20, max_iterations=5)
+    ilqr = ILQR(model, pendulum_swing_up_cost(), ILQRConfig(horizon=20, max_iterations=5))
     assert np.array_equal(ilqr.action_low, [-2.0]) and np.array_equal(ilqr.action_high, [2.0])
     obs = model.observe(np.array([np.pi, 0.0]))
     result = ilqr.plan(obs)
@@ -442,25 +443,33 @@ def test_ilqr_respects_action_bounds_and_warm_starts_by_shifting():
 def test_ilqr_option_errors():
     model, cost = LinearModel(1.0, 1.0), QuadraticCost(1.0, 1.0)
     with pytest.raises(TypeError, match="step"):
-        ILQR(object(), cost, horizon=5)
+        ILQR(object(), cost, ILQRConfig(horizon=5))
     with pytest.raises(TypeError, match="cost"):
-        ILQR(model, object(), horizon=5)
-    with pytest.raises(ValueError, match="line_search"):
-        ILQR(model, cost, horizon=5, line_search=[0.0])
-    with pytest.raises(ValueError, match="mu_factor"):
-        ILQR(model, cost, horizon=5, mu_factor=1.0)
+        ILQR(model, object(), ILQRConfig(horizon=5))
+    with pytest.raises(TypeError, match="ILQR: config: expected a ILQRConfig"):
+        ILQR(model, cost, {"horizon": 5})
+    with pytest.raises(
+        ValueError, match=r"ILQRConfig.line_search: expected step sizes in \(0, 1\], got \[0.0\]"
+    ):
+        ILQRConfig(line_search=[0.0])
+    with pytest.raises(ValueError, match="ILQRConfig.mu_factor: expected a finite number in .*got 1.0"):
+        ILQRConfig(mu_factor=1.0)
+    with pytest.raises(ValueError, match="ILQRConfig.max_iterations: expected a positive integer, got 0"):
+        ILQRConfig(max_iterations=0)
+    with pytest.raises(ValueError, match="ILQRConfig.acceptance"):
+        ILQRConfig(acceptance=1.0)
     with pytest.raises(ValueError, match="initial_actions"):
-        ILQR(model, cost, horizon=5, initial_actions=np.zeros((4, 1)))
+        ILQR(model, cost, ILQRConfig(horizon=5), initial_actions=np.zeros((4, 1)))
     with pytest.raises(ValueError, match="periodic"):
         QuadraticCost(1.0, 1.0, periodic=(1,))
-    diverging = ILQR(LinearModel(1e200, 1.0), cost, horizon=5)
+    diverging = ILQR(LinearModel(1e200, 1.0), cost, ILQRConfig(horizon=5))
     with pytest.raises(FloatingPointError, match="not finite"):
         diverging.plan(np.ones(1))
 
 
 def _swing_up(horizon: int, steps: int):
     model = PendulumModel()
-    ilqr = ILQR(model, pendulum_swing_up_cost(), horizon=horizon, max_iterations=20)
+    ilqr = ILQR(model, pendulum_swing_up_cost(), ILQRConfig(horizon=horizon, max_iterations=20))
     x, angles, ret = np.array([np.pi, 0.0]), [], 0.0
     for _ in range(steps):
         u = ilqr.act(model.observe(x))

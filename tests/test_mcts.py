@@ -15,7 +15,14 @@ from mbpg.learners.critics import ValueNetwork
 from mbpg.models import LinearModel
 from mbpg.policies import CategoricalMLPPolicy, LinearGaussianPolicy
 from planners.games import ConnectFour, ConnectFourEnv, GameState
-from planners.mcts import MCTS, ContinuousModelSearch, DiscreteModelSearch, SearchResult, visit_policy
+from planners.mcts import (
+    MCTS,
+    ContinuousModelSearch,
+    DiscreteModelSearch,
+    MCTSConfig,
+    SearchResult,
+    visit_policy,
+)
 
 
 class Bandit:
@@ -44,9 +51,9 @@ def bandit_search(means, **kwargs):
 @pytest.mark.parametrize("mode", ["uct", "puct"])
 def test_bandit_with_discount_zero_picks_the_best_arm(seed, mode):
     means = np.random.default_rng(100 + seed).uniform(0, 1, size=6)
-    res = MCTS(bandit_search(means, discount=0.0), num_simulations=120, mode=mode, seed=seed).search(
-        np.zeros(1)
-    )
+    res = MCTS(
+        bandit_search(means, discount=0.0), MCTSConfig(num_simulations=120, mode=mode, seed=seed)
+    ).search(np.zeros(1))
     assert res.best_action == int(np.argmax(means))
     visited = res.visit_counts > 0
     # With discount 0 a root action's value is its reward, exactly.
@@ -64,9 +71,9 @@ def _reference_ucb1(means, simulations, c):
 
 def test_uct_visits_equal_the_ucb1_arithmetic():
     means = np.array([0.2, 0.9, 0.55, 0.7])
-    res = MCTS(bandit_search(means, discount=0.0), num_simulations=60, exploration=0.5, seed=3).search(
-        np.zeros(1)
-    )
+    res = MCTS(
+        bandit_search(means, discount=0.0), MCTSConfig(num_simulations=60, exploration=0.5, seed=3)
+    ).search(np.zeros(1))
     np.testing.assert_array_equal(res.visit_counts, _reference_ucb1(means, 60, 0.5))
 
 
@@ -76,22 +83,27 @@ def test_equal_arms_are_visited_in_turn_by_uct_and_by_puct_with_uniform_prior_an
     # spread the visits evenly (counts differ by at most one).
     kwargs = {"value_fn": lambda obs: torch.zeros(len(obs))} if mode == "puct" else {}
     model = bandit_search([0.5] * 5, discount=0.9)
-    res = MCTS(model, num_simulations=23, mode=mode, max_depth=1, seed=0, **kwargs).search(np.zeros(1))
+    config = MCTSConfig(num_simulations=23, mode=mode, max_depth=1, seed=0)
+    res = MCTS(model, config, **kwargs).search(np.zeros(1))
     assert res.visit_counts.sum() == 23 and res.visit_counts.max() - res.visit_counts.min() <= 1
 
 
 def test_puct_with_uniform_prior_agrees_with_uct_on_the_best_arm():
     means = [0.1, 0.3, 0.8, 0.6, 0.2]
     zero = lambda obs: np.zeros(len(obs))  # noqa: E731
-    uct = MCTS(bandit_search(means), num_simulations=200, max_depth=1, seed=0).search(np.zeros(1))
-    puct = MCTS(bandit_search(means), num_simulations=200, max_depth=1, mode="puct", value_fn=zero, seed=0)
+    uct = MCTS(bandit_search(means), MCTSConfig(num_simulations=200, max_depth=1, seed=0)).search(np.zeros(1))
+    puct = MCTS(
+        bandit_search(means), MCTSConfig(num_simulations=200, max_depth=1, mode="puct", seed=0), value_fn=zero
+    )
     res = puct.search(np.zeros(1))
     assert uct.best_action == res.best_action == 2
     assert np.argsort(uct.visit_counts)[-2:].tolist() == np.argsort(res.visit_counts)[-2:].tolist()
 
 
 def test_visit_distribution_and_temperature():
-    res = MCTS(bandit_search([0.1, 0.4, 0.3]), num_simulations=50, max_depth=2, seed=0).search(np.zeros(1))
+    res = MCTS(bandit_search([0.1, 0.4, 0.3]), MCTSConfig(num_simulations=50, max_depth=2, seed=0)).search(
+        np.zeros(1)
+    )
     assert math.isclose(res.policy_target.sum(), 1.0)
     np.testing.assert_allclose(res.policy_target, res.visit_counts / res.visit_counts.sum())
     np.testing.assert_array_equal(res.policy(0.0), np.eye(3)[res.best_action])
@@ -106,22 +118,22 @@ def test_visit_distribution_and_temperature():
 def test_dirichlet_noise_changes_root_priors_but_keeps_a_distribution():
     game = ConnectFour.preset("connect_three")
     state = game.play(game.play(game.initial_state(), 0), 0)  # columns still all legal
-    plain = MCTS(game, num_simulations=5, mode="puct", seed=0).search(state)
+    plain = MCTS(game, MCTSConfig(num_simulations=5, mode="puct", seed=0)).search(state)
     np.testing.assert_allclose(plain.prior, np.full(5, 0.2))
-    noisy = MCTS(game, num_simulations=5, mode="puct", dirichlet_alpha=0.3, seed=0).search(state)
+    noisy = MCTS(game, MCTSConfig(num_simulations=5, mode="puct", dirichlet_alpha=0.3, seed=0)).search(state)
     assert not np.allclose(noisy.prior, plain.prior)
     assert (noisy.prior >= 0).all() and math.isclose(noisy.prior.sum(), 1.0)
     # Only legal actions get noise: fill column 4 and it keeps prior 0.
     for _ in range(4):
         state = game.play(state, 4)
-    noisy = MCTS(game, num_simulations=5, mode="puct", dirichlet_alpha=0.3, seed=1).search(state)
+    noisy = MCTS(game, MCTSConfig(num_simulations=5, mode="puct", dirichlet_alpha=0.3, seed=1)).search(state)
     assert noisy.prior[4] == 0 and math.isclose(noisy.prior.sum(), 1.0)
 
 
 def test_same_seed_same_search_and_reset_keeps_the_generator():
     game = ConnectFour.preset("connect_three")
-    a = MCTS(game, num_simulations=80, seed=7).search(game.initial_state())
-    b = MCTS(game, num_simulations=80, seed=7).search(game.initial_state())
+    a = MCTS(game, MCTSConfig(num_simulations=80, seed=7)).search(game.initial_state())
+    b = MCTS(game, MCTSConfig(num_simulations=80, seed=7)).search(game.initial_state())
     np.testing.assert_array_equal(a.visit_counts, b.visit_counts)
     assert a.principal_variation == b.principal_variation and a.value == b.value
 
@@ -148,13 +160,13 @@ def test_mcts_takes_a_win_in_one_and_blocks_an_immediate_loss(preset, board, mov
     game = ConnectFour.preset(preset)
     state = game.from_board(board)
     assert game.to_play(state) == 0
-    res = MCTS(game, num_simulations=300, mode=mode, seed=0).search(state)
+    res = MCTS(game, MCTSConfig(num_simulations=300, mode=mode, seed=0)).search(state)
     assert res.best_action == move, (res.visit_counts, res.q_values)
 
 
 def test_plan_and_act_are_a_planner_over_the_observation():
     game = ConnectFour.preset("tic_tac_toe")
-    mcts = MCTS(game, num_simulations=200, seed=0)
+    mcts = MCTS(game, MCTSConfig(num_simulations=200, seed=0))
     assert isinstance(mcts, Planner)
     obs = game.observation(game.from_board(TIC_TAC_TOE_WIN))
     plan = mcts.plan(obs)
@@ -176,8 +188,8 @@ def test_env_state_and_observation_give_the_same_search():
         obs, *_ = env.step(a)
     game = env.unwrapped.game
     assert game.state_from_obs(obs) == env.unwrapped.state
-    a = MCTS(game, num_simulations=60, seed=1).search(env.unwrapped.state)
-    b = MCTS(game, num_simulations=60, seed=1)
+    a = MCTS(game, MCTSConfig(num_simulations=60, seed=1)).search(env.unwrapped.state)
+    b = MCTS(game, MCTSConfig(num_simulations=60, seed=1))
     assert int(b.act(obs)) == a.best_action
 
 
@@ -189,35 +201,50 @@ def test_puct_with_a_policy_prior_and_a_value_network():
         prior.logits_net[0].weight.zero_()
         prior.logits_net[0].bias.copy_(torch.tensor([4.0, 0, 0, 0, 0]))  # strongly prefers column 0
     value = ValueNetwork(game.observation_space, hidden_sizes=(8,))
-    res = MCTS(game, num_simulations=40, mode="puct", prior_policy=prior, value_fn=value, seed=0).search(
-        game.initial_state()
-    )
+    res = MCTS(
+        game, MCTSConfig(num_simulations=40, mode="puct", seed=0), prior_policy=prior, value_fn=value
+    ).search(game.initial_state())
     assert res.best_action == 0 and res.simulations == 40
     np.testing.assert_allclose(
         res.prior, torch.softmax(torch.tensor([4.0, 0, 0, 0, 0]), 0).numpy(), rtol=1e-6
     )
     assert math.isclose(res.policy_target.sum(), 1.0) and math.isfinite(res.value)
     mixed = MCTS(
-        game, num_simulations=40, mode="puct", value_fn=value, mixing=0.5, rollout_policy=prior, seed=0
+        game,
+        MCTSConfig(num_simulations=40, mode="puct", mixing=0.5, seed=0),
+        value_fn=value,
+        rollout_policy=prior,
     )
     assert mixed.search(game.initial_state()).simulations == 40
-    broken = MCTS(game, num_simulations=5, mode="puct", value_fn=lambda o: torch.full((len(o),), math.nan))
+    broken = MCTS(
+        game, MCTSConfig(num_simulations=5, mode="puct"), value_fn=lambda o: torch.full((len(o),), math.nan)
+    )
     with pytest.raises(ValueError, match="value_fn"):
         broken.search(game.initial_state())
 
 
 def test_bad_options_raise_naming_them():
     game = ConnectFour.preset("tic_tac_toe")
-    for kwargs, name in [
-        ({"num_simulations": 0}, "num_simulations"),
-        ({"mode": "alphago"}, "mode"),
-        ({"dirichlet_alpha": 0.3}, "dirichlet_alpha"),  # UCT has no priors to perturb
-        ({"mixing": 0.5}, "mixing"),  # no value_fn to mix with
-        ({"exploration": -1.0}, "exploration"),
-        ({"widening_policy": object()}, "widening_policy"),
+    for fields, message in [
+        ({"num_simulations": 0}, "MCTSConfig.num_simulations: expected a positive integer, got 0"),
+        ({"mode": "alphago"}, "MCTSConfig.mode: expected one of 'uct', 'puct', got 'alphago'"),
+        ({"dirichlet_alpha": 0.3}, "MCTSConfig.dirichlet_alpha: .*expected mode='puct'"),  # no priors
+        (
+            {"exploration": -1.0},
+            r"MCTSConfig.exploration: expected a finite number in \[0.0, inf\], got -1.0",
+        ),
+        ({"discount": 1.5}, "MCTSConfig.discount"),
+        ({"max_depth": 0}, "MCTSConfig.max_depth"),
+        ({"seed": 1.5}, "MCTSConfig.seed"),
     ]:
-        with pytest.raises(ValueError, match=name):
-            MCTS(game, **kwargs)
+        with pytest.raises(ValueError, match=message):
+            MCTSConfig(**fields)
+    with pytest.raises(ValueError, match="MCTSConfig.mixing"):
+        MCTS(game, MCTSConfig(mixing=0.5))  # no value_fn to mix with
+    with pytest.raises(ValueError, match="widening_policy"):
+        MCTS(game, widening_policy=object())
+    with pytest.raises(TypeError, match="MCTS: config: expected a MCTSConfig"):
+        MCTS(game, {"num_simulations": 5})
     with pytest.raises(TypeError, match="model"):
         MCTS(object())
 
@@ -237,7 +264,9 @@ def test_progressive_widening_keeps_ceil_k_n_alpha_children(k, alpha):
     model = ContinuousModelSearch(
         Bandit([0.0]), spaces.Box(-1.0, 1.0, (1,)), reward=lambda x, u, nx: -((u[:, 0] - 0.3) ** 2)
     )
-    mcts = MCTS(model, num_simulations=150, widening_k=k, widening_alpha=alpha, max_depth=3, seed=0)
+    mcts = MCTS(
+        model, MCTSConfig(num_simulations=150, widening_k=k, widening_alpha=alpha, max_depth=3, seed=0)
+    )
     res = mcts.search(np.zeros(1))
     root = mcts.last_root
     assert len(root.actions) == math.ceil(k * 150**alpha) == len(res.visit_counts)
@@ -253,7 +282,7 @@ def test_progressive_widening_finds_the_continuous_bandit_optimum():
         discount=0.0,
         reward=lambda x, u, nx: -((u[:, 0] - 0.3) ** 2),
     )
-    res = MCTS(model, num_simulations=300, widening_alpha=0.7, seed=0).search(np.zeros(1))
+    res = MCTS(model, MCTSConfig(num_simulations=300, widening_alpha=0.7, seed=0)).search(np.zeros(1))
     assert abs(float(res.best_action[0]) - 0.3) < 0.1
     assert res.actions.shape == (len(res.visit_counts), 1)
 
@@ -263,14 +292,14 @@ def test_progressive_widening_on_the_scalar_linear_model_two_step_optimum():
     # action is 0 at the optimum; a random rollout adds a penalty that does not depend on u0).
     lin = LinearModel([[1.0]], [[1.0]], Q=[[1.0]], R=[[0.1]])
     model = ContinuousModelSearch(lin, spaces.Box(-2.0, 2.0, (1,), np.float64))
-    mcts = MCTS(model, num_simulations=400, max_depth=2, normalize_values=True, seed=0)
+    mcts = MCTS(model, MCTSConfig(num_simulations=400, max_depth=2, normalize_values=True, seed=0))
     plan = mcts.plan(np.array([1.0]))
     assert plan.success and abs(plan.actions[0, 0] + 1 / 1.1) < 0.3
     assert plan.states.shape == (len(plan.actions) + 1, 1) and plan.states[0, 0] == 1.0
     np.testing.assert_allclose(plan.states[1], 1.0 + plan.actions[0])
     # New children from a policy: a narrow Gaussian around -0.9 x.
     policy = LinearGaussianPolicy(model.observation_space, model.action_space, gain=[[-0.9]], std=0.05)
-    guided = MCTS(model, num_simulations=50, max_depth=2, widening_policy=policy, seed=0)
+    guided = MCTS(model, MCTSConfig(num_simulations=50, max_depth=2, seed=0), widening_policy=policy)
     res = guided.search(np.array([1.0]))
     assert (np.abs(res.actions[:, 0] + 0.9) < 0.3).all()
 
@@ -297,7 +326,7 @@ class Exploding:
 
 def test_a_diverging_model_is_cut_and_no_nan_is_backed_up():
     model = DiscreteModelSearch(Exploding(), 3, discount=0.9, divergence_threshold=1e300)
-    mcts = MCTS(model, num_simulations=200, max_depth=6, rollout_depth=6, seed=0)
+    mcts = MCTS(model, MCTSConfig(num_simulations=200, max_depth=6, rollout_depth=6, seed=0))
     res = mcts.search(np.ones(1))
     assert res.success and res.diverged > 0 and res.best_action == 0
     assert res.visit_counts[2] == 0  # the NaN edge is pruned at once
@@ -312,7 +341,7 @@ def test_a_diverging_model_is_cut_and_no_nan_is_backed_up():
 
 def test_every_action_diverging_is_a_reported_failure():
     model = DiscreteModelSearch(Exploding(), np.array([[2.0]]))
-    mcts = MCTS(model, num_simulations=10, seed=0)
+    mcts = MCTS(model, MCTSConfig(num_simulations=10, seed=0))
     res = mcts.search(np.ones(1))
     assert not res.success and "diverged" in res.status and res.simulations == 0
     assert math.isnan(mcts.plan(np.ones(1)).cost) and not mcts.plan(np.ones(1)).success
@@ -398,7 +427,7 @@ def test_env_rewards_opponent_and_illegal_moves():
 
 def test_mcts_as_the_env_opponent_beats_a_first_column_player():
     game = ConnectFour.preset("connect_three")
-    env = ConnectFourEnv(preset="connect_three", opponent=MCTS(game, num_simulations=100, seed=0))
+    env = ConnectFourEnv(preset="connect_three", opponent=MCTS(game, MCTSConfig(num_simulations=100, seed=0)))
     returns = []
     for seed in range(2):
         obs, info = env.reset(seed=seed)
@@ -411,6 +440,8 @@ def test_mcts_as_the_env_opponent_beats_a_first_column_player():
 
 
 def test_search_result_is_typed():
-    res = MCTS(bandit_search([0.0, 1.0]), num_simulations=4, max_depth=1, seed=0).search(np.zeros(1))
+    res = MCTS(bandit_search([0.0, 1.0]), MCTSConfig(num_simulations=4, max_depth=1, seed=0)).search(
+        np.zeros(1)
+    )
     assert isinstance(res, SearchResult) and res.visit_counts.dtype == np.int64
     assert res.tree_depth == 1 and res.num_nodes == 3

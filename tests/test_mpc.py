@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import casadi
 import gymnasium as gym
 import numpy as np
@@ -13,7 +15,7 @@ from mbpg import lq
 from mbpg.interfaces import Planner
 from mbpg.models import LinearModel
 from mbpg.models.pendulum import PendulumModel
-from planners.mpc import MPC, PlanningError, pendulum_swing_up_mpc, torch_mlp_to_casadi
+from planners.mpc import MPC, MPCConfig, PlanningError, pendulum_swing_up_mpc, torch_mlp_to_casadi
 
 # Double integrator, dt = 0.1.
 A = np.array([[1.0, 0.1], [0.0, 1.0]])
@@ -24,8 +26,14 @@ K, P = lq.dlqr(A, B, Q, R)
 X0S = np.array([[1.0, 0.0], [-0.5, 2.0], [0.3, -1.2]])
 
 
+CONFIG_FIELDS = {f.name for f in dataclasses.fields(MPCConfig)}
+
+
 def lq_mpc(horizon=5, **kwargs):
-    return MPC(LinearModel(A, B), horizon=horizon, Q=Q, R=R, **kwargs)
+    """MPC on the LQ problem; ``kwargs`` that are :class:`MPCConfig` fields go into its config."""
+    config = MPCConfig(horizon=horizon, **{k: v for k, v in kwargs.items() if k in CONFIG_FIELDS})
+    problem = {k: v for k, v in kwargs.items() if k not in CONFIG_FIELDS}
+    return MPC(LinearModel(A, B), config, Q=Q, R=R, **problem)
 
 
 SOLVER_CASES = [
@@ -135,7 +143,7 @@ def test_act_single_and_batched_with_separate_warm_starts():
 @pytest.mark.parametrize("options", SOLVER_CASES)
 def test_iteration_limit_is_a_reported_failure_with_lqr_fallback(options):
     model = PendulumModel()
-    mpc = pendulum_swing_up_mpc(model, horizon=20, max_iter=1, **options)
+    mpc = pendulum_swing_up_mpc(model, MPCConfig(horizon=20, max_iterations=1, **options))
     obs = model.observe(np.array([np.pi - 0.1, 0.0]))
     result = mpc.plan(obs)
     assert not result.success
@@ -172,7 +180,7 @@ def test_exhausted_plan_then_lqr_then_zero():
     assert np.isnan(zero.cost)
     no_lqr = MPC(
         LinearModel(A, B),
-        horizon=3,
+        MPCConfig(horizon=3),
         stage_cost=lambda x, u: casadi.sumsqr(x) + casadi.sumsqr(u),
         terminal_cost=None,
         action_low=0.5,
@@ -193,7 +201,7 @@ def test_infeasible_initial_state_is_a_failure_not_a_solution():
 
 def test_warm_start_is_the_shifted_solution_and_its_multipliers():
     model = PendulumModel()
-    mpc = pendulum_swing_up_mpc(model, horizon=10)
+    mpc = pendulum_swing_up_mpc(model, MPCConfig(horizon=10))
     first = mpc.plan(model.observe(np.array([2.5, 1.0])))
     assert first.success
     slot = mpc._slots[0]
@@ -218,7 +226,9 @@ def test_warm_start_is_the_shifted_solution_and_its_multipliers():
 def test_sqp_and_rti_agree_with_ipopt_on_the_swing_up():
     env = gym.make("Pendulum-v1")
     spaces_ = dict(observation_space=env.observation_space, action_space=env.action_space)
-    planners = {s: pendulum_swing_up_mpc(solver=s, **spaces_) for s in ("ipopt", "sqp", "rti")}
+    planners = {
+        s: pendulum_swing_up_mpc(config=MPCConfig(solver=s), **spaces_) for s in ("ipopt", "sqp", "rti")
+    }
     obs, _ = env.reset(seed=0)
     for _ in range(25):
         results = {s: mpc.plan(obs) for s, mpc in planners.items()}
@@ -249,19 +259,23 @@ def test_failed_rti_step_is_not_applied_and_the_next_step_solves_fully():
 
 
 def test_pendulum_ipopt_gets_mu_init_unless_given():
-    assert pendulum_swing_up_mpc(horizon=5, solver="ipopt").ipopt_options == {"mu_init": 1e-3}
+    assert pendulum_swing_up_mpc(config=MPCConfig(horizon=5, solver="ipopt")).ipopt_options == {
+        "mu_init": 1e-3
+    }
     given = pendulum_swing_up_mpc(
-        horizon=5, solver="ipopt", ipopt_options={"mu_init": 0.1, "max_cpu_time": 1}
+        config=MPCConfig(horizon=5, solver="ipopt", ipopt_options={"mu_init": 0.1, "max_cpu_time": 1})
     )
     assert given.ipopt_options == {"mu_init": 0.1, "max_cpu_time": 1}
-    assert pendulum_swing_up_mpc(horizon=5).ipopt_options == {}
+    assert pendulum_swing_up_mpc(config=MPCConfig(horizon=5)).ipopt_options == {}
 
 
 @pytest.mark.parametrize("solver", ["sqp", "rti"])
 def test_pendulum_swing_up_from_a_few_starts(solver):
     env = gym.make("Pendulum-v1")
     mpc = pendulum_swing_up_mpc(
-        solver=solver, observation_space=env.observation_space, action_space=env.action_space
+        config=MPCConfig(solver=solver),
+        observation_space=env.observation_space,
+        action_space=env.action_space,
     )
     for seed in (0, 2, 4):
         obs, _ = env.reset(seed=seed)
@@ -319,7 +333,9 @@ def test_mpc_on_an_mlp_that_is_the_linear_model_gives_lqr():
     layer = nn.Linear(3, 2, bias=False).double()
     with torch.no_grad():
         layer.weight.copy_(torch.tensor(np.hstack([A, B])))
-    mpc = MPC(LinearModel(A, B), horizon=4, Q=Q, R=R, dynamics=torch_mlp_to_casadi(nn.Sequential(layer)))
+    mpc = MPC(
+        LinearModel(A, B), MPCConfig(horizon=4), Q=Q, R=R, dynamics=torch_mlp_to_casadi(nn.Sequential(layer))
+    )
     for x0 in X0S:
         np.testing.assert_allclose(mpc.plan(x0).actions[0], -K @ x0, atol=1e-6)
 
@@ -331,7 +347,7 @@ def test_mpc_on_a_tanh_mlp_solves():
         net[2].weight.mul_(0.05)
     mpc = MPC(
         LinearModel(A, B),
-        horizon=8,
+        MPCConfig(horizon=8),
         Q=Q,
         R=R,
         terminal_cost=None,
@@ -351,11 +367,12 @@ def test_mpc_on_a_tanh_mlp_solves():
 def test_pendulum_mpc_holds_the_upright():
     env = gym.make("Pendulum-v1")
     mpc = pendulum_swing_up_mpc(
-        horizon=15, observation_space=env.observation_space, action_space=env.action_space
+        config=MPCConfig(horizon=15), observation_space=env.observation_space, action_space=env.action_space
     )
     env.reset(seed=0)
     env.unwrapped.state = np.array([0.3, -0.5])
-    obs = env.unwrapped._get_obs()
+    # The observation of that state, (cos, sin, theta_dot) as the env would return it.
+    obs = PendulumModel().observe(env.unwrapped.state).astype(np.float32)
     for _ in range(40):
         obs, *_ = env.step(mpc.act(obs))
     assert abs(np.arctan2(obs[1], obs[0])) < 0.02 and abs(obs[2]) < 0.05
@@ -364,26 +381,37 @@ def test_pendulum_mpc_holds_the_upright():
 
 def test_bad_arguments_are_named():
     model = LinearModel(A, B)
-    with pytest.raises(ValueError, match="horizon"):
-        MPC(model, horizon=0, Q=Q, R=R)
+    three = MPCConfig(horizon=3)
+    with pytest.raises(ValueError, match="MPCConfig.horizon"):
+        MPCConfig(horizon=0)
     with pytest.raises(ValueError, match="Q, R"):
-        MPC(model, horizon=3, Q=Q)
+        MPC(model, three, Q=Q)
     with pytest.raises(ValueError, match="stage_cost"):
-        MPC(model, horizon=3, terminal_cost=None)
+        MPC(model, three, terminal_cost=None)
     with pytest.raises(ValueError, match="terminal_cost"):
-        MPC(model, horizon=3, stage_cost=lambda x, u: casadi.sumsqr(x))
+        MPC(model, three, stage_cost=lambda x, u: casadi.sumsqr(x))
     with pytest.raises(ValueError, match="terminal_cost"):
-        MPC(model, horizon=3, Q=Q, R=R, terminal_cost="energy")
+        MPC(model, three, Q=Q, R=R, terminal_cost="energy")
     with pytest.raises(ValueError, match="action_low"):
-        MPC(model, horizon=3, Q=Q, R=R, action_low=1.0, action_high=-1.0)
+        MPC(model, three, Q=Q, R=R, action_low=1.0, action_high=-1.0)
+    with pytest.raises(ValueError, match="x_ref, u_ref"):
+        MPC(model, three, Q=Q, R=R, x_ref=[np.inf, 0.0])
     with pytest.raises(TypeError, match="casadi_step"):
-        MPC(object(), horizon=3, Q=Q, R=R)
-    with pytest.raises(ValueError, match="solver"):
-        MPC(model, horizon=3, Q=Q, R=R, solver="newton")
-    with pytest.raises(ValueError, match="rti_iterations"):
-        MPC(model, horizon=3, Q=Q, R=R, solver="rti", rti_iterations=0)
-    with pytest.raises(ValueError, match="ipopt_options"):
-        MPC(model, horizon=3, Q=Q, R=R, solver="sqp", ipopt_options={"mu_init": 1e-3})
+        MPC(object(), three, Q=Q, R=R)
+    with pytest.raises(TypeError, match="MPC: config: expected a MPCConfig"):
+        MPC(model, {"horizon": 3}, Q=Q, R=R)
+    with pytest.raises(ValueError, match="MPCConfig.solver: expected one of .*got 'newton'"):
+        MPCConfig(solver="newton")
+    with pytest.raises(ValueError, match="MPCConfig.rti_iterations: expected a positive integer, got 0"):
+        MPCConfig(solver="rti", rti_iterations=0)
+    with pytest.raises(ValueError, match="MPCConfig.max_iterations"):
+        MPCConfig(max_iterations=True)
+    with pytest.raises(ValueError, match="MPCConfig.tolerance: expected a finite number in .*got -1"):
+        MPCConfig(tolerance=-1.0)
+    with pytest.raises(ValueError, match="MPCConfig.ipopt_options"):
+        MPCConfig(solver="sqp", ipopt_options={"mu_init": 1e-3})
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        three.horizon = 4
 
 
 @pytest.mark.slow
@@ -391,7 +419,9 @@ def test_bad_arguments_are_named():
 def test_pendulum_swing_up_from_random_starts(solver):
     env = gym.make("Pendulum-v1")
     mpc = pendulum_swing_up_mpc(
-        solver=solver, observation_space=env.observation_space, action_space=env.action_space
+        config=MPCConfig(solver=solver),
+        observation_space=env.observation_space,
+        action_space=env.action_space,
     )
     returns = []
     for seed in range(10):

@@ -23,7 +23,7 @@ from pipelines.alphago import (
     value_positions,
 )
 from planners.games import ConnectFour
-from planners.mcts import MCTS
+from planners.mcts import MCTS, MCTSConfig
 
 GAME = ConnectFour(5, 6, 4)
 TINY = AlphaGoConfig(
@@ -199,7 +199,9 @@ def test_puct_searches_with_the_trained_networks():
     sl = _policy()
     torch.manual_seed(0)
     value = BoardValueNet(GAME, hidden_sizes=(8,))
-    mcts = MCTS(GAME, num_simulations=20, mode="puct", prior_policy=sl, value_fn=value, mixing=0.5, seed=0)
+    mcts = MCTS(
+        GAME, MCTSConfig(num_simulations=20, mode="puct", mixing=0.5, seed=0), prior_policy=sl, value_fn=value
+    )
     res = mcts.search(GAME.initial_state())
     assert res.success and res.visit_counts.sum() == 20
 

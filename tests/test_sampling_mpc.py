@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -11,7 +13,7 @@ from mbpg import lq
 from mbpg.interfaces import Planner
 from mbpg.models import LinearModel
 from mbpg.models.pendulum import PendulumModel
-from planners.sampling_mpc import CEM, MPPI
+from planners.sampling_mpc import CEM, MPPI, CEMConfig, MPPIConfig, SamplingMPCConfig, simulator_mpc
 
 A = np.array([[1.0, 0.1], [0.0, 1.0]])
 B = np.array([[0.005], [0.1]])
@@ -25,12 +27,29 @@ def terminal(state):  # the LQR value: with it the horizon does not truncate the
     return -np.einsum("bi,ij,bj->b", state, P, state)
 
 
-def make(kind, **kwargs):
-    options = dict(horizon=8, action_low=-5.0, action_high=5.0, terminal_reward=terminal, seed=0)
-    options.update(kwargs)
+def build(cls, model, **kwargs):
+    """``cls(model, config, **problem)``: the ``kwargs`` that are fields of ``cls``'s config go into it."""
+    names = {f.name for f in dataclasses.fields(cls.config_class)}
+    config = cls.config_class(**{k: v for k, v in kwargs.items() if k in names})
+    return cls(model, config, **{k: v for k, v in kwargs.items() if k not in names})
+
+
+def sim(env, method="mppi", **kwargs):
+    """:func:`simulator_mpc` with the ``kwargs`` that are config fields in the method's config."""
+    cls = CEMConfig if method == "cem" else MPPIConfig
+    names = {f.name for f in dataclasses.fields(cls)}
+    config = cls(**{k: v for k, v in kwargs.items() if k in names})
+    return simulator_mpc(env, method, config, **{k: v for k, v in kwargs.items() if k not in names})
+
+
+def make(kind, seed=0):
+    problem = dict(action_low=-5.0, action_high=5.0, terminal_reward=terminal)
     if kind == "cem":
-        return CEM(MODEL, num_samples=300, num_elites=30, iterations=6, **options)
-    return MPPI(MODEL, num_samples=500, temperature=0.02, noise_std=0.5, iterations=4, **options)
+        return CEM(
+            MODEL, CEMConfig(horizon=8, num_samples=300, num_elites=30, iterations=6, seed=seed), **problem
+        )
+    config = MPPIConfig(horizon=8, num_samples=500, temperature=0.02, noise_std=0.5, iterations=4, seed=seed)
+    return MPPI(MODEL, config, **problem)
 
 
 @pytest.mark.parametrize("kind", ["cem", "mppi"])
@@ -90,7 +109,8 @@ class Exploding:
 def test_diverging_rollouts_are_cut_and_never_reach_the_mean(kind):
     cls = CEM if kind == "cem" else MPPI
     extra = {"num_elites": 10} if kind == "cem" else {"temperature": 0.1}
-    planner = cls(
+    planner = build(
+        cls,
         Exploding(),
         horizon=5,
         num_samples=100,
@@ -110,7 +130,8 @@ def test_diverging_rollouts_are_cut_and_never_reach_the_mean(kind):
 
 
 def test_every_sample_diverging_is_a_failure_with_the_shifted_mean():
-    planner = CEM(
+    planner = build(
+        CEM,
         Exploding(),
         horizon=4,
         num_samples=20,
@@ -151,7 +172,8 @@ class TwoMemberEnsemble:
 
 def test_ensemble_trajectory_sampling_uses_each_member_per_particle():
     model = TwoMemberEnsemble()
-    planner = CEM(
+    planner = build(
+        CEM,
         model,
         horizon=3,
         num_samples=50,
@@ -175,7 +197,7 @@ def test_ensemble_trajectory_sampling_uses_each_member_per_particle():
             state_dim, action_dim, ensemble_size = 1, 1, 2
             step = reward = staticmethod(lambda *a: None)
 
-        CEM(NoMembers(), horizon=2, num_samples=4, num_elites=2)
+        build(CEM, NoMembers(), horizon=2, num_samples=4, num_elites=2)
 
 
 def test_torch_model():
@@ -189,7 +211,8 @@ def test_torch_model():
         def reward(self, state, action, next_state=None):
             return -((state @ torch.tensor(Q)) * state).sum(-1) - 0.1 * action[:, 0] ** 2
 
-    torch_plan = CEM(
+    torch_plan = build(
+        CEM,
         TorchLinear(),
         horizon=8,
         num_samples=300,
@@ -207,18 +230,29 @@ def test_torch_model():
 
 
 def test_bad_arguments_are_named():
-    with pytest.raises(ValueError, match="num_elites"):
-        CEM(MODEL, horizon=3, num_samples=10, num_elites=20, action_low=-1, action_high=1)
-    with pytest.raises(ValueError, match="horizon"):
-        MPPI(MODEL, horizon=0, action_low=-1, action_high=1)
-    with pytest.raises(ValueError, match="temperature"):
-        MPPI(MODEL, horizon=3, temperature=0.0, action_low=-1, action_high=1)
-    with pytest.raises(ValueError, match="init_std"):
-        CEM(MODEL, horizon=3)  # unbounded actions need an explicit std
+    with pytest.raises(ValueError, match="CEMConfig.num_elites: expected at most num_samples=10, got 20"):
+        CEMConfig(horizon=3, num_samples=10, num_elites=20)
+    with pytest.raises(ValueError, match="MPPIConfig.horizon: expected a positive integer, got 0"):
+        MPPIConfig(horizon=0)
+    with pytest.raises(ValueError, match=r"MPPIConfig.temperature: expected a finite number in \(0.0, inf\]"):
+        MPPIConfig(temperature=0.0)
+    with pytest.raises(ValueError, match="CEMConfig.smoothing: expected a finite number in .*got 1.0"):
+        CEMConfig(smoothing=1.0)
+    with pytest.raises(ValueError, match="MPPIConfig.noise_std: expected None, a positive finite number"):
+        MPPIConfig(noise_std=(0.5, -1.0))
+    with pytest.raises(ValueError, match="SamplingMPCConfig.seed: expected None or an integer"):
+        SamplingMPCConfig(seed=-1)
+    with pytest.raises(ValueError, match="CEMConfig.init_std: expected a value when the action bounds"):
+        CEM(MODEL, CEMConfig(horizon=3))  # unbounded actions need an explicit std
+    with pytest.raises(ValueError, match="CEMConfig.init_std: expected one value or 1"):
+        CEM(MODEL, CEMConfig(init_std=(1.0, 2.0)), action_low=-1, action_high=1)
+    with pytest.raises(TypeError, match="CEM: config: expected a CEMConfig .*got a MPPIConfig"):
+        CEM(MODEL, MPPIConfig(), action_low=-1, action_high=1)
     with pytest.raises(TypeError, match="reward"):
-        CEM(LinearModel(A, B), horizon=3, action_low=-1, action_high=1)
-    with pytest.raises(ValueError, match="smoothing"):
-        CEM(MODEL, horizon=3, smoothing=1.0, action_low=-1, action_high=1)
+        CEM(LinearModel(A, B), CEMConfig(horizon=3), action_low=-1, action_high=1)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        CEMConfig().horizon = 3
+    assert CEMConfig().elites == 40 and CEMConfig(num_samples=16).elites == 1  # num_samples // 10
 
 
 @pytest.mark.slow
@@ -233,9 +267,9 @@ def test_pendulum_swing_up(kind):
         seed=0,
     )
     planner = (
-        CEM(PendulumModel(), num_elites=20, iterations=4, **kw)
+        build(CEM, PendulumModel(), num_elites=20, iterations=4, **kw)
         if kind == "cem"
-        else MPPI(PendulumModel(), iterations=2, **kw)
+        else build(MPPI, PendulumModel(), iterations=2, **kw)
     )
     returns = []
     for seed in range(5):
@@ -289,8 +323,8 @@ def test_a_models_rollout_gives_the_plan_of_its_steps(kind, inner):
     plans = {}
     for use in (True, False):
         model = RolloutModel(base)
-        planner = cls(
-            model, horizon=6, num_samples=60, iterations=3, seed=4, use_model_rollout=use, **extra, **kw
+        planner = build(
+            cls, model, horizon=6, num_samples=60, iterations=3, seed=4, use_model_rollout=use, **extra, **kw
         )
         assert planner.use_model_rollout is use
         results = [planner.plan(x0) for _ in range(3)]
@@ -304,13 +338,14 @@ def test_a_models_rollout_gives_the_plan_of_its_steps(kind, inner):
     if inner == "exploding":
         assert "diverged" in plans[True][0].status
     # The capability decides by default; ensembles and torch models always step.
-    assert cls(RolloutModel(base), horizon=2, num_samples=20, **extra, **kw).use_model_rollout
-    assert not cls(base, horizon=2, num_samples=20, **extra, **kw).use_model_rollout
+    assert build(cls, RolloutModel(base), horizon=2, num_samples=20, **extra, **kw).use_model_rollout
+    assert not build(cls, base, horizon=2, num_samples=20, **extra, **kw).use_model_rollout
 
 
 def test_use_model_rollout_errors():
     with pytest.raises(TypeError, match="use_model_rollout: the model LinearModel has no rollout"):
-        CEM(
+        build(
+            CEM,
             MODEL,
             horizon=2,
             num_samples=4,
@@ -319,14 +354,18 @@ def test_use_model_rollout_errors():
             action_high=1,
             use_model_rollout=True,
         )
-    planner = CEM(TwoMemberEnsemble(), horizon=2, num_samples=4, num_elites=2, action_low=-1, action_high=1)
+    planner = build(
+        CEM, TwoMemberEnsemble(), horizon=2, num_samples=4, num_elites=2, action_low=-1, action_high=1
+    )
     assert not planner.use_model_rollout
 
     class BadShape(RolloutModel):
         def rollout(self, states, actions):
             return np.zeros((1, 1))
 
-    planner = CEM(BadShape(MODEL), horizon=3, num_samples=4, num_elites=2, action_low=-1, action_high=1)
+    planner = build(
+        CEM, BadShape(MODEL), horizon=3, num_samples=4, num_elites=2, action_low=-1, action_high=1
+    )
     with pytest.raises(ValueError, match=r"model.rollout: expected states of shape \(4, 3, 2\)"):
         planner.plan(np.zeros(2))
 
@@ -348,7 +387,8 @@ def test_termination_ends_the_episode_without_diverging():
     def ended(state, action, next_state):
         return next_state[:, 0] >= 2.0
 
-    planner = CEM(
+    planner = build(
+        CEM,
         Walk(),
         horizon=5,
         num_samples=4,
@@ -367,7 +407,8 @@ def test_termination_ends_the_episode_without_diverging():
     assert not diverged.any()
     np.testing.assert_array_equal(states[2, :, 0], [0.0, 0.0, 2.0, 2.0, 2.0, 2.0])  # held where it ended
     with pytest.raises(ValueError, match="termination_penalty"):
-        CEM(
+        build(
+            CEM,
             Walk(),
             horizon=2,
             num_samples=4,
@@ -377,7 +418,9 @@ def test_termination_ends_the_episode_without_diverging():
             termination_penalty=np.inf,
         )
     with pytest.raises(TypeError, match="termination"):
-        CEM(Walk(), horizon=2, num_samples=4, num_elites=2, action_low=-1, action_high=1, termination=3)
+        build(
+            CEM, Walk(), horizon=2, num_samples=4, num_elites=2, action_low=-1, action_high=1, termination=3
+        )
 
 
 @pytest.fixture
@@ -396,7 +439,8 @@ def test_simulator_planner_gives_the_plan_of_the_stepped_simulator(kind, in_tmp)
     extra = {"num_elites": 4} if kind == "cem" else {}
     plans = []
     for use in (True, False):
-        planner = cls(
+        planner = build(
+            cls,
             MujocoModel.from_env(env, on_warning="nan"),
             horizon=5,
             num_samples=32,
@@ -416,10 +460,8 @@ def test_simulator_planner_gives_the_plan_of_the_stepped_simulator(kind, in_tmp)
 
 
 def test_simulator_mpc_builds_and_refuses(in_tmp):
-    from planners import simulator_mpc
-
     env = gym.make("InvertedPendulum-v5")
-    planner = simulator_mpc(env, "cem", horizon=4, num_samples=16, iterations=2, seed=0)
+    planner = sim(env, "cem", horizon=4, num_samples=16, iterations=2, seed=0)
     assert isinstance(planner, CEM) and isinstance(planner, Planner)
     assert planner.use_model_rollout and planner.termination is not None and planner.num_elites == 1
     obs, _ = env.reset(seed=0)
@@ -427,29 +469,27 @@ def test_simulator_mpc_builds_and_refuses(in_tmp):
     assert action.shape == (1,) and action.dtype == env.action_space.dtype
     assert planner.act(np.stack([obs, obs])).shape == (2, 1)
     with pytest.raises(ValueError, match="method: expected one of"):
-        simulator_mpc(env, "ilqr")
+        sim(env, "ilqr")
     with pytest.raises(ValueError, match="Pusher-v5") as refused:
-        simulator_mpc(gym.make("Pusher-v5"))
+        sim(gym.make("Pusher-v5"))
     assert "HalfCheetah-v5" in str(refused.value)  # and what is supported
     with pytest.raises((TypeError, ValueError), match="Pendulum"):
-        simulator_mpc(gym.make("Pendulum-v1"))
+        sim(gym.make("Pendulum-v1"))
     with pytest.raises(TypeError, match="state_env: expected a MuJoCo env with nq=2"):
-        simulator_mpc(env, state_env=gym.make("HalfCheetah-v5"))
-    reading = simulator_mpc(env, horizon=4, num_samples=16, seed=0, state_env=env)
+        sim(env, state_env=gym.make("HalfCheetah-v5"))
+    reading = sim(env, horizon=4, num_samples=16, seed=0, state_env=env)
     with pytest.raises(ValueError, match="one observation"):
         reading.act(np.stack([obs, obs]))
 
 
 def test_halfcheetah_planner_maps_obs_or_reads_the_env_state(in_tmp):
-    from planners import simulator_mpc
-
     env = gym.make("HalfCheetah-v5")
     obs, _ = env.reset(seed=2)
     for _ in range(5):
         obs, *_ = env.step(env.action_space.sample())
     assert env.unwrapped.data.qpos[0] != 0.0  # the x position the observation leaves out
-    from_obs = simulator_mpc(env, horizon=6, num_samples=24, seed=3)
-    from_env = simulator_mpc(env, horizon=6, num_samples=24, seed=3, state_env=env)
+    from_obs = sim(env, horizon=6, num_samples=24, seed=3)
+    from_env = sim(env, horizon=6, num_samples=24, seed=3, state_env=env)
     state = from_env.state_of(obs)
     np.testing.assert_array_equal(state, np.concatenate([env.unwrapped.data.qpos, env.unwrapped.data.qvel]))
     np.testing.assert_array_equal(from_obs.state_of(obs)[1:], state[1:])
@@ -471,10 +511,8 @@ def run_episode(planner, env, steps, seed):
 
 
 def test_simulator_mppi_balances_the_inverted_pendulum(in_tmp):
-    from planners import simulator_mpc
-
     env = gym.make("InvertedPendulum-v5")
-    planner = simulator_mpc(env, "mppi", horizon=15, num_samples=48, iterations=2, seed=0)
+    planner = sim(env, "mppi", horizon=15, num_samples=48, iterations=2, seed=0)
     # Zero force lets the pole fall in 20 to 35 steps.
     assert run_episode(planner, env, 60, seed=0) == (60.0, 60)
 
@@ -482,19 +520,15 @@ def test_simulator_mppi_balances_the_inverted_pendulum(in_tmp):
 @pytest.mark.slow
 @pytest.mark.parametrize("kind", ["cem", "mppi"])
 def test_simulator_mpc_keeps_the_pendulum_up_for_hundreds_of_steps(kind, in_tmp):
-    from planners import simulator_mpc
-
     env = gym.make("InvertedPendulum-v5")
-    planner = simulator_mpc(env, kind, horizon=20, num_samples=64, iterations=3, seed=0)
+    planner = sim(env, kind, horizon=20, num_samples=64, iterations=3, seed=0)
     assert run_episode(planner, env, 300, seed=0) == (300.0, 300)
 
 
 @pytest.mark.slow
 def test_simulator_mpc_runs_halfcheetah_forward(in_tmp):
-    from planners import simulator_mpc
-
     env = gym.make("HalfCheetah-v5")
-    planner = simulator_mpc(env, "cem", horizon=20, num_samples=64, iterations=3, seed=0)
+    planner = sim(env, "cem", horizon=20, num_samples=64, iterations=3, seed=0)
     total, _ = run_episode(planner, env, 100, seed=0)
     assert total > 200.0  # a random policy: about -30 in 100 steps
 
@@ -504,10 +538,9 @@ def test_simulator_mpc_runs_halfcheetah_forward(in_tmp):
 )
 def test_simulator_mpc_plans_on_every_supported_task(env_id, in_tmp):
     from mbpg.models.mujoco_tasks import task_functions
-    from planners import simulator_mpc
 
     env = gym.make(env_id)
-    planner = simulator_mpc(env, horizon=3, num_samples=8, seed=0)
+    planner = sim(env, horizon=3, num_samples=8, seed=0)
     assert (planner.termination is not None) == task_functions(env).can_terminate
     obs, _ = env.reset(seed=0)
     action = planner.act(obs)
@@ -519,16 +552,14 @@ def test_simulator_mpc_plans_on_every_supported_task(env_id, in_tmp):
 def test_simulator_mpc_without_the_task_module_uses_the_models_rewards(in_tmp, monkeypatch):
     import sys
 
-    from planners import simulator_mpc
-
     monkeypatch.setitem(sys.modules, "mbpg.models.mujoco_tasks", None)  # import raises ImportError
-    pendulum = simulator_mpc(gym.make("InvertedPendulum-v5"), horizon=3, num_samples=8, seed=0)
+    pendulum = sim(gym.make("InvertedPendulum-v5"), horizon=3, num_samples=8, seed=0)
     assert pendulum.reward.__name__ == "_reward" and pendulum.termination is not None
     cheetah = gym.make("HalfCheetah-v5")
     with pytest.raises(ValueError, match="pass state_from_obs= or state_env="):
-        simulator_mpc(cheetah)
+        sim(cheetah)
     # HalfCheetah observes qpos[1:] and qvel: the hidden x set to 0.
-    planner = simulator_mpc(cheetah, horizon=3, num_samples=8, state_from_obs=lambda obs: np.r_[0.0, obs])
+    planner = sim(cheetah, horizon=3, num_samples=8, state_from_obs=lambda obs: np.r_[0.0, obs])
     assert planner.termination is None and planner.act(cheetah.reset(seed=0)[0]).shape == (6,)
     with pytest.raises(AttributeError, match="Swimmer-v5 is not implemented"):
-        simulator_mpc(gym.make("Swimmer-v5"))
+        sim(gym.make("Swimmer-v5"))
