@@ -183,10 +183,8 @@ class EnvListVector(VectorEnv):
     """A few ``gymnasium.Env`` stepped in turn as a SAME_STEP vector, without ``SyncVectorEnv``'s
     per-step cost (the same idea as Stable-Baselines3's ``DummyVecEnv``).
 
-    Measured on CartPole-v1 (2 cores, loaded): one env about 30 us a step against 80 us through a
-    ``SyncVectorEnv`` of one and 140 us through gymnasium's native vector CartPole of one; four
-    envs about 100 us a vector step against 135 (``SyncVectorEnv``) and 120-175 (native, NEXT_STEP),
-    which wins from about 5 envs on (130 us at 16, against 410 here).
+    For up to four small environments faster than a ``SyncVectorEnv`` and than gymnasium's native
+    vector CartPole (timings: ``bench/vector_env_step.py``).
     ``reset(seed=s)`` seeds env ``i`` with ``s + i``; infos are merged as ``SyncVectorEnv`` does.
     """
 
@@ -267,7 +265,7 @@ class SingleEnvVector(EnvListVector):
 
 
 # Up to this many environments from an id whose native vector env autoresets NEXT_STEP (gymnasium's
-# classic control), stepping them in turn is faster (see EnvListVector).
+# classic control), stepping them in turn is faster (see EnvListVector, bench/vector_env_step.py).
 _LIST_VECTOR_MAX_ENVS = 4
 
 
