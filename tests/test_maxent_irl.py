@@ -403,8 +403,8 @@ def test_plugs_into_the_apprenticeship_gridworld_model():
     result = irl.fit(expert_features=-minus_mu)
     assert result.converged
     np.testing.assert_allclose(result.policy, truth.policy, atol=1e-5)
-    centred = result.theta - result.theta.mean() - (theta_true - theta_true.mean())
-    np.testing.assert_allclose(centred, 0.0, atol=1e-4)
+    centered = result.theta - result.theta.mean() - (theta_true - theta_true.mean())
+    np.testing.assert_allclose(centered, 0.0, atol=1e-4)
 
 
 def test_a_planners_tabular_model_is_taken_as_the_discounted_mdp():
@@ -456,8 +456,8 @@ def test_infeasible_expert_features_without_l2_stop_with_a_clear_error():
     mu_E = np.array([1.0, 1.0, 1.0, -1.0])
     with pytest.raises(MaxEntIRLDivergenceError, match=r"MaxEntIRL: the fit diverges .*max_reward=1e\+06"):
         MaxEntIRL(mdp, MaxEntIRLConfig(l2=0.0)).fit(expert_features=mu_E)
-    regularised = MaxEntIRL(mdp).fit(expert_features=mu_E)  # the default l2: a maximiser exists
-    assert regularised.converged and np.all(np.isfinite(regularised.theta))
+    regularized = MaxEntIRL(mdp).fit(expert_features=mu_E)  # the default l2: a maximiser exists
+    assert regularized.converged and np.all(np.isfinite(regularized.theta))
     # The sampled variant: the expert's features outside the samples' hull.
     rng = np.random.default_rng(0)
     samples = [(rng.normal(size=(3, 1)), rng.normal(size=(3, 1))) for _ in range(20)]

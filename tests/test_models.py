@@ -85,7 +85,7 @@ def test_cartpole_linearize_matches_central_differences():
     np.testing.assert_allclose(B[:, :, 0], fd, rtol=0, atol=1e-7)
 
 
-def test_lq_cartpole_preset_is_the_linearisation_at_upright():
+def test_lq_cartpole_preset_is_the_linearization_at_upright():
     model = CartPoleModel()
     A, B = model.linearize(np.zeros(4), np.zeros(1))
     lq_env = gym.make("mbpg/LinearQuadratic-v0", preset="cartpole").unwrapped

@@ -347,7 +347,7 @@ def test_rollout_follows_halfcheetah_to_the_solver_tolerance(tmp_path, monkeypat
     env.close()
 
 
-def test_rollout_honours_frame_skip(pendulum_env):
+def test_rollout_honors_frame_skip(pendulum_env):
     raw = pendulum_env.unwrapped.model
     coarse, fine = MujocoModel(raw, frame_skip=3), MujocoModel(raw, frame_skip=1)
     rng = np.random.default_rng(12)

@@ -180,7 +180,7 @@ def test_observe_and_state_from_obs(env_id):
         ("Ant-v5", {"healthy_z_range": (0.3, 1.0), "ctrl_cost_weight": 0.1, "healthy_reward": 0.5}),
     ],
 )
-def test_non_default_kwargs_are_honoured(env_id, kwargs):
+def test_non_default_kwargs_are_honored(env_id, kwargs):
     tf, d = _transitions(env_id, **kwargs)
     default, _ = _transitions(env_id)
     for name, value in kwargs.items():
