@@ -69,7 +69,7 @@ def collect(episodes: int, *, policy: bool, seed: int) -> Transitions:
     return Transitions(np.array(states), np.array(actions), np.array(nexts))
 
 
-def normalised_mse(pred_next: np.ndarray, data: Transitions, scale: np.ndarray) -> float:
+def normalized_mse(pred_next: np.ndarray, data: Transitions, scale: np.ndarray) -> float:
     """``mean_j E[(d_hat_j - d_j)^2] / scale_j`` (``scale``: the training set's ``Var(d_j)``: a test
     set's own variance is tiny for a random-torque episode that barely leaves the bottom)."""
     delta = data.next_states - data.states
@@ -106,17 +106,17 @@ def run_seed(seed: int, *, episodes: int, epochs: int, ensemble_size: int, hidde
         "seed": seed,
         "train": len(train),
         "epochs": fit.epochs,
-        "holdout_nmse": fit.holdout_normalised_mse,
-        "nmse_random": normalised_mse(
+        "holdout_nmse": fit.holdout_normalized_mse,
+        "nmse_random": normalized_mse(
             model.step(test_random.states, test_random.actions), test_random, scale
         ),
-        "nmse_policy": normalised_mse(
+        "nmse_policy": normalized_mse(
             model.step(test_policy.states, test_policy.actions), test_policy, scale
         ),
-        "linear_random": normalised_mse(
+        "linear_random": normalized_mse(
             linear.step(test_random.states, test_random.actions), test_random, scale
         ),
-        "linear_policy": normalised_mse(
+        "linear_policy": normalized_mse(
             linear.step(test_policy.states, test_policy.actions), test_policy, scale
         ),
         "calibration": calibration,
