@@ -5,6 +5,9 @@ site_dir: site
 # `mkdocs build --strict` (make docs) turns every warning into an error: a broken link, a page
 # missing from nav, a docstring whose Args name a parameter the signature does not have.
 strict: true
+# docs/griffe_rst.py is the docstring extension below, not a page.
+exclude_docs: |
+  *.py
 
 theme:
   name: material
@@ -45,6 +48,9 @@ plugins:
         python:
           paths: [.]
           options:
+            # The docstrings' reStructuredText roles, literal blocks and tables, shown as Markdown.
+            extensions:
+              - docs/griffe_rst.py:RstMarkup
             # The library's docstrings are Google style (Args:, Raises:, Attributes:).
             docstring_style: google
             docstring_section_style: list
@@ -57,5 +63,5 @@ plugins:
             members_order: source
             # Public API only: names with a leading underscore are plumbing.
             filters: ["!^_"]
-            show_if_no_docstring: false
+            show_if_no_docstring: true
             heading_level: 2

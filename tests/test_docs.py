@@ -52,3 +52,31 @@ def test_doc_example_runs_as_written(page, index, code, tmp_path):
     out = _run_script(code, tmp_path)
     # What an example claims it checks with assert statements of its own (a failing one exits 1).
     assert out.strip(), f"{page} example {index} printed nothing"
+
+
+def test_the_api_pages_show_rst_markup_as_markdown():
+    # docs/griffe_rst.py, the extension mkdocs.yml loads: roles become cross-references resolved from
+    # the docstring's scope, literal blocks and simple tables become fenced blocks.
+    griffe = pytest.importorskip("griffe", reason="the docs extra (pip install -e '.[docs]')")
+    sys.path.insert(0, str(DOCS))
+    try:
+        import griffe_rst
+    finally:
+        sys.path.remove(str(DOCS))
+    module = griffe.Module("pkg")
+    module.set_member("Policy", griffe.Class("Policy", parent=module))
+    text = (
+        "Uses :class:`Policy` and :func:`~pkg.sub.run`, not ``:class:`x```. Example::\n\n"
+        "    run(1)\n\n"
+        "=====  =====\n"
+        "name   kind\n"
+        "=====  =====\n"
+        "a      b\n"
+        "=====  =====\n"
+    )
+    out = griffe_rst._roles(griffe_rst._blocks(text), module)
+    assert '<autoref identifier="pkg.Policy" optional><code>Policy</code></autoref>' in out, out
+    assert '<autoref identifier="pkg.sub.run" optional><code>run</code></autoref>' in out, out
+    assert "``:class:`x```" in out, out
+    assert "Example:\n\n```\nrun(1)\n```\n" in out, out
+    assert "```text\n=====  =====\nname   kind\n=====  =====\na      b\n=====  =====\n```" in out, out
