@@ -38,7 +38,7 @@ each builder's docstring. What is exact and what is approximate, per task:
   only within that offset of the ``y <= 1`` boundary; ``reward`` on observations in addition sees
   the velocity penalty through the clip. ``observe`` writes 0 for the constraint force (non-zero
   only while the cart is at its rail limit; it depends on the control and the solver, not on the
-  state alone).
+  state alone; :class:`~mbpg.models.MujocoModel` fills it in from MuJoCo's forward dynamics).
   ``state_from_obs``: angles via ``atan2`` (in ``(-pi, pi]``), velocities as clipped.
 * **Reacher-v5** (``reacher_v5.py``): the observation is
   ``(cos th, sin th, target xy, qvel[:2], fingertip - target [:2])``; the last pair is, like the
@@ -70,7 +70,8 @@ each builder's docstring. What is exact and what is approximate, per task:
   ``include_cfrc_ext_in_observation=True`` (the default) ``reward`` takes the contact cost from
   ``next_obs``; ``state_reward`` leaves the contact cost out (approximate). The torso position
   is that of the free joint ``qpos[0:3]``; the env reads the body position after ``mj_step`` (the
-  last RK4 stage, as for Reacher). ``observe`` writes 0 for the contact forces; ``state_from_obs``
+  last RK4 stage, as for Reacher). ``observe`` writes 0 for the contact forces (filled in by
+  :class:`~mbpg.models.MujocoModel`, as for InvertedDoublePendulum); ``state_from_obs``
   sets ``x, y`` to 0. Only ``main_body=1`` (the torso) is supported.
 
 Options that change what the functions compute are honoured (weights, ranges,
