@@ -34,8 +34,8 @@ RUNNERS = ("serial", "process", "ray")
 
 
 def plain(text: str | None) -> str:
-    """``text`` (a docstring) without its reStructuredText markup, for ``--help``: ``x`` and
-    :role:`x` read as x (:func:`~a.b` as b)."""
+    """``text`` (a docstring) without its reStructuredText markup, for ``--help``: an inline literal
+    or a role (`` :class:`x` ``) reads as its text, ``x``, and a role's target ``~a.b`` as ``b``."""
     if not text:
         return ""
     text = re.sub(r":[a-z:]+:`~([^`]*)`", lambda m: m.group(1).rsplit(".", 1)[-1], text)
