@@ -46,19 +46,6 @@ from mbpg.normalization import ReturnScaler, attach_observation_normalizer
 from mbpg.rollout import Batch
 
 
-def fast_adam_options() -> dict[str, bool]:
-    """Keywords of ``torch.optim.Adam`` for its fastest public implementation here: ``fused=True``
-    (one kernel for all parameters; torch >= 2.4 on CPU), else ``foreach=True``."""
-    try:
-        torch.optim.Adam([torch.zeros(1, requires_grad=True)], fused=True)
-        return {"fused": True}
-    except (RuntimeError, TypeError, ValueError):
-        return {"foreach": True}
-
-
-_FAST_ADAM = fast_adam_options()
-
-
 @dataclass(frozen=True)
 class PPOConfig:
     """Configuration of :class:`PPO` (defaults are Stable-Baselines3's and the paper's)."""
@@ -182,7 +169,7 @@ class PPO(BatchLearner):
             list(policy.parameters()) + list(self.critic.parameters()),
             lr=config.learning_rate,
             eps=1e-5,
-            **_FAST_ADAM,
+            fused=True,  # one kernel for all parameters (public since torch 2.4 on CPU)
         )
         self.generator = torch.Generator().manual_seed(config.seed)
 
