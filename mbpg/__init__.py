@@ -14,6 +14,7 @@ from mbpg.interfaces import (
     StochasticPolicy,
     capabilities,
 )
+from mbpg.logger import Logger
 from mbpg.results import Curve, PlanResult, TrainResult, UpdateMetrics
 from mbpg.rollout import Batch, Episodes, Evaluation, Sampler, collect, evaluate
 
@@ -30,6 +31,7 @@ __all__ = [
     "JobFailure",
     "JobsFailed",
     "Learner",
+    "Logger",
     "PlanResult",
     "Planner",
     "Policy",

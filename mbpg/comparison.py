@@ -36,7 +36,7 @@ from mbpg.jobs import (
     first_difference,
     job_file_content,
 )
-from mbpg.results import CURVE_COLUMNS, Curve, UpdateMetrics
+from mbpg.results import CURVE_COLUMNS, Curve, UpdateMetrics, csv_text, write_csv
 from mbpg.rollout import evaluate
 
 
@@ -81,16 +81,18 @@ class Comparison:
             )
         return rows
 
-    def csv_text(self) -> str:
+    def csv_rows(self) -> list[dict[str, Any]]:
         """Every evaluation point of every job, one row each (entry, seed and the curve's columns)."""
-        lines = [",".join(("entry", "seed", *CURVE_COLUMNS))]
-        for entry, by_seed in self.curves.items():
-            for seed, curve in by_seed.items():
-                for row in curve.rows():
-                    lines.append(
-                        ",".join([_csv_field(entry), str(seed)] + [repr(row[c]) for c in CURVE_COLUMNS])
-                    )
-        return "\n".join(lines) + "\n"
+        return [
+            {"entry": entry, "seed": seed, **{c: row[c] for c in CURVE_COLUMNS}}
+            for entry, by_seed in self.curves.items()
+            for seed, curve in by_seed.items()
+            for row in curve.rows()
+        ]
+
+    def csv_text(self) -> str:
+        """:meth:`csv_rows` as the text of ``curves.csv`` (:func:`mbpg.results.csv_text`)."""
+        return csv_text(self.csv_rows(), ("entry", "seed", *CURVE_COLUMNS))
 
     def save(self, out_dir: str | Path, *, plot: bool = True) -> dict[str, Path]:
         """Write ``curves.csv``, ``summary.json`` and (with ``plot``) ``curves.png`` atomically;
@@ -99,7 +101,7 @@ class Comparison:
             raise ValueError(f"{out_dir}: nothing to save, no job of the comparison has a curve")
         out = Path(out_dir)
         paths = {"csv": out / "curves.csv", "summary": out / "summary.json"}
-        _atomic_write_text(paths["csv"], self.csv_text())
+        write_csv(paths["csv"], self.csv_rows(), ("entry", "seed", *CURVE_COLUMNS))
         summary = {
             "env_id": self.env_id,
             "budget": self.budget,
@@ -132,10 +134,6 @@ class Comparison:
             e: {s: Curve.from_points(p, label=e) for s, p in by_seed.items()} for e, by_seed in points.items()
         }
         return cls(env_id=env_id, budget=budget, curves=curves)
-
-
-def _csv_field(text: str) -> str:
-    return '"' + text.replace('"', '""') + '"' if any(c in text for c in ',"\n') else text
 
 
 class _Evaluator:

@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
+import csv
 import dataclasses
+import io
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from mbpg.checkpoint import atomic_write
 
 
 def _as_array(values: Sequence[float] | np.ndarray, name: str, dtype: Any = np.float64) -> np.ndarray:
@@ -22,6 +27,61 @@ def _as_array(values: Sequence[float] | np.ndarray, name: str, dtype: Any = np.f
 def _shown(value: Any) -> str:
     text = repr(value)
     return text if len(text) <= 60 else text[:57] + "..."
+
+
+def csv_columns(rows: Iterable[Mapping[str, Any]]) -> list[str]:
+    """The keys of the mapping ``rows`` in the order they first appear (the union over the rows)."""
+    return list(dict.fromkeys(k for row in rows for k in row))
+
+
+def csv_text(
+    rows: Iterable[Mapping[str, Any] | Sequence[Any]],
+    columns: Sequence[str] | None = None,
+    *,
+    header: bool = True,
+) -> str:
+    """``rows`` as CSV text: the one formatter behind every CSV file the library writes.
+
+    ``rows`` are mappings (column -> value; a missing key leaves its cell empty; ``columns``
+    defaults to :func:`csv_columns`) or sequences of ``len(columns)`` values in column order
+    (``columns`` then required). Cells are ``str(value)`` (Python floats round-trip exactly),
+    ``None`` an empty cell, quoted only where needed; lines end in ``"\n"``. ``header``: start with
+    the column names. A mapping with a key outside ``columns`` or a sequence of another length is
+    refused with ``ValueError`` naming ``rows[i]``.
+    """
+    rows = list(rows)
+    if columns is None:
+        if any(not isinstance(row, Mapping) for row in rows):
+            raise ValueError("columns: needed for rows given as sequences (only mappings name their columns)")
+        columns = csv_columns(rows)
+    columns = list(columns)
+    known = set(columns)
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    if header:
+        writer.writerow(columns)
+    for i, row in enumerate(rows):
+        if isinstance(row, Mapping):
+            extra = [k for k in row if k not in known]
+            if extra:
+                raise ValueError(f"rows[{i}]: keys {extra} are not among the columns {columns}")
+            writer.writerow([row.get(c) for c in columns])
+        else:
+            if isinstance(row, (str, bytes)) or len(row) != len(columns):
+                raise ValueError(f"rows[{i}]: expected {len(columns)} values (one per column), got {row!r}")
+            writer.writerow(list(row))
+    return buf.getvalue()
+
+
+def write_csv(
+    path: str | Path,
+    rows: Iterable[Mapping[str, Any] | Sequence[Any]],
+    columns: Sequence[str] | None = None,
+) -> Path:
+    """Write :func:`csv_text` of ``rows`` (header first) to ``path`` atomically (a crash leaves the
+    old file or the new one, :func:`mbpg.checkpoint.atomic_write`); return ``path``."""
+    text = csv_text(rows, columns)
+    return atomic_write(path, lambda fh: fh.write(text.encode()))
 
 
 CURVE_COLUMNS = ("steps", "episodes", "wall_time", "return_mean", "return_std")

@@ -47,6 +47,7 @@ from mbpg.learners._persistence import (
 )
 from mbpg.learners.callbacks import EvalCallback
 from mbpg.learners.loss_terms import LossContext, LossTerm
+from mbpg.logger import Logger
 from mbpg.results import Curve, TrainResult, UpdateMetrics
 from mbpg.rollout import Batch, Sampler, first_nonfinite_reward
 
@@ -413,6 +414,7 @@ class BatchLearner(abc.ABC):
         checkpoint_dir: str | Path | None = None,
         checkpoint_every: int | None = None,
         resume: bool = False,
+        logger: Logger | None = None,
     ) -> TrainResult:
         """Train for ``total_steps`` more environment steps.
 
@@ -430,6 +432,11 @@ class BatchLearner(abc.ABC):
         A callback with ``state_dict()`` and ``load_state_dict(state)`` (an evaluator keeping its
         curve) has that state checkpointed and restored with the learner. :class:`EvalCallback`
         evaluates the policy on a separate environment every so many steps.
+
+        ``logger`` (a :class:`mbpg.logger.Logger`) writes one row per update (``every`` as it says):
+        the counters, wall and CPU time, the return of the training episodes and the update's own
+        figures, into a CSV file and TensorBoard; rows past the learner's count when this call
+        starts (those a resumed run redoes) are dropped first.
 
         A batch with a NaN or inf reward is refused before the update with
         :class:`NonFiniteUpdateError` naming the reward, where it came and the iteration.
@@ -457,10 +464,13 @@ class BatchLearner(abc.ABC):
 
         ck_dir = Path(checkpoint_dir) if checkpoint_dir is not None else None
         run = self._resumed_run(ck_dir if resume else None, total_steps, checkpoint_every, callback)
-        start_steps, points, updates, stopped, elapsed = run
+        start_steps, points, updates, stopped, elapsed, cpu_elapsed = run
         target = self.target_steps = start_steps + total_steps
         sampler = self._sampler_for(env)
-        start = time.perf_counter() - elapsed
+        start, cpu_start = time.perf_counter() - elapsed, time.process_time() - cpu_elapsed
+        if logger is not None:
+            _check_logger(logger)
+            logger.start(self.iteration, self.total_steps)
         bar = tqdm(total=total_steps, desc=self.name, unit="step", disable=not progress, leave=False)
         bar.update(self.total_steps - start_steps)
         try:
@@ -472,6 +482,9 @@ class BatchLearner(abc.ABC):
                 updates.append(metrics)
                 if len(batch.episode_returns):
                     points.append(_curve_point(metrics, batch.episode_returns))
+                if logger is not None:
+                    cpu = time.process_time() - cpu_start
+                    logger.record_update(metrics, batch.episode_returns, batch.episode_lengths, cpu_time=cpu)
                 bar.update(batch.num_steps)
                 bar.set_postfix(ret=f"{metrics.episode_return_mean:.3g}")
                 # The callback runs before the checkpoint so that its state (an evaluation curve)
@@ -485,11 +498,7 @@ class BatchLearner(abc.ABC):
                             "start_steps": start_steps,
                             "total_steps": total_steps,
                             "checkpoint_every": checkpoint_every,
-                            "points": points,
-                            "updates": [metrics_to_plain(u) for u in updates],
-                            "stopped": stopped,
-                            "wall_time": time.perf_counter() - start,
-                            "callback": callback.state_dict() if hasattr(callback, "state_dict") else None,
+                            **_run_progress(points, updates, stopped, start, cpu_start, callback),
                         }
                         save_rotating_checkpoint(ck_dir, self._state(run=run_state))
                 elif ck_dir is not None and checkpoint_every is None:
@@ -498,6 +507,8 @@ class BatchLearner(abc.ABC):
             bar.close()
             if self._sampler is not None:
                 self._sampler.step_limit = None
+            if logger is not None:
+                logger.finish()
         return TrainResult(
             curve=Curve.from_points(points, label=self.name),
             updates=tuple(updates),
@@ -513,8 +524,9 @@ class BatchLearner(abc.ABC):
         total_steps: int,
         checkpoint_every: int | None,
         callback: Any,
-    ) -> tuple[int, list[dict[str, float]], deque[UpdateMetrics], bool, float]:
-        """What :meth:`learn` starts from: ``(start_steps, points, updates, stopped, elapsed)``, this
+    ) -> tuple[int, list[dict[str, float]], deque[UpdateMetrics], bool, float, float]:
+        """What :meth:`learn` starts from: ``(start_steps, points, updates, stopped, elapsed wall
+        time, elapsed CPU time)``, this
         learner's counters and an empty run, or (``ck_dir`` given: a resume) the run of the newest
         good checkpoint there, loaded into the learner and the callback."""
         start_steps = self.total_steps
@@ -522,7 +534,7 @@ class BatchLearner(abc.ABC):
         updates: deque[UpdateMetrics] = deque(maxlen=self.max_update_records)
         saved = load_resumable_checkpoint(ck_dir) if ck_dir is not None else None
         if saved is None:
-            return start_steps, points, updates, False, 0.0
+            return start_steps, points, updates, False, 0.0, 0.0
         state, path = saved
         run = state.get("run")
         if run is None:
@@ -544,7 +556,8 @@ class BatchLearner(abc.ABC):
                     f"load_state_dict(state), got {callback!r}"
                 )
             callback.load_state_dict(run["callback"])
-        return start_steps, points, updates, bool(run["stopped"]), float(run["wall_time"])
+        cpu = float(run.get("cpu_time", 0.0))  # checkpoints written before CPU time was kept lack it
+        return start_steps, points, updates, bool(run["stopped"]), float(run["wall_time"]), cpu
 
     def _count_update(self, batch: Batch, values: dict[str, Any], start: float) -> UpdateMetrics:
         """Count the update of ``batch`` (iteration, steps, episodes) and return its metrics."""
@@ -675,6 +688,31 @@ class BatchLearner(abc.ABC):
 def _owns_env(env: Any, num_envs: int) -> bool:
     """Whether a Sampler built on ``env`` made its environments itself (and may close them)."""
     return isinstance(env, str) or (isinstance(env, gym.Env) and num_envs > 1)
+
+
+def _run_progress(
+    points: list[dict[str, float]],
+    updates: deque[UpdateMetrics],
+    stopped: bool,
+    start: float,
+    cpu_start: float,
+    callback: Any,
+) -> dict[str, Any]:
+    """Where a :meth:`BatchLearner.learn` call stands, for its checkpoints' run state: the curve, the
+    update log, whether it stopped, its wall and CPU time so far and the callback's state."""
+    return {
+        "points": points,
+        "updates": [metrics_to_plain(u) for u in updates],
+        "stopped": stopped,
+        "wall_time": time.perf_counter() - start,
+        "cpu_time": time.process_time() - cpu_start,
+        "callback": callback.state_dict() if hasattr(callback, "state_dict") else None,
+    }
+
+
+def _check_logger(logger: Any) -> None:
+    if not isinstance(logger, Logger):
+        raise TypeError(f"logger: expected a mbpg.logger.Logger (or None), got {type(logger).__name__}")
 
 
 def _check_learn_args(
