@@ -470,6 +470,10 @@ def test_simulator_mpc_builds_and_refuses(in_tmp):
     assert planner.act(np.stack([obs, obs])).shape == (2, 1)
     with pytest.raises(ValueError, match="method: expected one of"):
         sim(env, "ilqr")
+    with pytest.raises(TypeError, match="config: method='mppi' takes a MPPIConfig, got CEMConfig"):
+        simulator_mpc(env, "mppi", CEMConfig())
+    default = simulator_mpc(env, "cem")  # None: SIMULATOR_DEFAULTS in CEMConfig, elites num_samples // 10
+    assert (default.horizon, default.num_samples, default.num_elites) == (30, 200, 20)
     with pytest.raises(ValueError, match="Pusher-v5") as refused:
         sim(gym.make("Pusher-v5"))
     assert "HalfCheetah-v5" in str(refused.value)  # and what is supported
