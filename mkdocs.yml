@@ -21,7 +21,7 @@ nav:
   - Pipelines and the mbpg command: pipelines.md
   - API reference:
       - mbpg: api/mbpg.md
-      - Comparisons, runs, checkpoints: api/experiment.md
+      - Comparisons, runs, checkpoints, logs: api/experiment.md
       - mbpg.zoo: api/zoo.md
       - mbpg.learners: api/learners.md
       - mbpg.policies: api/policies.md

@@ -9,7 +9,10 @@ constructs are rewritten before the docstrings are parsed (nothing is changed in
   their imports), shown as code; a target that is not documented stays plain code, without a
   warning;
 * literal blocks (a paragraph ending in ``::`` and an indented block) become fenced code;
-* simple tables (columns between ``=====  =====`` rules) become fenced text, kept as laid out.
+* simple tables (columns between ``=====  =====`` rules) become fenced text, kept as laid out;
+
+and a module constant documented by a Sphinx comment (``#: ...`` on the lines above it) gets that
+comment as its docstring.
 
 Loaded by mkdocs.yml (``extensions: [docs/griffe_rst.py:RstMarkup]``).
 """
@@ -97,15 +100,39 @@ def _blocks(text: str) -> str:
     return "\n".join(out)
 
 
+def _comment_docstring(obj: griffe.Object, loader: Any) -> griffe.Docstring | None:
+    """The ``#:`` comment lines right above attribute ``obj``, as its docstring (None if none)."""
+    if obj.lineno is None or obj.filepath is None:
+        return None
+    lines = obj.lines_collection[obj.filepath] if obj.filepath in obj.lines_collection else []
+    comment: list[str] = []
+    i = obj.lineno - 2  # the line above the assignment, 0-based
+    while i >= 0 and lines[i].lstrip().startswith("#:"):
+        comment.insert(0, lines[i].lstrip()[2:].strip())
+        i -= 1
+    if not comment:
+        return None
+    return griffe.Docstring(
+        "\n".join(comment),
+        lineno=i + 2,
+        endlineno=obj.lineno - 1,
+        parent=obj,
+        parser=getattr(loader, "docstring_parser", None),
+        parser_options=getattr(loader, "docstring_options", None),
+    )
+
+
 class RstMarkup(griffe.Extension):
     """Rewrite every docstring of a loaded package (see the module docstring)."""
 
-    def on_package(self, *, pkg: griffe.Module, **kwargs: Any) -> None:
+    def on_package(self, *, pkg: griffe.Module, loader: Any = None, **kwargs: Any) -> None:
         stack: list[Any] = [pkg]
         while stack:
             obj = stack.pop()
             if obj.is_alias:
                 continue
+            if obj.is_attribute and obj.docstring is None:
+                obj.docstring = _comment_docstring(obj, loader)
             if obj.docstring is not None:
                 obj.docstring.value = _roles(_blocks(obj.docstring.value), obj)
             stack.extend(obj.members.values())

@@ -8,6 +8,7 @@ run with the default test selection.
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import re
 import subprocess
@@ -54,15 +55,19 @@ def test_doc_example_runs_as_written(page, index, code, tmp_path):
     assert out.strip(), f"{page} example {index} printed nothing"
 
 
+def _griffe_rst():
+    """``(griffe, docs/griffe_rst.py as a module)``; the test is skipped without the docs extra."""
+    griffe = pytest.importorskip("griffe", reason="the docs extra (pip install -e '.[docs]')")
+    spec = importlib.util.spec_from_file_location("griffe_rst", DOCS / "griffe_rst.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return griffe, module
+
+
 def test_the_api_pages_show_rst_markup_as_markdown():
     # docs/griffe_rst.py, the extension mkdocs.yml loads: roles become cross-references resolved from
     # the docstring's scope, literal blocks and simple tables become fenced blocks.
-    griffe = pytest.importorskip("griffe", reason="the docs extra (pip install -e '.[docs]')")
-    sys.path.insert(0, str(DOCS))
-    try:
-        import griffe_rst
-    finally:
-        sys.path.remove(str(DOCS))
+    griffe, griffe_rst = _griffe_rst()
     module = griffe.Module("pkg")
     module.set_member("Policy", griffe.Class("Policy", parent=module))
     text = (
@@ -80,3 +85,36 @@ def test_the_api_pages_show_rst_markup_as_markdown():
     assert "``:class:`x```" in out, out
     assert "Example:\n\n```\nrun(1)\n```\n" in out, out
     assert "```text\n=====  =====\nname   kind\n=====  =====\na      b\n=====  =====\n```" in out, out
+
+
+def test_sphinx_comments_document_constants(tmp_path):
+    griffe, griffe_rst = _griffe_rst()
+    (tmp_path / "toypkg").mkdir()
+    (tmp_path / "toypkg" / "__init__.py").write_text(
+        '"""A package."""\n\n#: The names, see :func:`run`.\n#: Second line.\nNAMES = ("a",)\n\nOTHER = 1\n\n'
+        'def run():\n    """Run."""\n'
+    )
+    extensions = griffe.load_extensions(griffe_rst.RstMarkup())
+    pkg = griffe.load("toypkg", search_paths=[str(tmp_path)], extensions=extensions)
+    doc = pkg["NAMES"].docstring.value
+    assert doc.startswith('The names, see <autoref identifier="toypkg.run" optional>'), doc
+    assert doc.endswith("\nSecond line."), doc
+    assert pkg["OTHER"].docstring is None
+
+
+def test_every_public_module_has_an_api_page():
+    # A module added to a package shows up in the reference only if a page names it (::: module).
+    root = DOCS.parent
+    documented = set()
+    for page in (DOCS / "api").glob("*.md"):
+        documented |= set(re.findall(r"^::: ([\w.]+)", page.read_text(), flags=re.M))
+    public = set()
+    for package in ("mbpg", "planners", "imitation", "pipelines"):
+        for path in (root / package).rglob("*.py"):
+            parts = path.relative_to(root).with_suffix("").parts
+            if parts[-1] == "__init__":
+                parts = parts[:-1]
+            if not any(part.startswith("_") for part in parts):
+                public.add(".".join(parts))
+    assert sorted(public - documented) == [], "public modules missing from docs/api/*.md"
+    assert sorted(documented - public) == [], "docs/api/*.md name modules that do not exist"
