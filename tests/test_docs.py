@@ -118,3 +118,14 @@ def test_every_public_module_has_an_api_page():
                 public.add(".".join(parts))
     assert sorted(public - documented) == [], "public modules missing from docs/api/*.md"
     assert sorted(documented - public) == [], "docs/api/*.md name modules that do not exist"
+
+
+def test_the_command_table_lists_every_subcommand():
+    from pipelines.cli import build_parser
+
+    # "usage: mbpg [-h] {envs,compare,...} ...": the subcommands, as `mbpg --help` lists them.
+    commands = re.search(r"\{([a-z,-]+)\}", build_parser().format_usage()).group(1).split(",")
+    text = (DOCS / "pipelines.md").read_text()
+    table = text[text.index("## The `mbpg` command") :]
+    listed = re.findall(r"^\| `mbpg ([a-z-]+)` \|", table, flags=re.M)
+    assert sorted(listed) == sorted(commands), (listed, commands)
