@@ -75,7 +75,7 @@ from pipelines.alphago_players import (
     value_positions,
 )
 from planners.games import ConnectFour
-from planners.mcts import MCTS
+from planners.mcts import MCTS, MCTSConfig
 
 __all__ = [
     "NET_PLAY",
@@ -453,18 +453,20 @@ def play_matches(
         return _SearchPlayer(
             MCTS(
                 game,
-                num_simulations=cfg.simulations,
-                mode="puct",
-                exploration=cfg.puct_exploration,
+                MCTSConfig(
+                    num_simulations=cfg.simulations,
+                    mode="puct",
+                    exploration=cfg.puct_exploration,
+                    mixing=lam,
+                    seed=s_match,
+                ),
                 prior_policy=prior,
                 value_fn=value,
-                mixing=lam,
-                seed=s_match,
             )
         )
 
     def make_uct(seed: int) -> _SearchPlayer:
-        return _SearchPlayer(MCTS(game, num_simulations=cfg.simulations, seed=seed))
+        return _SearchPlayer(MCTS(game, MCTSConfig(num_simulations=cfg.simulations, seed=seed)))
 
     bar.set_description("PUCT vs UCT")
     matches = [
