@@ -108,6 +108,11 @@ HYPERPARAMS: dict[str, dict[str, dict[str, Any]]] = {
             "clip_range": 0.2,
         },
     },
+    # RL Baselines3 Zoo's hyperparams/a2c.yml entry for CartPole-v1 (its budget: 500,000 steps); the
+    # rest are SB3's defaults, which A2CConfig's are, vf_coef meaning the same (bench/a2c_vs_sb3.py).
+    "a2c": {
+        "CartPole-v1": {"num_envs": 8, "ent_coef": 0.0},
+    },
     # PGPE on CartPole-v1 with a linear threshold policy (scale-invariant in its 5 parameters): the
     # settings of bench/episode_based_cartpole.py; the defaults solve 1 of seeds 0-2 within 3000
     # episodes, these all 3 (tests/test_defaults.py).
@@ -119,6 +124,15 @@ HYPERPARAMS: dict[str, dict[str, dict[str, Any]]] = {
             "num_samples": 5,
             "symmetric": True,
             "reward_normalization": "max",
+        },
+    },
+    # RL Baselines3 Zoo's hyperparams/sac.yml entry for Pendulum-v1 (learning_rate 1e-3, the rest
+    # SB3's defaults; 20k steps there).
+    "sac": {
+        "Pendulum-v1": {
+            "actor_learning_rate": 1e-3,
+            "critic_learning_rate": 1e-3,
+            "alpha_learning_rate": 1e-3,
         },
     },
     # A smaller PETS than the paper's, so a real Pendulum step costs tens of milliseconds.
@@ -295,6 +309,8 @@ def ppo(env: gym.Env, seed: int, *, policy: Any = None, loss_terms: Any = (), **
 
 
 def a2c(env: gym.Env, seed: int, *, policy: Any = None, loss_terms: Any = (), **overrides: Any) -> Any:
+    """A2C on a 64-64 MLP policy: Stable-Baselines3's defaults (``vf_coef`` weighs the MSE as there),
+    RL Zoo's settings where :data:`HYPERPARAMS` has the task."""
     from mbpg.learners import A2C, A2CConfig
 
     cfg = learner_config("a2c", A2CConfig, env, seed, **overrides)
@@ -327,6 +343,26 @@ def td3(env: gym.Env, seed: int, *, policy: Any = None, loss_terms: Any = (), **
 
     cfg = learner_config("td3", TD3Config, env, seed, **overrides)
     return TD3(_policy_or(policy, lambda: _deterministic_mlp(env)), cfg, loss_terms=tuple(loss_terms))
+
+
+def _tanh_gaussian_mlp(env: gym.Env, hidden_sizes: tuple[int, ...] = (256, 256)) -> Any:
+    """SAC's policy (Haarnoja et al. 2018b, SB3's default): ReLU MLP, state-dependent ``log sigma``."""
+    from mbpg.policies import TanhGaussianPolicy
+
+    return TanhGaussianPolicy(
+        env.observation_space,
+        env.action_space,
+        hidden_sizes=hidden_sizes,
+        activation="relu",
+        state_dependent_std=True,
+    )
+
+
+def sac(env: gym.Env, seed: int, *, policy: Any = None, loss_terms: Any = (), **overrides: Any) -> Any:
+    from mbpg.learners import SAC, SACConfig
+
+    cfg = learner_config("sac", SACConfig, env, seed, **overrides)
+    return SAC(_policy_or(policy, lambda: _tanh_gaussian_mlp(env)), cfg, loss_terms=tuple(loss_terms))
 
 
 def known_reward(env: gym.Env) -> Callable[[Any, Any, Any], Any] | None:
@@ -468,6 +504,7 @@ ENTRIES: dict[str, Callable[[gym.Env, int], Any]] = {
     "ppo": ppo,
     "ddpg": ddpg,
     "td3": td3,
+    "sac": sac,
     "pets": pets,
     "pets-learned-reward": pets_learned_reward,
     "dyna": dyna,

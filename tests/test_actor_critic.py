@@ -15,7 +15,7 @@ from mbpg.learners.critics import gae_from_critic
 from mbpg.learners.ppo import PPO, PPOConfig
 from mbpg.learners.trpo import TRPO, TRPOConfig
 from mbpg.policies import CategoricalMLPPolicy, GaussianMLPPolicy, LinearFeedbackPolicy
-from mbpg.rollout import Sampler
+from mbpg.rollout import Batch, Sampler
 
 
 def cartpole_policy(seed=0):
@@ -152,9 +152,10 @@ def _reference_log_prob_entropy(policy, obs, actions):
 
 @pytest.mark.parametrize("case", ["cartpole", "cartpole-64", "pendulum", "pendulum-fixed-std"])
 def test_a2c_gradient_is_that_of_its_loss(case):
-    """The gradient A2C steps with is d/dtheta of L = -mean(log pi A) + c_v mean((V - R)^2) / 2
-    - c_e mean(H), written here from the paper through torch.distributions (no clipping: a large
-    max_grad_norm), on batches with invalid reset rows (CartPole's 8 envs)."""
+    """The gradient A2C steps with is d/dtheta of L = -mean(log pi A) + c_v mean((V - R)^2)
+    - c_e mean(H) (c_v on the plain MSE, as in Stable-Baselines3), written here from the paper through
+    torch.distributions (no clipping: a large max_grad_norm), on batches with invalid reset rows
+    (CartPole's 8 envs)."""
     env_id, policy, kwargs = _a2c_case(case)
     learner = A2C(policy, A2CConfig(max_grad_norm=1e9, **kwargs))
     cfg = learner.config
@@ -172,7 +173,7 @@ def test_a2c_gradient_is_that_of_its_loss(case):
         obs, actions = torch.as_tensor(batch.obs[v]), torch.as_tensor(batch.actions[v])
         logp, ent = _reference_log_prob_entropy(learner.policy, obs, actions)
         a_t, r_t = torch.as_tensor(a, dtype=logp.dtype), torch.as_tensor(ret[v], dtype=logp.dtype)
-        vf = 0.5 * (learner.critic(obs) - r_t).square().mean()
+        vf = (learner.critic(obs) - r_t).square().mean()
         expected = _reference_gradients(
             learner, -(logp * a_t).mean() + cfg.vf_coef * vf - cfg.ent_coef * ent.mean()
         )
@@ -223,16 +224,70 @@ def test_ppo_gradient_is_that_of_the_clipped_objective(case, kwargs):
     else:
         pg = -torch.min(ratio * a, ratio.clamp(1 - cfg.clip_range, 1 + cfg.clip_range) * a).mean()
     value = learner.critic(obs)
-    if cfg.clip_range_vf is None:
-        vf = 0.5 * (value - r_t).square().mean()
+    if cfg.clip_range_vf is None:  # c_v weighs the plain MSE, as in Stable-Baselines3
+        vf = (value - r_t).square().mean()
     else:
         v_clip = v_old + (value - v_old).clamp(-cfg.clip_range_vf, cfg.clip_range_vf)
-        vf = 0.5 * torch.max((value - r_t).square(), (v_clip - r_t).square()).mean()
+        vf = torch.max((value - r_t).square(), (v_clip - r_t).square()).mean()
     expected = _reference_gradients(learner, pg + cfg.vf_coef * vf - cfg.ent_coef * ent.mean())
     out = learner.update(batch)
     tol = 1e-9 if case.endswith("64") else 2e-5
     np.testing.assert_allclose(_grad_after_update(learner), expected, rtol=tol, atol=tol)
     assert out["clip_fraction"] > 0 or cfg.clip_range is None  # the clipped branch was exercised
+
+
+def _two_step_batch(policy):
+    """A hand-built CartPole batch: T=2 steps of one env, rewards 1, no episode end."""
+    obs = np.array([[[0.01, 0.0, 0.02, 0.0]], [[0.02, 0.1, 0.01, -0.1]]], dtype=np.float32)
+    nxt = np.array([[[0.02, 0.1, 0.01, -0.1]], [[0.03, 0.2, 0.0, -0.2]]], dtype=np.float32)
+    actions = np.array([[1], [0]])
+    with torch.no_grad():
+        logp = policy.log_prob(torch.as_tensor(obs.reshape(2, 4)), torch.as_tensor(actions.reshape(2)))
+    no = np.zeros((2, 1), dtype=bool)
+    return Batch(
+        obs=obs,
+        actions=actions,
+        rewards=np.ones((2, 1)),
+        next_obs=nxt,
+        terminated=no,
+        truncated=no,
+        valid=~no,
+        log_probs=logp.double().numpy().reshape(2, 1),
+        episode_returns=np.zeros(0),
+        episode_lengths=np.zeros(0, dtype=np.int64),
+        starts_fresh=np.ones(1, dtype=bool),
+    )
+
+
+@pytest.mark.parametrize("vf_coef", [0.5, 0.25])
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda p, c: A2C(p, A2CConfig(vf_coef=c, max_grad_norm=1e9)),
+        lambda p, c: PPO(
+            p, PPOConfig(vf_coef=c, max_grad_norm=1e9, n_steps=2, batch_size=2, n_epochs=1, gae_lambda=1.0)
+        ),
+    ],
+    ids=["A2C", "PPO"],
+)
+def test_value_loss_weight_is_stable_baselines3s(make, vf_coef):
+    """vf_coef means what it means in Stable-Baselines3, whose loss has ``vf_coef * F.mse_loss(R, V)``.
+
+    Known answer: a critic with a zero output layer gives V = 0, so with gamma = 0.99, lambda = 1 and
+    rewards 1 over two steps (bootstrapped from V = 0) the returns are R = (1.99, 1), SB3's value loss
+    is mse = (1.99^2 + 1) / 2 and the gradient on the critic's output bias is
+    vf_coef * d mse / dV = vf_coef * mean(2 (V - R)) = -vf_coef * 2.99 (the old ``vf_coef * 0.5 * MSE``
+    gave half that). Only the value term reaches the critic's parameters.
+    """
+    policy = cartpole_policy()
+    learner = make(policy, vf_coef)
+    with torch.no_grad():
+        learner.critic.net[-1].weight.zero_()
+        learner.critic.net[-1].bias.zero_()
+    out = learner.update(_two_step_batch(policy))
+    sb3_mse = torch.nn.functional.mse_loss(torch.tensor([1.99, 1.0]), torch.zeros(2))
+    assert out["value_loss"] == pytest.approx(float(sb3_mse), rel=1e-6)
+    assert learner.critic.net[-1].bias.grad.item() == pytest.approx(-vf_coef * 2.99, rel=1e-6)
 
 
 def test_a2c_learns_with_any_stochastic_policy():

@@ -3,12 +3,21 @@ deep reinforcement learning", ICML, Algorithm S3, in its synchronous form.
 
 Every ``n_steps`` steps of ``num_envs`` environments, one gradient step on
 
-    L = -E[log pi(a|s) A] + c_v E[(V(s) - R)^2] / 2 - c_e E[H[pi(.|s)]],
+    L = -E[log pi(a|s) A] + c_v E[(V(s) - R)^2] - c_e E[H[pi(.|s)]],
 
 with ``A`` by GAE(lambda) (``gae_lambda=1`` gives the paper's n-step returns
 ``R_t = r_t + gamma r_{t+1} + ... + gamma^k V(s_{t+k})``, bootstrapped at the batch end and at time
-limits, cut at terminal states). Defaults are Stable-Baselines3's (RMSprop with alpha 0.99 and
-eps 1e-5, lr 7e-4, n_steps 5). Loss terms (:mod:`mbpg.learners.loss_terms`,
+limits, cut at terminal states).
+
+The settings mean what Stable-Baselines3's do, so its and RL Baselines3 Zoo's hyperparameters carry
+over unchanged: ``c_v = vf_coef`` weighs the plain mean squared error (SB3's ``vf_coef *
+F.mse_loss``; CleanRL's ``0.5 * MSE`` with the same ``vf_coef`` is half this weight), and the
+defaults are SB3's (lr 7e-4, n_steps 5, gamma 0.99, gae_lambda 1, vf_coef 0.5, max_grad_norm 0.5 on
+the joint gradient of actor and critic, no advantage normalization, no entropy bonus, torch's
+RMSprop with alpha 0.99 and eps 1e-5 (not the TF-style variant the zoo asks for on Atari only),
+Adam with eps 1e-5). With the zoo's MLP policies (64-64 tanh, orthogonal init with gains sqrt(2),
+0.01 on the logits) and this module's separate 64-64 tanh critic (output gain 1) the networks are
+SB3's ``MlpPolicy`` too. Loss terms (:mod:`mbpg.learners.loss_terms`,
 ``A2C(policy, config, loss_terms=(...))``) are added to ``L``.
 """
 
@@ -54,13 +63,15 @@ class A2CConfig:
     ent_coef: float = 0.0
     """Weight of the entropy bonus."""
     vf_coef: float = 0.5
-    """Weight of the value loss."""
+    """Weight ``c_v`` of the value loss, the plain mean squared error ``E[(V - R)^2]`` (SB3's convention:
+    the same ``vf_coef`` gives the critic the same weight as in Stable-Baselines3)."""
     max_grad_norm: float = 0.5
     """Clip the global gradient norm to this."""
     normalize_advantage: bool = False
     """Normalise the advantages of each batch."""
     optimizer: Literal["rmsprop", "adam"] = "rmsprop"
-    """``"rmsprop"`` (alpha 0.99, eps 1e-5, as SB3) or ``"adam"``."""
+    """``"rmsprop"`` (torch's, alpha 0.99, eps 1e-5, as SB3) or ``"adam"`` (eps 1e-5, as SB3 with
+    ``use_rms_prop=False``)."""
     value_hidden_sizes: tuple[int, ...] = (64, 64)
     """Hidden layers of the critic."""
     seed: int = 0
@@ -111,7 +122,7 @@ class A2C(BatchLearner):
                 params, lr=config.learning_rate, alpha=0.99, eps=1e-5, foreach=True
             )
         else:
-            self.optimizer = torch.optim.Adam(params, lr=config.learning_rate, foreach=True)
+            self.optimizer = torch.optim.Adam(params, lr=config.learning_rate, eps=1e-5, foreach=True)
         self._params = params
 
     def collect(self, sampler: Any) -> Batch:
@@ -169,7 +180,8 @@ class A2C(BatchLearner):
         a = torch.as_tensor(adv, dtype=logp.dtype)
         value = value_all[torch.as_tensor(v.reshape(-1))]
         pg_loss = -(logp * a).mean()
-        vf_loss = 0.5 * (value - torch.as_tensor(ret, dtype=value.dtype)).square().mean()
+        # SB3's convention: vf_coef weighs the plain MSE (no 1/2), so its settings mean the same here.
+        vf_loss = (value - torch.as_tensor(ret, dtype=value.dtype)).square().mean()
         entropy = entropies.mean()
         loss = self.add_loss_terms(pg_loss + cfg.vf_coef * vf_loss - cfg.ent_coef * entropy, obs)
         for p in self._params:  # zero_grad(set_to_none=True), without its per-call overhead

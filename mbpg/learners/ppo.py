@@ -5,10 +5,13 @@ Per update, on ``n_steps`` steps from each of ``num_envs`` environments:
 * advantages by GAE(lambda) (Schulman et al. 2016, Eq. 16), bootstrapping through time limits;
 * ``n_epochs`` passes over shuffled minibatches of the loss (Eq. 9 of the PPO paper)
 
-      L = -E[min(rho A, clip(rho, 1 - eps, 1 + eps) A)] + c_v E[(V - R)^2] / 2 - c_e E[H],
+      L = -E[min(rho A, clip(rho, 1 - eps, 1 + eps) A)] + c_v E[(V - R)^2] - c_e E[H],
       rho = pi(a|s) / pi_old(a|s),
 
   with advantages normalised per minibatch, optional value clipping, gradient-norm clipping.
+  ``c_v = vf_coef`` weighs the plain mean squared error, as in Stable-Baselines3 (``vf_coef *
+  F.mse_loss``), so SB3's and RL Baselines3 Zoo's settings mean the same here (CleanRL's ``0.5 *
+  MSE`` with the same ``vf_coef`` is half this weight).
 
 Loss terms (:mod:`mbpg.learners.loss_terms`: ``PPO(policy, config, loss_terms=(...))``) are added to
 ``L`` on every minibatch, e.g. :class:`~mbpg.learners.loss_terms.KLAnchor` (a decaying
@@ -71,7 +74,8 @@ class PPOConfig:
     ent_coef: float = 0.0
     """Weight of the entropy bonus."""
     vf_coef: float = 0.5
-    """Weight of the value loss."""
+    """Weight ``c_v`` of the value loss, the plain mean squared error ``E[(V - R)^2]`` (SB3's convention:
+    the same ``vf_coef`` gives the critic the same weight as in Stable-Baselines3)."""
     max_grad_norm: float = 0.5
     """Clip the global gradient norm to this."""
     normalize_advantage: bool = True
@@ -293,11 +297,11 @@ class PPO(BatchLearner):
             value = self.critic(obs_mb)
             target = ret_e[start:end]
             if cfg.clip_range_vf is None:
-                vf_loss = 0.5 * (value - target).square().mean()
+                vf_loss = (value - target).square().mean()  # SB3's convention: no 1/2
             else:
                 old = v_old_e[start:end]
                 v_clip = old + (value - old).clamp(-cfg.clip_range_vf, cfg.clip_range_vf)
-                vf_loss = 0.5 * torch.max((value - target) ** 2, (v_clip - target) ** 2).mean()
+                vf_loss = torch.max((value - target) ** 2, (v_clip - target) ** 2).mean()
             entropy = entropies.mean()
             loss = pg_loss + cfg.vf_coef * vf_loss
             if cfg.ent_coef:
