@@ -39,9 +39,7 @@ step of each stage are in :mod:`pipelines.alphago_players` and re-exported here.
 from __future__ import annotations
 
 import copy
-import csv
 import dataclasses
-import io
 import json
 import math
 from collections.abc import Callable, Sequence
@@ -56,6 +54,7 @@ from torch import nn
 from imitation.bc import BCConfig, BehaviorCloning
 from imitation.demonstrations import Demonstrations
 from mbpg.checkpoint import atomic_write, save_checkpoint
+from mbpg.results import write_csv
 from pipelines.alphago_players import (
     Actor,
     BoardPolicy,
@@ -588,11 +587,7 @@ def run_alphago(
 
 
 def _csv(path: Path, header: Sequence[str], rows: Sequence[Sequence[Any]]) -> Path:
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(header)
-    w.writerows(rows)
-    return atomic_write(path, lambda fh: fh.write(buf.getvalue().encode()))
+    return write_csv(path, rows, header)
 
 
 def _write(out: Path, r: AlphaGoResult, game: ConnectFour) -> dict[str, Path]:
@@ -736,11 +731,7 @@ def run_alphago_seeds(
     failures = [r for r in results if isinstance(r, JobFailure)]
     rows = [row for r in results if not isinstance(r, JobFailure) for row in r]
     if rows:
-        text = io.StringIO()
-        writer = csv.DictWriter(text, fieldnames=list(rows[0]), lineterminator="\n")
-        writer.writeheader()
-        writer.writerows(rows)
-        atomic_write(Path(out_dir) / "win_rates.csv", lambda fh: fh.write(text.getvalue().encode()))
+        write_csv(Path(out_dir) / "win_rates.csv", rows)
     if failures:
         raise JobsFailed(failures, rows)
     return rows

@@ -20,8 +20,6 @@ its grids); that benchmark runs the full grids and the exact-gradient versions.
 
 from __future__ import annotations
 
-import csv
-import io
 import json
 import math
 from collections.abc import Sequence
@@ -34,6 +32,7 @@ import numpy as np
 
 from mbpg.checkpoint import atomic_write
 from mbpg.experiment import JobFailure, JobsFailed, run_saved_jobs
+from mbpg.results import write_csv
 
 TASKS = {"lq": "mbpg/LinearQuadratic-v0", "two_state": "mbpg/TwoState-v0"}
 METHODS = ("gpomdp", "nac")
@@ -229,12 +228,8 @@ def run_vanilla_vs_natural(
                     "exploration": float(np.mean([r["exploration"] for r in last])),
                 }
             )
-    text = io.StringIO()
-    writer = csv.DictWriter(text, fieldnames=COLUMNS, lineterminator="\n")
-    writer.writeheader()
-    writer.writerows(rows)
     paths = {"csv": out / "curves.csv", "summary": out / "summary.json", "png": out / "curves.png"}
-    atomic_write(paths["csv"], lambda fh: fh.write(text.getvalue().encode()))
+    write_csv(paths["csv"], rows, COLUMNS)
     atomic_write(paths["summary"], lambda fh: fh.write((json.dumps(summary, indent=2) + "\n").encode()))
     _plot(rows, best, tasks, paths["png"])
     result = VanillaNaturalResult(rows, summary, paths)

@@ -21,7 +21,8 @@ ensemble (uniformly random actions until the ensemble is first fitted), and
 same axis as the model-free learners'.
 
 ``mbpg`` does not import ``planners`` (the layers depend one way), so the optimiser is
-passed in: ``planner=planners.CEM``, or any class with CEM's constructor keywords.
+passed in: ``planner=planners.CEM`` (with its ``config_class``, :class:`planners.CEMConfig`), or any
+class that takes the same config fields and keywords.
 """
 
 from __future__ import annotations
@@ -237,9 +238,9 @@ class PETS(BatchLearner):
         reward_fn: the known reward ``reward_fn(obs [B, n], action [B, m], next_obs [B, n]) -> [B]``
             (numpy; for Pendulum-v1 :func:`pendulum_observation_reward`), or None to learn it with
             the dynamics (the ensemble's reward head, ``EnsembleModel(predict_reward=True)``).
-        planner: the MPC class, called as ``planner(model, horizon=, num_samples=, num_elites=,
-            iterations=, smoothing=, particles=, reward=, observation_space=, action_space=, seed=)``:
-            ``planners.CEM``.
+        planner: the MPC class, called as ``planner(model, planner.config_class(horizon=,
+            num_samples=, num_elites=, iterations=, smoothing=, particles=, seed=), reward=,
+            observation_space=, action_space=)``: ``planners.CEM``.
         config: :class:`PETSConfig`.
     """
 
@@ -269,8 +270,11 @@ class PETS(BatchLearner):
                 f"{action_space!r}"
             )
         check_reward_fn(reward_fn)
-        if not callable(planner):
-            raise TypeError(f"planner: expected a planner class such as planners.CEM, got {planner!r}")
+        if not callable(planner) or not callable(getattr(planner, "config_class", None)):
+            raise TypeError(
+                f"planner: expected a planner class with a config_class, such as planners.CEM, "
+                f"got {planner!r}"
+            )
         self.observation_space, self.action_space = observation_space, action_space
         self.low = action_space.low.astype(np.float64)
         self.high = action_space.high.astype(np.float64)
@@ -280,16 +284,18 @@ class PETS(BatchLearner):
         planning_model = self.model if reward_fn is not None else _LearnedRewardPlanningModel(self.model)
         self.planner = planner(
             planning_model,
-            horizon=config.horizon,
-            num_samples=config.num_samples,
-            num_elites=config.num_elites,
-            iterations=config.iterations,
-            smoothing=config.smoothing,
-            particles=config.particles,
+            planner.config_class(
+                horizon=config.horizon,
+                num_samples=config.num_samples,
+                num_elites=config.num_elites,
+                iterations=config.iterations,
+                smoothing=config.smoothing,
+                particles=config.particles,
+                seed=config.seed + 1,
+            ),
             reward=self._planning_reward if reward_fn is not None else planning_model.reward,
             observation_space=observation_space,
             action_space=action_space,
-            seed=config.seed + 1,
         )
         self.rng = np.random.default_rng(config.seed + 2)
         self.plan_time = 0.0
