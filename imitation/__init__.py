@@ -1,10 +1,18 @@
 """Imitation: demonstrations from any policy, behaviour cloning, DAgger, apprenticeship learning
-(Abbeel & Ng 2004: projection and max-margin) and maximum-entropy inverse RL (tabular and sampled).
+(Abbeel & Ng 2004: projection and max-margin), maximum-entropy inverse RL (tabular and sampled) and
+adversarial imitation (GAIL, Ho & Ermon 2016; AIRL, Fu, Luo & Levine 2018).
 
 Experts are any :class:`mbpg.Policy` (a planner, a trained learner); the policies trained here are
 the same torch policies the learners use, so a cloned policy can start any learner.
 """
 
+from imitation.adversarial import (
+    AdversarialConfig,
+    AdversarialImitation,
+    RewardFunctionWrapper,
+    discriminator_loss,
+)
+from imitation.airl import AIRL, AIRLConfig, RecoveredReward, recovered_reward_env
 from imitation.apprenticeship import (
     Apprenticeship,
     ApprenticeshipConfig,
@@ -22,6 +30,7 @@ from imitation.apprenticeship import (
 from imitation.bc import BCConfig, BCMetrics, BehaviorCloning
 from imitation.dagger import DAgger, DAggerConfig, DAggerResult, DAggerRound, MixturePolicy
 from imitation.demonstrations import Demonstrations, SpaceSpec, collect_demonstrations
+from imitation.gail import GAIL, GAILConfig, gail_reward
 from imitation.maxent_irl import (
     MaxEntIRL,
     MaxEntIRLConfig,
@@ -35,6 +44,17 @@ from imitation.maxent_irl import (
 )
 
 __all__ = [
+    "AIRL",
+    "AIRLConfig",
+    "AdversarialConfig",
+    "AdversarialImitation",
+    "GAIL",
+    "GAILConfig",
+    "RecoveredReward",
+    "RewardFunctionWrapper",
+    "discriminator_loss",
+    "gail_reward",
+    "recovered_reward_env",
     "Apprenticeship",
     "ApprenticeshipConfig",
     "ApprenticeshipError",
