@@ -22,15 +22,16 @@ A2C                        synchronous advantage actor-critic              stoch
 TRPO                       trust-region policy optimisation                stochastic
 PPO                        proximal policy optimisation (clip)             stochastic
 DDPG, TD3                  deterministic policy gradients, replay          deterministic
+SAC                        soft actor-critic, automatic entropy tuning     squashed Gaussian
 COPDACQ                    compatible off-policy deterministic AC (linear) deterministic
 PETS                       CEM planning on a learned ensemble              the planner
-DynaPG                     MBPO-style: TD3/DDPG on real + model branches   deterministic
+DynaPG                     MBPO-style: SAC/TD3 on real + model branches    squashed/determ.
 BackpropThroughModel       analytic gradients through a model (SVG/PILCO)  deterministic/rep.
 =========================  ==============================================  =====================
 
 Loss terms (:mod:`mbpg.learners.loss_terms`: :class:`KLAnchor`, :class:`SquaredDistanceAnchor`,
 :class:`BehaviorCloningTerm`, or any :class:`LossTerm`) are added to the policy loss of PPO, A2C,
-TRPO, DDPG and TD3 through their ``loss_terms=`` keyword.
+TRPO, DDPG, TD3 and SAC through their ``loss_terms=`` keyword.
 """
 
 from mbpg.learners.a2c import A2C, A2CConfig
@@ -62,6 +63,7 @@ from mbpg.learners.pets import PETS, PETSConfig, PETSPolicy, pendulum_observatio
 from mbpg.learners.pgpe import PGPE, PGPEConfig
 from mbpg.learners.ppo import PPO, PPOConfig
 from mbpg.learners.qac import QAC, QACConfig
+from mbpg.learners.sac import SAC, SACConfig
 from mbpg.learners.td_actor_critic import TDActorCritic, TDActorCriticConfig
 from mbpg.learners.trpo import TRPO, TRPOConfig
 
@@ -70,6 +72,8 @@ GPOMDPConfig = LikelihoodRatioConfig
 SeparableNESConfig = NESConfig
 
 __all__ = [
+    "SAC",
+    "SACConfig",
     "EvalCallback",
     "BackpropThroughModel",
     "BackpropThroughModelConfig",

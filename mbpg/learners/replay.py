@@ -1,7 +1,8 @@
-"""Replay buffers of the off-policy learners: a ring buffer of transitions and a real/model mixture.
+"""Replay buffers of the off-policy learners, and the gradient-step plumbing they share.
 
-* :class:`ReplayBuffer` — the ring buffer of :class:`~mbpg.learners.DDPG` and
-  :class:`~mbpg.learners.TD3` (numpy arrays, float32; minibatches come back as torch tensors).
+* :class:`ReplayBuffer` — the ring buffer of :class:`~mbpg.learners.DDPG`, :class:`~mbpg.learners.TD3`
+  and :class:`~mbpg.learners.SAC` (float32 torch tensors allocated once, with numpy views of the
+  same memory; minibatches are gathered with one ``index_select`` per field).
 * :class:`MixedReplay` — the inner learner's buffer under :class:`~mbpg.learners.DynaPG`: real
   transitions in one :class:`ReplayBuffer`, model rollouts in another, minibatches drawn from both
   in a fixed ratio.
@@ -9,14 +10,51 @@
 Both have ``size``, ``add(obs, actions, rewards, next_obs, terminated)``,
 ``sample(batch_size, rng) -> (obs, actions, rewards, next_obs, terminated)`` and
 ``state()`` / ``load_state(state)`` for checkpoints.
+
+The shared mechanics of a gradient step, written once for DDPG, TD3 and SAC (profiled on
+Pendulum-v1: the matrix products of the 256-256 networks take most of the time, then Adam's
+per-parameter loops and the Python around each step):
+
+* :func:`adam` — Adam with ``fused=True`` (one kernel for all parameters instead of a loop of small
+  tensor operations per parameter);
+* :func:`polyak_update` — ``theta' <- tau theta + (1 - tau) theta'`` as one ``lerp_`` per tensor,
+  under ``torch.no_grad``;
+* :func:`actor_backward` — backpropagate the actor's loss into the actor's parameters only: the
+  critic's weight gradients, which the actor step throws away, are never computed.
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from typing import Any
 
 import numpy as np
 import torch
+
+
+def adam(parameters: Iterable[torch.nn.Parameter], learning_rate: float) -> torch.optim.Adam:
+    """``torch.optim.Adam`` over ``parameters`` with the fused implementation (public on CPU since
+    torch 2.4): the same update rule (Kingma & Ba 2015, Algorithm 1) in one kernel per step."""
+    return torch.optim.Adam(list(parameters), lr=learning_rate, fused=True)
+
+
+def polyak_update(pairs: Iterable[tuple[torch.nn.Module, torch.nn.Module]], tau: float) -> None:
+    """Polyak averaging ``theta' <- theta' + tau (theta - theta')`` of each ``(net, target)`` pair's
+    parameters (Lillicrap et al. 2016, Algorithm 1), without building a graph."""
+    with torch.no_grad():
+        for net, target in pairs:
+            for p, tp in zip(net.parameters(), target.parameters(), strict=True):
+                tp.lerp_(p, tau)
+
+
+def actor_backward(loss: torch.Tensor, actor: torch.nn.Module) -> None:
+    """``loss.backward()`` accumulating gradients into ``actor``'s parameters only.
+
+    The actor losses of DDPG, TD3 and SAC go through the critic ``Q(s, pi(s))``; backpropagating
+    with ``inputs=`` the actor's parameters computes the critic's input gradients but not its weight
+    gradients (a third of the critic's backward pass), and leaves the critic's ``.grad`` untouched.
+    """
+    loss.backward(inputs=[p for p in actor.parameters() if p.requires_grad])
 
 
 class ReplayBuffer:
@@ -24,11 +62,20 @@ class ReplayBuffer:
 
     def __init__(self, capacity: int, obs_shape: tuple[int, ...], act_dim: int) -> None:
         self.capacity = capacity
-        self.obs = np.zeros((capacity, *obs_shape), dtype=np.float32)
-        self.next_obs = np.zeros((capacity, *obs_shape), dtype=np.float32)
-        self.actions = np.zeros((capacity, act_dim), dtype=np.float32)
-        self.rewards = np.zeros(capacity, dtype=np.float32)
-        self.terminated = np.zeros(capacity, dtype=np.float32)
+        # Torch storage allocated once; the numpy attributes are views of the same memory (adding
+        # writes through them, sampling gathers from the tensors without a copy to torch).
+        self._tensors = {
+            "obs": torch.zeros((capacity, *obs_shape), dtype=torch.float32),
+            "actions": torch.zeros((capacity, act_dim), dtype=torch.float32),
+            "rewards": torch.zeros(capacity, dtype=torch.float32),
+            "next_obs": torch.zeros((capacity, *obs_shape), dtype=torch.float32),
+            "terminated": torch.zeros(capacity, dtype=torch.float32),
+        }
+        self.obs = self._tensors["obs"].numpy()
+        self.next_obs = self._tensors["next_obs"].numpy()
+        self.actions = self._tensors["actions"].numpy()
+        self.rewards = self._tensors["rewards"].numpy()
+        self.terminated = self._tensors["terminated"].numpy()
         self.size = 0
         self.pos = 0
 
@@ -62,29 +109,23 @@ class ReplayBuffer:
     def sample(self, batch_size: int, rng: np.random.Generator) -> tuple[torch.Tensor, ...]:
         """``batch_size`` stored rows drawn uniformly with replacement with ``rng``: ``(obs, actions,
         rewards, next_obs, terminated)`` as float32 tensors (leading axis ``batch_size``)."""
-        idx = rng.integers(0, self.size, size=batch_size)
+        idx = torch.from_numpy(rng.integers(0, self.size, size=batch_size))
+        t = self._tensors
         return tuple(
-            torch.as_tensor(x[idx])
-            for x in (self.obs, self.actions, self.rewards, self.next_obs, self.terminated)
+            t[name].index_select(0, idx) for name in ("obs", "actions", "rewards", "next_obs", "terminated")
         )
 
     def state(self) -> dict[str, Any]:
         """The stored rows (tensors) and the write position, for a checkpoint."""
         n = self.size
-        return {
-            "obs": torch.as_tensor(self.obs[:n]),
-            "actions": torch.as_tensor(self.actions[:n]),
-            "rewards": torch.as_tensor(self.rewards[:n]),
-            "next_obs": torch.as_tensor(self.next_obs[:n]),
-            "terminated": torch.as_tensor(self.terminated[:n]),
-            "pos": self.pos,
-        }
+        # Tensors over the first n rows alone (from the numpy views), so a checkpoint holds n rows.
+        return {name: torch.from_numpy(getattr(self, name)[:n]) for name in self._tensors} | {"pos": self.pos}
 
     def load_state(self, state: dict[str, Any]) -> None:
         """Restore what :meth:`state` returned (into a buffer of at least that many rows)."""
         n = len(state["rewards"])
         for name in ("obs", "actions", "rewards", "next_obs", "terminated"):
-            getattr(self, name)[:n] = state[name].numpy()
+            self._tensors[name][:n] = state[name]
         self.size, self.pos = n, int(state["pos"])
 
 
