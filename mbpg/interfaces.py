@@ -241,6 +241,8 @@ class Learner(Protocol):
     (:class:`mbpg.learners.base.EvalCallback` evaluates on a separate environment every so many
     steps). ``load(path, config=...)`` refuses by default a checkpoint written with another config
     (``config="checkpoint"`` takes the checkpoint's, ``"current"`` keeps the learner's).
+    ``logger`` (:class:`mbpg.logger.Logger`) writes the same scalars after every update for every
+    learner: CSV, and TensorBoard where it is installed.
     """
 
     @property
@@ -256,6 +258,7 @@ class Learner(Protocol):
         checkpoint_dir: str | Path | None = None,
         checkpoint_every: int | None = None,
         resume: bool = False,
+        logger: Any = None,
     ) -> TrainResult: ...
 
     def save(self, path: str | Path) -> None: ...

@@ -60,6 +60,13 @@ def check_eval_callback(out: str) -> None:
     assert all(r < 475.0 for r in returns[:-1]), out
 
 
+def check_logger(out: str) -> None:
+    rows = [line.split() for line in out.splitlines() if line.strip()]
+    # One row per update (256 steps each): updates 1..4 at 256..1024 steps, a finite return and loss.
+    assert [(int(r[0]), int(r[1])) for r in rows] == [(k, 256 * k) for k in range(1, 5)], out
+    assert all(float(r[2]) > 0 and abs(float(r[3])) < 10 for r in rows), out
+
+
 def check_policy_files(out: str) -> None:
     lines = [line.split() for line in out.splitlines() if line.strip()]
     assert [line[0] for line in lines] == ["pendulum_policy.pt", "pendulum_learner.pt"], out
@@ -72,6 +79,7 @@ CHECKS = [
     check_imitate_refine,
     check_loss_terms,
     check_eval_callback,
+    check_logger,
     check_policy_files,
 ]
 
