@@ -36,6 +36,7 @@ import numpy as np
 import torch
 
 from mbpg import zoo
+from mbpg.results import write_csv
 from mbpg.rollout import evaluate
 
 TARGET = -300.0
@@ -141,13 +142,6 @@ def main() -> None:
     write_csv(out / "runs.csv", rows)
     write_csv(out / "curves.csv", curves)
     summarise(rows, seeds, out)
-
-
-def write_csv(path: Path, data: list[dict]) -> None:
-    with open(path, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(data[0]))
-        writer.writeheader()
-        writer.writerows(data)
 
 
 def read_runs(folders: list[Path]) -> list[dict]:
