@@ -250,7 +250,7 @@ def test_a_non_finite_update_is_refused_and_nothing_changes(monkeypatch):
     learner.learn(LQ, total_steps=100, progress=False)
     before = torch.nn.utils.parameters_to_vector(pol.parameters()).detach().clone()
     A, b = learner._A.copy(), learner._b.copy()
-    monkeypatch.setattr(learner, "solve", lambda A, b, n: (np.zeros(3), np.full(2, np.nan)))
+    monkeypatch.setattr(learner, "solve", lambda A, b, n, squares: (np.zeros(3), np.full(2, np.nan)))
     with pytest.raises(NonFiniteUpdateError, match="NAC: non-finite natural_gradient at iteration 1"):
         learner.learn(LQ, total_steps=100, progress=False)
     assert torch.equal(before, torch.nn.utils.parameters_to_vector(pol.parameters()))
@@ -305,3 +305,31 @@ def test_steps_mode_sampler_is_used():
     learner = NAC(pol, NACConfig(batch_steps=30, num_envs=2))
     batch = learner.collect(Sampler(LQ, num_envs=2, seed=0))
     assert batch.rewards.shape == (15, 2) and batch.num_episodes == 0
+
+
+def test_one_noise_free_cartpole_episode_gives_the_exact_natural_gradient():
+    # The cart-pole preset has no process noise, its value function V(x) = -(x' P x + c) is in the
+    # quadratic features and its advantage -2 eps' G x - (eps' H eps - sigma^2 H) is exactly
+    # compatible (in the scores of W and log sigma), so every sampled Bellman equation holds
+    # exactly and LSTD-Q(0) recovers F^-1 grad J from one 600-step episode (to the ridge). With the
+    # old absolute ridge 1e-6 * I this estimate pointed away from the optimum (the quadratic
+    # features of the 0.05-0.1 start are ~1e-3).
+    env = gym.make(LQ, preset="cartpole")
+    p = env.unwrapped.problem
+    K0 = lq.dlqr(p.A, p.B, np.eye(4), np.eye(1), discount=p.discount)[0]  # stabilising, not optimal
+    pol = LinearGaussianPolicy(env.observation_space, env.action_space, gain=-K0, std=0.5)
+    learner = NAC(pol, NACConfig(batch_steps=600, num_envs=1, discount=p.discount, learning_rate=1e-12))
+    learner.learn(env, total_steps=600, progress=False)
+    oracle = lq.policy_gradient_oracle(
+        p.A,
+        p.B,
+        p.Q,
+        p.R,
+        K0,
+        sigma=0.5,
+        noise_cov=p.noise_cov,
+        discount=p.discount,
+        init_mean=p.init_mean,
+        init_cov=p.init_cov,
+    )
+    np.testing.assert_allclose(learner.natural_gradient, oracle.natural_gradient, rtol=1e-3)

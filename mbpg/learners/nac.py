@@ -14,16 +14,28 @@ LSTD-Q(lambda) over the collected steps (Table 1, with ``phi_hat_t = [phi(s_t); 
 
     z_t = gamma lambda z_{t-1} + phi_hat_t
     A  += z_t (phi_hat_t - gamma phi_tilde_t)'        b += z_t r_t
-    [v; w] = (A / n + ridge I)^-1 (b / n)              (n: the forgotten count of steps)
-    theta += learning_rate * w;   then forget: A, b, z, n *= beta
+    [v; w] = (A / n + ridge D)^-1 (b / n)              (n: the forgotten count of steps)
+    theta += learning_rate * w;   then forget: A, b, z, n, D *= beta
+
+with ``D = diag(mean of phi_hat_t^2)`` (forgotten like ``A``).
 
 Table 1 writes the trace decay as ``lambda``; we use the standard ``gamma lambda`` of LSTD(lambda)
 (Boyan 2002), so ``trace_decay = 1`` gives Monte-Carlo-like targets. The paper solves ``A^-1 b``;
 the compatible features of a softmax policy are linearly dependent (each state's scores sum to
-zero over actions), so ``A`` is singular there and we always add the ridge ``ridge * I`` to the
-step-normalised system instead of inverting it raw. Table 1 updates the actor only when the
-angle between successive ``w`` is small; ``angle_tolerance`` does this per batch (the statistics
-keep accumulating under the unchanged policy until it holds).
+zero over actions), so ``A`` is singular there and we always add the ridge ``ridge * D`` to the
+step-normalised system instead of inverting it raw. The ridge is *relative*: ``D`` holds each
+feature's mean square, so the damping is ``ridge`` times each feature's own scale, the same as a
+ridge of ``ridge * I`` on standardised features, and the solution does not depend on the units of
+the state. (An absolute ``ridge * I`` swamps small features: on the cart-pole preset, whose start
+state has standard deviations 0.05-0.1, the quadratic value features are ~1e-3 and ``A``'s entries
+in them ~1e-7, so ``1e-6 * I`` biased ``w`` until it pointed the wrong way; with the relative ridge
+LSTD-Q(0) gives the exact natural gradient there from one 600-step episode, since every sampled
+Bellman equation of a noise-free LQ system is exact.) A feature that was never non-zero gets
+``D = 1``: its row and column of ``A`` are zero and its weight comes out 0.
+
+Table 1 updates the actor only when the angle between successive ``w`` is small;
+``angle_tolerance`` does this per batch (the statistics keep accumulating under the unchanged
+policy until it holds).
 
 Step-based: batches of ``batch_steps`` transitions continue the running episodes
 (:class:`~mbpg.rollout.Sampler` in ``steps=`` mode) and each env's trace carries over between
@@ -79,8 +91,9 @@ class NACConfig:
     forgetting: float = 0.0
     """``beta``: the statistics ``A, b`` and the traces are multiplied by it after each actor
     update (0: each update uses only the steps since the previous one; 1: never forget)."""
-    ridge: float = 1e-6
-    """Damping added to the step-normalised LSTD matrix, ``(A / n + ridge I)``; never zero."""
+    ridge: float = 1e-10
+    """Relative damping of the step-normalised LSTD matrix, ``(A / n + ridge D)`` with ``D`` the
+    features' mean squares (see the module docstring); never zero."""
     angle_tolerance: float | None = None
     """Update the actor only when the angle (radians) between this batch's ``w`` and the previous
     one is at most this (Table 1's convergence test); None: update after every batch."""
@@ -144,6 +157,7 @@ class NAC(BatchLearner):
         self._A = np.zeros((dim, dim))
         self._b = np.zeros(dim)
         self._count = 0.0
+        self._squares = np.zeros(dim)
         self._traces = np.zeros((config.num_envs, dim))
         self._previous_w: np.ndarray | None = None
         self.natural_gradient = np.zeros(self.num_params)
@@ -165,8 +179,10 @@ class NAC(BatchLearner):
             x = self._policy.features(torch.as_tensor(obs)).double().numpy()
         return self.value_features(x)
 
-    def statistics(self, batch: Batch) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
-        """LSTD-Q(lambda) sums of ``batch`` added to the forgotten ones: ``(A, b, n, traces [N, F+D])``.
+    def statistics(self, batch: Batch) -> tuple[np.ndarray, np.ndarray, float, np.ndarray, np.ndarray]:
+        """LSTD-Q(lambda) sums of ``batch`` added to the forgotten ones:
+        ``(A [F+D, F+D], b [F+D], n, traces [N, F+D], squares [F+D])``, ``squares`` the summed
+        ``phi_hat_t^2`` (the ridge's scale).
 
         Pure: the learner's own statistics are not changed (see :meth:`update`).
         """
@@ -201,19 +217,25 @@ class NAC(BatchLearner):
         diff = phi_hat - cfg.discount * phi_tilde
         A = self._A + np.einsum("tni,tnj->ij", z, diff)
         b = self._b + np.einsum("tni,tn->i", z, np.where(valid, batch.rewards, 0.0))
-        return A, b, self._count + float(valid.sum()), traces
+        squares = self._squares + np.einsum("tni,tni->i", phi_hat, phi_hat)
+        return A, b, self._count + float(valid.sum()), traces, squares
 
-    def solve(self, A: np.ndarray, b: np.ndarray, count: float) -> tuple[np.ndarray, np.ndarray]:
-        """Critic weights ``(v [F], w [D])`` from the damped, step-normalised system."""
+    def solve(
+        self, A: np.ndarray, b: np.ndarray, count: float, squares: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Critic weights ``(v [F], w [D])`` of ``(A / n + ridge D) [v; w] = b / n``,
+        ``D = diag(squares / n)`` (1 where a feature's squares are zero)."""
         n = max(count, 1.0)
-        sol = np.linalg.solve(A / n + self.config.ridge * np.eye(len(b)), b / n)
+        scale = squares / n
+        scale = np.where(scale > 0.0, scale, 1.0)
+        sol = np.linalg.solve(A / n + self.config.ridge * np.diag(scale), b / n)
         return sol[: self.num_value_features], sol[self.num_value_features :]
 
     def update(self, batch: Batch) -> dict[str, float]:
         cfg = self.config
-        A, b, count, traces = self.statistics(batch)
-        check_finite(self.name, self.iteration, lstd_statistics=np.concatenate([A.ravel(), b]))
-        v, w = self.solve(A, b, count)
+        A, b, count, traces, squares = self.statistics(batch)
+        check_finite(self.name, self.iteration, lstd_statistics=np.concatenate([A.ravel(), b, squares]))
+        v, w = self.solve(A, b, count, squares)
         check_finite(self.name, self.iteration, natural_gradient=w, value_weights=v)
         theta = flat_parameters(self._policy)
         new = theta + cfg.learning_rate * torch.as_tensor(w, dtype=theta.dtype)
@@ -221,13 +243,14 @@ class NAC(BatchLearner):
         angle = _angle(w, self._previous_w)
         step = cfg.angle_tolerance is None or angle <= cfg.angle_tolerance
         # Everything is checked: commit the statistics and the step together.
-        self._A, self._b, self._count, self._traces = A, b, count, traces
+        self._A, self._b, self._count, self._traces, self._squares = A, b, count, traces, squares
         self._previous_w = w.copy()
         self.natural_gradient, self.value_weights = w.copy(), v.copy()
         if step:
             set_flat_parameters(self._policy, new)
             beta = cfg.forgetting
             self._A, self._b, self._count, self._traces = beta * A, beta * b, beta * count, beta * traces
+            self._squares = beta * squares
         ret = batch.episode_returns
         return {
             "natural_gradient_norm": float(np.linalg.norm(w)),
@@ -242,6 +265,7 @@ class NAC(BatchLearner):
             "A": torch.as_tensor(self._A),
             "b": torch.as_tensor(self._b),
             "count": torch.tensor(self._count, dtype=torch.float64),
+            "squares": torch.as_tensor(self._squares),
             "traces": torch.as_tensor(self._traces),
             "natural_gradient": torch.as_tensor(self.natural_gradient),
             "value_weights": torch.as_tensor(self.value_weights),
@@ -254,6 +278,9 @@ class NAC(BatchLearner):
         self._A = state["A"].numpy().copy()
         self._b = state["b"].numpy().copy()
         self._count = float(state["count"])
+        # A checkpoint from before the relative ridge: fall back to unit scales.
+        squares = state.get("squares")
+        self._squares = squares.numpy().copy() if squares is not None else np.full(len(self._b), self._count)
         # The restored learner gets a fresh sampler (fresh episodes), so no trace carries over.
         self._traces = np.zeros_like(state["traces"].numpy())
         self.natural_gradient = state["natural_gradient"].numpy().copy()
