@@ -85,6 +85,7 @@ class QNetwork(nn.Module):
                 f"action_space: a Q-network on (s, a) needs a Box action space, got {action_space!r}"
             )
         self.observation_space = observation_space
+        self._box_dim = flat_dim(observation_space) if isinstance(observation_space, spaces.Box) else None
         self.net = mlp(
             flat_dim(observation_space) + flat_dim(action_space),
             check_hidden_sizes(hidden_sizes),
@@ -96,7 +97,12 @@ class QNetwork(nn.Module):
 
     def forward(self, obs: Any, actions: torch.Tensor) -> torch.Tensor:
         dtype = self.net[0].weight.dtype
-        x = obs_to_tensor(self.observation_space, obs, dtype=dtype)[0]
+        if isinstance(obs, torch.Tensor) and self._box_dim is not None:
+            # Replay minibatches (tensors of a Box space): what obs_to_tensor does to them, minus its
+            # space inspection on every call (several calls per gradient step).
+            x = obs.reshape(-1, self._box_dim).to(dtype)
+        else:
+            x = obs_to_tensor(self.observation_space, obs, dtype=dtype)[0]
         return self.net(torch.cat([x, actions.to(dtype).reshape(len(x), -1)], dim=-1)).squeeze(-1)
 
 

@@ -39,7 +39,7 @@ from mbpg.learners.base import (
 )
 from mbpg.learners.critics import QNetwork
 from mbpg.learners.loss_terms import DPG_FIELDS, LossTerm
-from mbpg.learners.replay import ReplayBuffer, actor_backward, adam, polyak_update
+from mbpg.learners.replay import ReplayBuffer, actor_backward, adam, parameter_pairs, polyak_update
 from mbpg.rollout import Batch
 
 NOISES = ("gaussian", "ornstein-uhlenbeck")
@@ -211,6 +211,8 @@ class DDPG(BatchLearner):
         self.critic_target = copy.deepcopy(self.critics)
         for p in list(self.actor_target.parameters()) + list(self.critic_target.parameters()):
             p.requires_grad_(False)
+        self._actor_parameters = [p for p in policy.parameters() if p.requires_grad]
+        self._target_pairs = parameter_pairs((policy, self.actor_target), (self.critics, self.critic_target))
         self.actor_optimizer = adam(policy.parameters(), config.actor_learning_rate)
         self.critic_optimizer = adam(self.critics.parameters(), config.critic_learning_rate)
         obs_shape = policy.observation_space.shape
@@ -266,7 +268,7 @@ class DDPG(BatchLearner):
                 actor_loss = self.add_loss_terms(-q.mean(), obs, actions=action, q_values=q)
                 check_finite(self.name, self.iteration, actor_loss=actor_loss)
                 self.actor_optimizer.zero_grad()
-                actor_backward(actor_loss, self._policy)  # no weight gradients for the critics
+                actor_backward(actor_loss, self._actor_parameters)  # no weight gradients for the critics
                 self.actor_optimizer.step()
                 self.loss_terms_after_update()
                 out["actor_loss"] = float(actor_loss.detach())
@@ -299,8 +301,7 @@ class DDPG(BatchLearner):
         self.buffer.add(**arrays)
 
     def _polyak(self) -> None:
-        pairs = ((self._policy, self.actor_target), (self.critics, self.critic_target))
-        polyak_update(pairs, self.config.tau)
+        polyak_update(self._target_pairs, self.config.tau)
 
     def extra_state(self) -> dict[str, Any]:
         return {

@@ -17,15 +17,15 @@ per-parameter loops and the Python around each step):
 
 * :func:`adam` — Adam with ``fused=True`` (one kernel for all parameters instead of a loop of small
   tensor operations per parameter);
-* :func:`polyak_update` — ``theta' <- tau theta + (1 - tau) theta'`` as one ``lerp_`` per tensor,
-  under ``torch.no_grad``;
+* :func:`parameter_pairs` and :func:`polyak_update` — ``theta' <- tau theta + (1 - tau) theta'`` as
+  one ``lerp_`` per tensor under ``torch.no_grad``, over pairs listed once;
 * :func:`actor_backward` — backpropagate the actor's loss into the actor's parameters only: the
   critic's weight gradients, which the actor step throws away, are never computed.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from typing import Any
 
 import numpy as np
@@ -38,23 +38,35 @@ def adam(parameters: Iterable[torch.nn.Parameter], learning_rate: float) -> torc
     return torch.optim.Adam(list(parameters), lr=learning_rate, fused=True)
 
 
-def polyak_update(pairs: Iterable[tuple[torch.nn.Module, torch.nn.Module]], tau: float) -> None:
-    """Polyak averaging ``theta' <- theta' + tau (theta - theta')`` of each ``(net, target)`` pair's
-    parameters (Lillicrap et al. 2016, Algorithm 1), without building a graph."""
+def parameter_pairs(
+    *modules: tuple[torch.nn.Module, torch.nn.Module],
+) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """``(parameter, target parameter)`` of each ``(net, target)`` pair, listed once at construction
+    (walking a module's parameters costs more than averaging them; loading a state dict copies into
+    the same tensors, so the list stays valid)."""
+    return [
+        (p, tp)
+        for net, target in modules
+        for p, tp in zip(net.parameters(), target.parameters(), strict=True)
+    ]
+
+
+def polyak_update(pairs: Iterable[tuple[torch.Tensor, torch.Tensor]], tau: float) -> None:
+    """Polyak averaging ``theta' <- theta' + tau (theta - theta')`` of each ``(parameter, target)``
+    pair of :func:`parameter_pairs` (Lillicrap et al. 2016, Algorithm 1), without building a graph."""
     with torch.no_grad():
-        for net, target in pairs:
-            for p, tp in zip(net.parameters(), target.parameters(), strict=True):
-                tp.lerp_(p, tau)
+        for p, tp in pairs:
+            tp.lerp_(p, tau)
 
 
-def actor_backward(loss: torch.Tensor, actor: torch.nn.Module) -> None:
-    """``loss.backward()`` accumulating gradients into ``actor``'s parameters only.
+def actor_backward(loss: torch.Tensor, actor_parameters: Sequence[torch.Tensor]) -> None:
+    """``loss.backward()`` accumulating gradients into ``actor_parameters`` only.
 
     The actor losses of DDPG, TD3 and SAC go through the critic ``Q(s, pi(s))``; backpropagating
     with ``inputs=`` the actor's parameters computes the critic's input gradients but not its weight
     gradients (a third of the critic's backward pass), and leaves the critic's ``.grad`` untouched.
     """
-    loss.backward(inputs=[p for p in actor.parameters() if p.requires_grad])
+    loss.backward(inputs=list(actor_parameters))
 
 
 class ReplayBuffer:

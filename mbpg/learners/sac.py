@@ -44,7 +44,7 @@ from mbpg.checkpoint import numpy_generator_state, restore_numpy_generator
 from mbpg.learners.base import BatchLearner, check_finite, check_positive, check_unit_interval
 from mbpg.learners.critics import QNetwork
 from mbpg.learners.loss_terms import STOCHASTIC_FIELDS, LossTerm
-from mbpg.learners.replay import ReplayBuffer, actor_backward, adam, polyak_update
+from mbpg.learners.replay import ReplayBuffer, actor_backward, adam, parameter_pairs, polyak_update
 from mbpg.policies.tanh import TanhGaussianPolicy
 from mbpg.rollout import Batch
 
@@ -215,6 +215,8 @@ class SAC(BatchLearner):
         self.critic_target = copy.deepcopy(self.critics)
         self.critic_target.requires_grad_(False)
         self.log_alpha = torch.tensor(math.log(config.initial_alpha), dtype=dtype, requires_grad=True)
+        self._actor_parameters = [p for p in policy.parameters() if p.requires_grad]
+        self._target_pairs = parameter_pairs((self.critics, self.critic_target))
         self.actor_optimizer = adam(policy.parameters(), config.actor_learning_rate)
         self.critic_optimizer = adam(self.critics.parameters(), config.critic_learning_rate)
         self.alpha_optimizer = adam([self.log_alpha], config.alpha_learning_rate)
@@ -286,7 +288,7 @@ class SAC(BatchLearner):
             actor_loss = self.add_loss_terms((alpha * log_prob - q_pi).mean(), obs)
             check_finite(self.name, self.iteration, actor_loss=actor_loss)
             self.actor_optimizer.zero_grad()
-            actor_backward(actor_loss, self._policy)  # no weight gradients for the critics
+            actor_backward(actor_loss, self._actor_parameters)  # no weight gradients for the critics
             self.actor_optimizer.step()
             self.loss_terms_after_update()
             if cfg.learn_alpha:
@@ -296,7 +298,7 @@ class SAC(BatchLearner):
                 self.alpha_optimizer.step()
                 out["alpha_loss"] = float(alpha_loss.detach())
             if self.critic_updates % cfg.target_update_interval == 0:
-                polyak_update(((self.critics, self.critic_target),), cfg.tau)
+                polyak_update(self._target_pairs, cfg.tau)
             out["critic_loss"] = float(critic_loss.detach())
             out["actor_loss"] = float(actor_loss.detach())
             out["entropy"] = float(-log_prob.detach().mean())
