@@ -24,6 +24,11 @@ convention gave the zoo's ``vf_coef: 0.5`` (half SB3's), for comparison.
     .venv/bin/python bench/a2c_vs_sb3.py                        # 6 seeds, 4 and 8 envs, 50k steps
     .venv/bin/python bench/a2c_vs_sb3.py --separate-envs        # mbpg on separate envs too
     .venv/bin/python bench/a2c_vs_sb3.py --seeds 1 --steps 10000 --envs 8   # a quick look
+    .venv/bin/python bench/a2c_vs_sb3.py --lockstep 1000    # same data: do the updates agree?
+
+``--lockstep`` separates the update from the data: from SB3's initial weights and on SB3's own
+rollouts, both libraries' A2C updates step side by side, and the largest parameter difference
+after them is printed (float32 rounding, not a difference of method, if they agree).
 """
 
 from __future__ import annotations
@@ -92,6 +97,73 @@ def run_sb3(seed: int, steps: int, num_envs: int) -> tuple[float, float, float]:
     return ret, model.num_timesteps / wall, model.num_timesteps / cpu
 
 
+def lockstep(num_envs: int, updates: int, seed: int = 0) -> float:
+    """The largest parameter difference between the two A2Cs after ``updates`` updates on the same data.
+
+    mbpg's actor and critic start from SB3's initial weights; each update, SB3 collects a rollout
+    (``collect_rollouts``, its own method), mbpg's :meth:`A2C.update` steps on that rollout as a
+    :class:`~mbpg.rollout.Batch` and SB3's ``train()`` steps on it too. SB3 has already added
+    ``gamma V(terminal obs)`` to the reward of a time-limit truncation, so such a step enters the
+    batch as an episode end without bootstrap, which is the same advantage.
+    """
+    from stable_baselines3 import A2C as SB3A2C
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from mbpg.rollout import Batch
+
+    model = SB3A2C(
+        "MlpPolicy", make_vec_env("CartPole-v1", n_envs=num_envs, seed=seed), seed=seed, device="cpu"
+    )
+    learner = zoo.a2c(gym.make("CartPole-v1"), seed, num_envs=num_envs)
+    sp = model.policy
+    pairs = list(
+        zip(
+            [*learner.policy.logits_net[::2], *learner.critic.net[::2]],
+            [
+                *sp.mlp_extractor.policy_net[::2],
+                sp.action_net,
+                *sp.mlp_extractor.value_net[::2],
+                sp.value_net,
+            ],
+            strict=True,
+        )
+    )
+    with torch.no_grad():  # in place: mbpg's optimizer keeps its parameters
+        for ours, theirs in pairs:
+            ours.weight.copy_(theirs.weight)
+            ours.bias.copy_(theirs.bias)
+    _, callback = model._setup_learn(updates * num_envs * model.n_steps, None)
+    callback.on_training_start(locals(), globals())
+    T, N = model.n_steps, num_envs
+    diff = 0.0
+    for _ in range(updates):
+        model.collect_rollouts(model.env, callback, model.rollout_buffer, n_rollout_steps=T)
+        rb = model.rollout_buffer
+        ends = np.zeros((T, N), dtype=bool)
+        ends[:-1] = rb.episode_starts[1:] > 0.5
+        ends[-1] = model._last_episode_starts
+        batch = Batch(
+            obs=rb.observations.copy(),
+            actions=rb.actions.reshape(T, N).astype(np.int64),
+            rewards=rb.rewards.astype(np.float64),
+            next_obs=np.concatenate([rb.observations[1:], model._last_obs[None]]),  # unused at ends
+            terminated=ends,
+            truncated=np.zeros((T, N), dtype=bool),
+            valid=np.ones((T, N), dtype=bool),
+            log_probs=rb.log_probs.astype(np.float64),
+            episode_returns=np.zeros(0),
+            episode_lengths=np.zeros(0, dtype=np.int64),
+            starts_fresh=np.ones(N, dtype=bool),
+        )
+        learner.update(batch)
+        model.train()
+        with torch.no_grad():
+            for ours, theirs in pairs:
+                for a, b in ((ours.weight, theirs.weight), (ours.bias, theirs.bias)):
+                    diff = max(diff, float((a - b).abs().max()))
+    return diff
+
+
 def _summary(returns: list[float]) -> str:
     return f"{statistics.median(returns):5.0f} ({min(returns):3.0f}-{max(returns):3.0f})"
 
@@ -108,8 +180,23 @@ def main() -> None:
         default=None,
         help="mbpg's vf_coef only (0.25: the critic weight the old 0.5 * MSE convention gave vf_coef 0.5)",
     )
+    parser.add_argument(
+        "--lockstep",
+        type=int,
+        default=0,
+        metavar="UPDATES",
+        help="only check that both libraries' updates agree on the same rollouts, for this many updates",
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
+    if args.lockstep:
+        for num_envs in args.envs:
+            diff = lockstep(num_envs, args.lockstep)
+            print(
+                f"{num_envs} envs, {args.lockstep} updates from SB3's initial weights on SB3's rollouts: "
+                f"max |theta_mbpg - theta_SB3| = {diff:.2e}"
+            )
+        return
     seeds = range(args.seeds)
     rows = []
     for num_envs in args.envs:

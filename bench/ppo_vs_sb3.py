@@ -7,7 +7,9 @@ evaluated deterministically on 20 episodes. ``A2C-zoo`` is A2C with RL Baselines
 CartPole-v1 settings (8 environments, 500,000 steps, otherwise the defaults), the budget at which
 A2C is expected to solve the task: with the defaults at 51,200 steps neither library's A2C
 reaches 475 on every seed. Prints env-steps per second and final returns side by side, with the
-ratio.
+ratio. ``vf_coef`` means the same on both sides (the weight of the plain mean squared error, SB3's
+convention, which mbpg's PPO and A2C follow). bench/a2c_vs_sb3.py compares A2C at the zoo's settings
+over 6 seeds at 4 and 8 environments, with wall and CPU steps per second.
 
     .venv/bin/python bench/ppo_vs_sb3.py            # 3 seeds: 51,200 steps, 1 and 4 envs; A2C-zoo
     .venv/bin/python bench/ppo_vs_sb3.py --quick    # 1 seed, 20,480 steps, 1 env, PPO and A2C
