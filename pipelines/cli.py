@@ -128,7 +128,11 @@ def _imitate_refine(args: argparse.Namespace, out: Path, budget: int | None) -> 
         runner=args.runner,
         workers=args.workers,
         eval_episodes=args.ir_eval_episodes,
-        config=ImitateRefineConfig(demo_episodes=args.demo_episodes),
+        config=ImitateRefineConfig(
+            demo_episodes=args.demo_episodes,
+            imitation=args.imitation,
+            imitation_steps=args.imitation_steps,
+        ),
         progress=not args.quiet,
         checkpoint_every=args.checkpoint_every,
         resume=args.resume,
@@ -293,6 +297,19 @@ def _imitate_refine_options(p: argparse.ArgumentParser) -> None:
         type=positive_int,
         default=None,
         help="expert episodes per seed (default: the task's)",
+    )
+    p.add_argument(
+        "--imitation",
+        default="bc",
+        choices=("bc", "gail", "airl"),
+        help="the imitation step: behaviour cloning, GAIL or AIRL (these two: on-policy refiners only; "
+        "default bc)",
+    )
+    p.add_argument(
+        "--imitation-steps",
+        type=positive_int,
+        default=20_000,
+        help="environment steps of the GAIL or AIRL step (default 20000)",
     )
 
 

@@ -8,7 +8,10 @@ Silver et al. 2016, Nature 529) on any gymnasium task with Box observations:
    simulator), the user's own :class:`mbpg.Policy`, or a ``.npz`` file of
    :class:`imitation.Demonstrations`;
 2. :class:`imitation.BehaviorCloning` fits the refiner's own policy to them (a stochastic policy's
-   mean only; its ``sigma`` at the hand-over is a setting, ``handover_std``);
+   mean only; its ``sigma`` at the hand-over is a setting, ``handover_std``), or, with
+   ``ImitateRefineConfig.imitation="gail"`` or ``"airl"``, :class:`imitation.GAIL` or
+   :class:`imitation.AIRL` trains it with a fresh refiner as the generator for ``imitation_steps``
+   environment steps (:func:`imitate_policy`; on-policy refiners only);
 3. the refiner (any learner of :data:`mbpg.zoo.LOSS_TERM_ENTRIES`, or a factory of the user's) starts
    from the clone and learns on the real environment, held near it at first by a decaying anchor
    added to its loss through the learners' loss-term hook: ``KL(clone || policy)``
@@ -48,7 +51,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from imitation import BCConfig, BehaviorCloning, Demonstrations, collect_demonstrations
+from imitation import AIRL, GAIL, BCConfig, BehaviorCloning, Demonstrations, collect_demonstrations
 from mbpg import zoo
 from mbpg.checkpoint import atomic_write
 from mbpg.experiment import Comparison, compare
@@ -58,13 +61,21 @@ from mbpg.learners.critics import ValueNetwork
 from mbpg.plotting import plot_comparison
 from pipelines.demonstration_critic import demonstration_returns, fit_critic_to_demonstrations
 from pipelines.experts import ExpertSpec, check_expert_fits, env_name, make_env, make_expert
-from pipelines.imitate_refine_config import BC_ALONE, BC_RL, SCRATCH, ImitateRefineConfig, NoisyExpert
+from pipelines.imitate_refine_config import (
+    BC_ALONE,
+    BC_RL,
+    IMITATION_METHODS,
+    SCRATCH,
+    ImitateRefineConfig,
+    NoisyExpert,
+)
 from pipelines.imitate_refine_figures import ImitateRefineResult, SeedFigures, summarize
 from pipelines.tasks import TaskSettings, check_seeds, task_settings
 
 __all__ = [
     "BC_ALONE",
     "BC_RL",
+    "IMITATION_METHODS",
     "SCRATCH",
     "ImitateRefineConfig",
     "ImitateRefineResult",
@@ -74,6 +85,7 @@ __all__ = [
     "clone_policy",
     "demonstration_returns",
     "fit_critic_to_demonstrations",
+    "imitate_policy",
     "make_expert",
     "run_imitate_refine",
     "summarize",
@@ -224,6 +236,32 @@ def clone_policy(
     return policy
 
 
+def imitate_policy(policy: Any, demonstrations: Demonstrations, env: gym.Env, seed: int, plan: _Plan) -> Any:
+    """The imitation step of ``plan.config.imitation`` on ``policy`` (in place), returned.
+
+    ``"bc"``: :func:`clone_policy`. ``"gail"``, ``"airl"``: a fresh refiner on ``policy``
+    (``plan.refiner.factory(env, seed, policy=policy)``) is the generator of :class:`imitation.GAIL`
+    or :class:`imitation.AIRL` (default settings, seeded ``seed``), trained for
+    ``imitation_steps`` steps on a fresh copy of ``env``; then ``sigma`` is set to
+    ``handover_std`` where that is given.
+    """
+    config = plan.config
+    if config.imitation == "bc":
+        return clone_policy(policy, demonstrations, config, seed=seed)
+    learner = plan.refiner.factory(env, seed, policy=policy)
+    adversarial = (GAIL if config.imitation == "gail" else AIRL)(learner, demonstrations)
+    train_env = gym.make(env.spec.id, **env.spec.kwargs) if env.spec is not None else copy.deepcopy(env)
+    try:
+        adversarial.learn(train_env, total_steps=config.imitation_steps, progress=False)
+    finally:
+        train_env.close()
+    log_std = getattr(policy, "log_std", None)
+    if isinstance(log_std, torch.Tensor) and config.handover_std is not None:
+        with torch.no_grad():
+            log_std.fill_(math.log(config.handover_std))
+    return policy
+
+
 # -- the entries of the comparison (module level, so the process runner can pickle them) ---------
 
 
@@ -235,15 +273,15 @@ def scratch_factory(env: gym.Env, seed: int, *, plan: _Plan) -> Any:
 
 
 def bc_factory(env: gym.Env, seed: int, *, plan: _Plan) -> Any:
-    """The cloned policy itself (a Policy: drawn flat)."""
+    """The imitation step's policy itself (a Policy: drawn flat)."""
     demos = demonstrations_for(env, seed, plan)
-    return clone_policy(fresh_policy(env, seed, plan), demos, plan.config, seed=seed)
+    return imitate_policy(fresh_policy(env, seed, plan), demos, env, seed, plan)
 
 
 def refine_factory(env: gym.Env, seed: int, *, plan: _Plan) -> Any:
     """The refiner started from the clone, anchored to it, with the hand-over settings of ``plan``."""
     demos = demonstrations_for(env, seed, plan)
-    policy = clone_policy(fresh_policy(env, seed, plan), demos, plan.config, seed=seed)
+    policy = imitate_policy(fresh_policy(env, seed, plan), demos, env, seed, plan)
     terms = anchor_terms(policy, plan.config)
     learner = plan.refiner.factory(env, seed, policy=policy, loss_terms=terms, **plan.handover)
     if callable(getattr(learner, "add_transitions", None)):
@@ -312,6 +350,11 @@ def _prepare(
             f"refiner: {refiner.name!r} learns on-policy and needs a stochastic policy to start from; the "
             f"clone would be a {type(start).__name__}: use an off-policy refiner ('td3', 'ddpg') or a "
             "stochastic policy"
+        )
+    if config.imitation != "bc" and (off_policy or not isinstance(start, StochasticPolicy)):
+        raise ValueError(
+            f"ImitateRefineConfig.imitation: {config.imitation!r} trains the policy with the refiner as "
+            f"its generator and needs an on-policy refiner ('ppo', 'a2c', 'trpo'), got {refiner.name!r}"
         )
     scratch_factory(env, seed, plan=plan)
     handover: dict[str, Any] = {}

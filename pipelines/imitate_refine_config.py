@@ -10,10 +10,14 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["BC_ALONE", "BC_RL", "SCRATCH", "ImitateRefineConfig", "NoisyExpert"]
+__all__ = ["BC_ALONE", "BC_RL", "IMITATION_METHODS", "SCRATCH", "ImitateRefineConfig", "NoisyExpert"]
 
-#: The entries of the comparison, in plotting order.
+#: The entries of the comparison, in plotting order. With ``ImitateRefineConfig.imitation`` other
+#: than ``"bc"`` the "BC" entries hold that method's policy (the names are kept as keys).
 SCRATCH, BC_ALONE, BC_RL = "RL from scratch", "BC alone", "BC then RL"
+
+#: The imitation steps :class:`ImitateRefineConfig` knows: behaviour cloning, GAIL, AIRL.
+IMITATION_METHODS = ("bc", "gail", "airl")
 
 
 class NoisyExpert:
@@ -59,6 +63,13 @@ class ImitateRefineConfig:
     """Settings of the hand-over from the expert to the refiner. None fields take the task's
     setting (:data:`pipelines.tasks.TASKS`) or the anchor kind's default."""
 
+    imitation: str = "bc"
+    """The imitation step: ``"bc"`` (behaviour cloning, :func:`~pipelines.imitate_refine.clone_policy`),
+    ``"gail"`` or ``"airl"`` (:class:`imitation.GAIL`, :class:`imitation.AIRL`, with a fresh refiner
+    on the policy as the generator, for ``imitation_steps`` environment steps; an on-policy refiner
+    only: 'ppo', 'a2c', 'trpo')."""
+    imitation_steps: int = 20_000
+    """Environment steps of the GAIL or AIRL step (their own, not counted in the RL budget)."""
     demo_episodes: int | None = None
     """Expert episodes demonstrated per seed (None: the task's; for a file: all of its episodes)."""
     demo_noise: float = 0.1
@@ -96,7 +107,11 @@ class ImitateRefineConfig:
     """The refinement claim: BC then RL ends at least ``margin * |x|`` above the expert and BC."""
 
     def __post_init__(self) -> None:
-        for name in ("bc_epochs", "bc_batch_size", "critic_rounds", "critic_epochs"):
+        if self.imitation not in IMITATION_METHODS:
+            raise ValueError(
+                f"ImitateRefineConfig.imitation: expected one of {IMITATION_METHODS}, got {self.imitation!r}"
+            )
+        for name in ("bc_epochs", "bc_batch_size", "critic_rounds", "critic_epochs", "imitation_steps"):
             _check_int(name, getattr(self, name), low=1)
         if self.demo_episodes is not None:
             _check_int("demo_episodes", self.demo_episodes, low=1)
