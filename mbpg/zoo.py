@@ -436,14 +436,21 @@ def pets_learned_reward(env: gym.Env, seed: int, **overrides: Any) -> Any:
 
 
 def dyna(env: gym.Env, seed: int, *, reward: str = "auto", **overrides: Any) -> Any:
-    """DynaPG (MBPO-style): TD3 on real and 1-step ensemble branches, 10 updates per real step; the
-    reward (and termination) known where the library has them, else learned."""
-    from mbpg.learners import TD3, DynaPG, DynaPGConfig, TD3Config
+    """DynaPG as MBPO runs it: SAC (64-64, :func:`mbpg.learners.dyna.default_inner_learner`) on real
+    and 1-step ensemble branches, 10 updates per real step; the reward (and termination) known where
+    the library has them, else learned."""
+    from mbpg.learners import DynaPG, DynaPGConfig
+    from mbpg.learners.dyna import default_inner_learner
 
-    td3_config = TD3Config(
-        learning_starts=200, gradient_steps=10, batch_size=128, critic_hidden_sizes=(64, 64), seed=seed
+    inner = default_inner_learner(
+        env.observation_space,
+        env.action_space,
+        seed=seed,
+        hidden_sizes=(64, 64),
+        learning_starts=200,
+        gradient_steps=10,
+        batch_size=128,
     )
-    policy = _deterministic_mlp(env, (64, 64))
     defaults = {"real_ratio": 0.5, "rollout_length": 1, "rollouts_per_step": 400, "model_train_freq": 200}
     config = learner_config("dyna", DynaPGConfig, env, seed, defaults=defaults, **overrides)
     reward_fn = _model_based_reward("dyna", env, reward)
@@ -451,7 +458,7 @@ def dyna(env: gym.Env, seed: int, *, reward: str = "auto", **overrides: Any) -> 
     # classifier learns "never"); with the known reward it is the task's known termination.
     termination_fn = known_termination(env) if reward_fn is not None else None
     return DynaPG(
-        TD3(policy, td3_config),
+        inner,
         reward_fn=reward_fn,
         termination_fn=termination_fn,
         learn_termination=reward_fn is None,

@@ -11,12 +11,14 @@ import numpy as np
 import pytest
 import torch
 
+from mbpg import zoo
 from mbpg.learners.base import flat_parameters
 from mbpg.learners.ddpg import TD3, TD3Config
-from mbpg.learners.dyna import DynaPG, DynaPGConfig, branched_rollouts
+from mbpg.learners.dyna import DynaPG, DynaPGConfig, branched_rollouts, default_inner_learner
 from mbpg.learners.pets import pendulum_observation_reward
 from mbpg.learners.ppo import PPO, PPOConfig
 from mbpg.learners.replay import MixedReplay, ReplayBuffer
+from mbpg.learners.sac import SAC
 from mbpg.policies import DeterministicMLPPolicy, GaussianMLPPolicy
 from mbpg.rollout import evaluate
 from tests.toy_envs import BoundedDriftEnv
@@ -111,7 +113,7 @@ def test_config_errors_name_the_field(field, value):
 def test_construction_errors_name_what_fits():
     env = gym.make("Pendulum-v1")
     ppo = PPO(GaussianMLPPolicy(env.observation_space, env.action_space), PPOConfig(n_steps=64))
-    with pytest.raises(TypeError, match="DDPG or TD3.*got PPO.*ModelEnv"):
+    with pytest.raises(TypeError, match="SAC, DDPG or TD3.*got PPO.*ModelEnv"):
         DynaPG(ppo, reward_fn=pendulum_observation_reward)
     policy = DeterministicMLPPolicy(env.observation_space, env.action_space, hidden_sizes=(8,))
     with pytest.raises(ValueError, match="train_freq"):
@@ -132,6 +134,46 @@ def test_construction_errors_name_what_fits():
         DynaPG(TD3(policy), reward_fn=pendulum_observation_reward, config={"real_ratio": 0.5})
     with pytest.raises(TypeError, match="model"):
         DynaPG(TD3(policy), reward_fn=pendulum_observation_reward, model=object())
+
+
+def test_the_default_inner_learner_is_sac_for_a_bounded_box():
+    env = gym.make("Pendulum-v1")
+    inner = default_inner_learner(env.observation_space, env.action_space, seed=3, gradient_steps=20)
+    assert isinstance(inner, SAC) and inner.config.gradient_steps == 20 and inner.config.seed == 3
+    assert inner.policy.state_dependent_std
+    assert isinstance(zoo.get("dyna")(env, 0).inner, SAC)  # the zoo's MBPO
+    with pytest.raises(TypeError, match="action_space: DynaPG's inner learners.*finite bounds.*ModelEnv"):
+        default_inner_learner(env.observation_space, gym.spaces.Discrete(3), seed=0)
+    with pytest.raises(TypeError, match="action_space: .*finite bounds"):
+        default_inner_learner(env.observation_space, gym.spaces.Box(-np.inf, np.inf, (1,)), seed=0)
+
+
+def make_sac(seed: int = 0, **inner_options) -> DynaPG:
+    env = gym.make("Pendulum-v1")
+    torch.manual_seed(seed)
+    options = dict(learning_starts=50, batch_size=32, gradient_steps=2, **inner_options)
+    inner = default_inner_learner(
+        env.observation_space, env.action_space, seed=seed, hidden_sizes=(16,), **options
+    )
+    return DynaPG(inner, reward_fn=pendulum_observation_reward, config=dataclasses.replace(TINY, seed=seed))
+
+
+def test_sac_inside_trains_on_model_rollouts_sampled_from_its_policy_and_resumes(tmp_path):
+    learner = make_sac()
+    result = learner.learn(gym.make("Pendulum-v1"), total_steps=80, progress=False)
+    # fitted at step 50; rollouts after each real step from 50 on, actions in the box
+    assert learner.fit_count == 1 and learner.model_buffer.size == 31 * TINY.rollouts_per_step
+    actions = learner.model_buffer.actions[: learner.model_buffer.size]
+    assert np.all(np.abs(actions) <= 2.0) and np.std(actions) > 0.05  # sampled, not the mode alone
+    assert learner.inner.critic_updates == 31 * 2 and "alpha" in result.updates[-1].values
+    learner.save(tmp_path / "ck.pt")
+    restored = make_sac(seed=5)
+    restored.load(tmp_path / "ck.pt", config="checkpoint")
+    for lr in (learner, restored):
+        lr.learn(gym.make("Pendulum-v1"), total_steps=30, progress=False)
+    assert torch.equal(flat_parameters(learner.policy), flat_parameters(restored.policy))
+    assert torch.equal(learner.inner.log_alpha, restored.inner.log_alpha)
+    np.testing.assert_array_equal(learner.model_buffer.actions, restored.model_buffer.actions)
 
 
 def test_mixed_replay_draws_the_real_ratio():

@@ -25,9 +25,13 @@ or reward, or a next observation beyond ``state_bound`` or beyond ``range_multip
 real data's range — is cut at its last valid step: the diverging transition and everything after
 it are dropped, the valid prefix is kept, and ``model_diverged`` counts the cut rows.
 
-The inner learner is an off-policy replay learner (:class:`mbpg.learners.DDPG` or
-:class:`mbpg.learners.TD3`): model data enter through its replay buffer, which DynaPG replaces by
-a real/model mixture. ``learn(env, total_steps=...)`` counts real steps only.
+The inner learner is an off-policy replay learner (:class:`mbpg.learners.SAC`, MBPO's own choice,
+or :class:`mbpg.learners.DDPG` / :class:`mbpg.learners.TD3`): model data enter through its replay
+buffer, which DynaPG replaces by a real/model mixture, and its ``gradient_steps`` per real step are
+MBPO's many updates per environment step. Model rollouts act with the inner learner's policy: SAC
+samples its squashed Gaussian (with DynaPG's own generator), DDPG/TD3 add Gaussian noise to
+``mu(s)``. :func:`default_inner_learner` builds the default, SAC, for a bounded Box action space.
+``learn(env, total_steps=...)`` counts real steps only.
 """
 
 from __future__ import annotations
@@ -40,6 +44,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from gymnasium import spaces
 
 from mbpg.checkpoint import numpy_generator_state, restore_numpy_generator
 from mbpg.learners._model_based import (
@@ -56,6 +61,7 @@ from mbpg.learners._model_based import (
 from mbpg.learners.base import BatchLearner, check_positive, check_seed, check_unit_interval, config_state
 from mbpg.learners.ddpg import DDPG
 from mbpg.learners.replay import MixedReplay, ReplayBuffer
+from mbpg.learners.sac import SAC, SACConfig
 from mbpg.models.learned import Transitions
 from mbpg.rollout import Batch
 
@@ -153,6 +159,44 @@ class DynaPGConfig:
         return self.steps_per_update * self.num_envs
 
 
+def default_inner_learner(
+    observation_space: spaces.Space,
+    action_space: spaces.Space,
+    *,
+    seed: int,
+    hidden_sizes: tuple[int, ...] = (256, 256),
+    **options: Any,
+) -> SAC:
+    """MBPO's inner learner (Janner et al. 2019, Sec. 5): SAC on a ReLU
+    :class:`~mbpg.policies.TanhGaussianPolicy` with a state-dependent ``log sigma`` and critics of
+    ``hidden_sizes``, for a Box action space with finite bounds; ``options`` are
+    :class:`~mbpg.learners.SACConfig` fields (``gradient_steps``: the updates per real step).
+
+    Any other action space raises ``TypeError`` naming what fits: DynaPG's inner learners (SAC, DDPG,
+    TD3) all act in a bounded box."""
+    from mbpg.policies import TanhGaussianPolicy
+
+    bounded = (
+        isinstance(action_space, spaces.Box)
+        and np.all(np.isfinite(action_space.low))
+        and np.all(np.isfinite(action_space.high))
+    )
+    if not bounded:
+        raise TypeError(
+            f"action_space: DynaPG's inner learners (SAC, DDPG, TD3) need a Box with finite bounds, got "
+            f"{action_space!r}; for Discrete actions train an on-policy learner inside mbpg.models.ModelEnv"
+        )
+    policy = TanhGaussianPolicy(
+        observation_space,
+        action_space,
+        hidden_sizes=hidden_sizes,
+        activation="relu",
+        state_dependent_std=True,
+    )
+    config = SACConfig(**{"critic_hidden_sizes": tuple(hidden_sizes), **options, "seed": seed})
+    return SAC(policy, config)
+
+
 @dataclass(frozen=True)
 class ModelRollouts:
     """The valid transitions of a set of branched model rollouts (flat, ``M`` rows, float64).
@@ -244,11 +288,12 @@ class DynaPG(BatchLearner):
     """Dyna / MBPO: an off-policy inner learner trained on real and branched model transitions.
 
     Args:
-        inner: the learner trained on the mixture: a :class:`DDPG` or :class:`TD3` (TD3 is MBPO's
-            closest fit here). Its ``gradient_steps`` is the number of updates per real step, its
-            ``learning_starts`` the uniformly random real steps, its ``num_envs`` and ``train_freq``
-            must equal the config's ``num_envs`` and ``steps_per_update``. DynaPG takes it over:
-            its replay buffer becomes a :class:`MixedReplay`.
+        inner: the learner trained on the mixture: a :class:`SAC` (MBPO's; see
+            :func:`default_inner_learner`), :class:`DDPG` or :class:`TD3`. Its ``gradient_steps``
+            is the number of updates per real step, its ``learning_starts`` the uniformly random
+            real steps, its ``num_envs`` and ``train_freq`` must equal the config's ``num_envs``
+            and ``steps_per_update``. DynaPG takes it over: its replay buffer becomes a
+            :class:`MixedReplay`.
         reward_fn: the known reward ``(obs [B, n], action [B, m], next_obs [B, n]) -> [B]`` (numpy),
             e.g. :func:`mbpg.learners.pets.pendulum_observation_reward`; or None to learn it with
             the dynamics (the ensemble's reward head).
@@ -275,7 +320,7 @@ class DynaPG(BatchLearner):
 
     def __init__(
         self,
-        inner: DDPG,
+        inner: SAC | DDPG,
         *,
         reward_fn: Callable[[np.ndarray, np.ndarray, np.ndarray], Any] | None,
         termination_fn: Callable[[np.ndarray, np.ndarray, np.ndarray], Any] | None = None,
@@ -285,9 +330,9 @@ class DynaPG(BatchLearner):
     ) -> None:
         config = self.checked_config(config)
         check_seed(config)  # before the seed makes any generator
-        if not isinstance(inner, DDPG):
+        if not isinstance(inner, (SAC, DDPG)):
             raise TypeError(
-                f"inner: DynaPG trains an off-policy replay learner, DDPG or TD3 (mbpg.learners.ddpg), "
+                f"inner: DynaPG trains an off-policy replay learner, SAC, DDPG or TD3 (mbpg.learners), "
                 f"got {type(inner).__name__}; on-policy learners (PPO, A2C, TRPO, REINFORCE) need whole "
                 "on-policy batches with the collecting policy's log-probabilities: train them inside a "
                 "learned model with mbpg.models.ModelEnv instead"
@@ -337,6 +382,7 @@ class DynaPG(BatchLearner):
         self.model_buffer = ReplayBuffer(config.model_buffer_size, obs_space.shape, m)
         inner.buffer = MixedReplay(inner.buffer, self.model_buffer, config.real_ratio)
         self.rng = np.random.default_rng(config.seed + 3)
+        self.generator = torch.Generator().manual_seed(config.seed + 4)  # SAC's actions in the model
         self.fit_count = 0
         self.steps_since_fit = 0
         self.diverged_total = 0
@@ -352,6 +398,8 @@ class DynaPG(BatchLearner):
 
     def _rollout_action(self, obs: np.ndarray) -> np.ndarray:
         inner = self.inner
+        if isinstance(inner, SAC):  # MBPO: the current stochastic policy, squashed into the box
+            return inner.policy.act(obs, generator=self.generator).astype(np.float64).reshape(len(obs), -1)
         noise = self.config.rollout_noise
         noise = inner.config.noise_std if noise is None else noise
         action = np.asarray(inner.policy.act(obs), dtype=np.float64).reshape(len(obs), -1)
