@@ -333,3 +333,33 @@ def test_one_noise_free_cartpole_episode_gives_the_exact_natural_gradient():
         init_cov=p.init_cov,
     )
     np.testing.assert_allclose(learner.natural_gradient, oracle.natural_gradient, rtol=1e-3)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_nac_reaches_the_cartpole_riccati_gain_within_the_papers_ten_minutes(seed):
+    # Peters & Schaal 2008: NAC finds the optimal cart-pole gain in under 10 minutes at 60 Hz
+    # (36,000 steps). From the LQR gain of the wrong costs (relative error 0.69), the settings of
+    # bench/nac_cartpole.py (alpha = 10, the actor step when successive w are within 1 degree,
+    # tested every 60 steps, beta = 0) got within 5% after about 7,000 steps; here 18,000 may be used.
+    env = gym.make(LQ, preset="cartpole")
+    p = env.unwrapped.problem
+    K_star = lq.dlqr(p.A, p.B, p.Q, p.R, discount=p.discount)[0]
+    K0 = lq.dlqr(p.A, p.B, np.eye(4), np.eye(1), discount=p.discount)[0]
+    pol = LinearGaussianPolicy(env.observation_space, env.action_space, gain=-K0, std=0.6)
+    cfg = NACConfig(
+        learning_rate=10.0,
+        batch_steps=60,
+        discount=p.discount,
+        angle_tolerance=np.pi / 180,
+        num_envs=1,
+        seed=seed,
+    )
+    errors = []
+
+    def callback(learner, metrics):
+        errors.append(np.linalg.norm(-pol.gain - K_star) / np.linalg.norm(K_star))
+        return errors[-1] > 0.05
+
+    NAC(pol, cfg).learn(env, total_steps=18_000, callback=callback, progress=False)
+    assert errors[0] > 0.5 and min(errors) <= 0.05
