@@ -41,6 +41,7 @@ import json
 import resource
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -180,7 +181,7 @@ def run_peer(python: str, task: str, path: Path, n: int, seed: int, steps: int) 
             "-c",
             PEER_SCRIPT,
             task,
-            str(path),
+            str(path.resolve()),
             str(n),
             str(seed),
             str(steps),
@@ -190,6 +191,7 @@ def run_peer(python: str, task: str, path: Path, n: int, seed: int, steps: int) 
         capture_output=True,
         text=True,
         env={"OMP_NUM_THREADS": "1", "PATH": "/usr/bin:/bin"},
+        cwd=tempfile.gettempdir(),  # not the repository: its ``imitation`` package would shadow the peer's
         check=False,
     )
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
