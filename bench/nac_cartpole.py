@@ -158,8 +158,15 @@ def train(learner_factory: Callable[[Any], Any], policy_kind: str, seed: int, bu
     return record
 
 
-def nac(config: NACConfig) -> Callable[[Any, int], NAC]:
-    return lambda policy, seed: NAC(policy, dataclasses.replace(config, seed=seed))
+class AbsoluteRidgeNAC(NAC):
+    """NAC as it was before the relative ridge: ``(A / n + ridge I)``, whatever the features' scales."""
+
+    def solve(self, A, b, count, squares):
+        return super().solve(A, b, count, np.full_like(squares, max(count, 1.0)))
+
+
+def nac(config: NACConfig, cls: type[NAC] = NAC) -> Callable[[Any, int], NAC]:
+    return lambda policy, seed: cls(policy, dataclasses.replace(config, seed=seed))
 
 
 def gpomdp(learning_rate: float) -> Callable[[Any, int], GPOMDP]:
@@ -218,18 +225,25 @@ def exact_vanilla(learning_rate: float, budget: int = VANILLA_BUDGET) -> dict:
     return record
 
 
+def _changed(**changes: Any) -> Callable[[Any, int], NAC]:
+    return nac(dataclasses.replace(PAPER_CONFIG, **changes))
+
+
 ABLATIONS = {
-    "NAC, no angle test (step every 60)": (
-        dataclasses.replace(PAPER_CONFIG, angle_tolerance=None),
+    "NAC, absolute ridge 1e-6 I (old)": (
+        nac(dataclasses.replace(PAPER_CONFIG, ridge=1e-6), AbsoluteRidgeNAC),
         "sigmoid",
     ),
-    "NAC, alpha = 3": (dataclasses.replace(PAPER_CONFIG, learning_rate=3.0), "sigmoid"),
-    "NAC, alpha = 30": (dataclasses.replace(PAPER_CONFIG, learning_rate=30.0), "sigmoid"),
-    "NAC, test every 600 steps": (dataclasses.replace(PAPER_CONFIG, batch_steps=600), "sigmoid"),
-    "NAC, log sigma exploration": (PAPER_CONFIG, "log_std"),
-    "NAC, fixed sigma = 0.6": (PAPER_CONFIG, "fixed_std"),
-    "NAC, beta = 0.9": (dataclasses.replace(PAPER_CONFIG, forgetting=0.9), "sigmoid"),
-    "NAC, lambda = 0.9": (dataclasses.replace(PAPER_CONFIG, trace_decay=0.9), "sigmoid"),
+    "NAC, no angle test (step every 60)": (_changed(angle_tolerance=None), "sigmoid"),
+    "NAC, no angle test, alpha = 3": (_changed(angle_tolerance=None, learning_rate=3.0), "sigmoid"),
+    "NAC, alpha = 3": (_changed(learning_rate=3.0), "sigmoid"),
+    "NAC, alpha = 30": (_changed(learning_rate=30.0), "sigmoid"),
+    "NAC, test every 600 steps": (_changed(batch_steps=600), "sigmoid"),
+    "NAC, log sigma exploration": (nac(PAPER_CONFIG), "log_std"),
+    "NAC, fixed sigma = 0.6": (nac(PAPER_CONFIG), "fixed_std"),
+    "NAC, beta = 0.9": (_changed(forgetting=0.9), "sigmoid"),
+    "NAC, lambda = 0.9": (_changed(trace_decay=0.9), "sigmoid"),
+    "NAC, gamma = 0.95 (K* of 0.99)": (_changed(discount=0.95), "sigmoid"),
 }
 VANILLA_RATES = (0.01, 0.03, 0.1, 0.3, 0.5, 1.0)
 GPOMDP_RATES = (1e-4, 3e-4, 1e-3, 3e-3)
@@ -269,6 +283,9 @@ def main() -> None:
     parser.add_argument(
         "--no-gpomdp", action="store_true", help="skip the GPOMDP step-size grid (the slowest)"
     )
+    parser.add_argument(
+        "--only-ablations", action="store_true", help="the ablations alone (implies --ablations)"
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
     p = problem()
@@ -282,12 +299,14 @@ def main() -> None:
     )
     print(header)
     print("-" * len(header))
-    rows = {"NAC (paper setup)": (PAPER_CONFIG, "sigmoid")}
-    if args.ablations:
+    rows = {} if args.only_ablations else {"NAC (paper setup)": (nac(PAPER_CONFIG), "sigmoid")}
+    if args.ablations or args.only_ablations:
         rows.update(ABLATIONS)
-    for label, (config, kind) in rows.items():
-        records = [train(nac(config), kind, seed, args.budget) for seed in args.seeds]
+    for label, (factory, kind) in rows.items():
+        records = [train(factory, kind, seed, args.budget) for seed in args.seeds]
         print(summarize(label, records), flush=True)
+    if args.only_ablations:
+        return
     rate, records = best_rate(lambda lr: [exact_vanilla(lr)], VANILLA_RATES)
     print(summarize(f"vanilla (exact), alpha = {rate:g}", records), flush=True)
     if not args.no_gpomdp:

@@ -33,9 +33,37 @@ LSTD-Q(0) gives the exact natural gradient there from one 600-step episode, sinc
 Bellman equation of a noise-free LQ system is exact.) A feature that was never non-zero gets
 ``D = 1``: its row and column of ``A`` are zero and its weight comes out 0.
 
-Table 1 updates the actor only when the angle between successive ``w`` is small;
-``angle_tolerance`` does this per batch (the statistics keep accumulating under the unchanged
-policy until it holds).
+Against Table 1, row by row:
+
+* Input — the policy's scores ``grad_theta log pi`` are taken by autograd over *all* its
+  parameters (:func:`mbpg.learners.scores.per_sample_scores`), exploration included; the basis
+  ``phi(x)`` of the value is ``value_features`` (default below: quadratic plus a constant, what the
+  paper's LQR and cart-pole need).
+* Row 1 (``x_0 ~ p(x_0)``; ``A = b = z = 0``) — the sampler's resets draw from the environment's
+  start distribution; the statistics start at zero.
+* Row 3 (act, observe ``x_{t+1}``, ``r_t``) — one step of the :class:`~mbpg.rollout.Sampler`.
+* Row 4.1 (``phi_tilde_t = [phi(x_{t+1}); 0]``, ``phi_hat_t = [phi(x_t); grad log pi]``) — as
+  written, plus ``phi_tilde_t = 0`` after a termination (see below).
+* Row 4.2 (``z = lambda z + phi_hat``; ``A += z (phi_hat - gamma phi_tilde)'``; ``b += z r``) — the
+  same, with the trace decay ``gamma * trace_decay`` (so Table 1's ``lambda`` is ``gamma *
+  trace_decay``).
+* Row 4.3 (``[v; w] = A^-1 b``) — the damped, step-normalised solve above (``A / n`` has the same
+  solution as ``A``; the relative ridge only matters where ``A`` is singular).
+* Row 5 (if ``angle(w_{t+1}, w_t) <= epsilon``: ``theta += alpha w``; ``z, A, b *= beta``) —
+  ``angle_tolerance`` is ``epsilon``, ``learning_rate`` is ``alpha``, ``forgetting`` is ``beta``
+  (``n`` and ``D`` are forgotten with them). The one departure: the test runs once per batch of
+  ``batch_steps`` transitions, not after every transition (``batch_steps = num_envs = 1`` gives
+  the per-step test, at the cost of a learner iteration per step). Until it holds the statistics
+  keep accumulating under the unchanged policy.
+
+The cart-pole of Peters & Schaal's comparison (``mbpg/LinearQuadratic-v0`` with
+``preset="cartpole"``; ``u ~ N(W x, sigma^2)``, ``sigma = 0.1 + 1 / (1 + exp(eta))``): with
+``alpha = 10`` (picked from 3, 10, 30), ``epsilon = pi / 180`` tested every 60 steps (1 s at 60 Hz),
+``beta = 0``, ``trace_decay = 0``, ``discount = 0.99``, one environment, NAC got from the LQR gain of
+the wrong costs (relative error 0.69) to within 5% of the Riccati gain in about 7,000 steps on
+seeds 0-2, against the paper's 36,000 (10 minutes); the exact vanilla gradient was still at 0.49
+after 432,000 (2 hours). ``bench/nac_cartpole.py`` has the table, the vanilla rows and the
+ablations (without the angle test the same ``alpha`` diverges).
 
 Step-based: batches of ``batch_steps`` transitions continue the running episodes
 (:class:`~mbpg.rollout.Sampler` in ``steps=`` mode) and each env's trace carries over between
