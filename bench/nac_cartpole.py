@@ -257,7 +257,7 @@ def summarize(label: str, records: list[dict]) -> str:
     cpu = statistics.mean(r["cpu"] for r in records)
     sigma = statistics.median(r["sigma"] for r in records)
     return (
-        f"{label:38s} {len(hits)}/{len(records):<5d} {steps:>28s} {final:>10.4f} {sigma:>7.3f} "
+        f"{label:38s} {len(hits)}/{len(records):<5d} {steps:>28s} {final:>10.4g} {sigma:>7.3f} "
         f"{cpu:>7.1f} {median_hit:>11s}"
     )
 

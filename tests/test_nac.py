@@ -363,3 +363,20 @@ def test_nac_reaches_the_cartpole_riccati_gain_within_the_papers_ten_minutes(see
 
     NAC(pol, cfg).learn(env, total_steps=18_000, callback=callback, progress=False)
     assert errors[0] > 0.5 and min(errors) <= 0.05
+
+
+def test_the_ridge_is_relative_so_rescaled_value_features_give_the_same_w():
+    # (A / n + ridge D) with D the features' mean squares: multiplying phi by c scales v by 1 / c
+    # and leaves w alone. An absolute ridge * I would damp the 1e-4-scaled features 1e8 times harder.
+    env = gym.make(LQ)
+
+    def fit(scale):
+        pol = LinearGaussianPolicy(env.observation_space, env.action_space, gain=[[-0.3]], std=0.8)
+        cfg = NACConfig(batch_steps=1000, num_envs=2, discount=0.95, ridge=1e-3, learning_rate=1e-12, seed=2)
+        learner = NAC(pol, cfg, value_features=lambda x: scale * quadratic_features(x))
+        learner.learn(LQ, total_steps=1000, progress=False)
+        return learner
+
+    one, small = fit(1.0), fit(1e-4)
+    np.testing.assert_allclose(small.natural_gradient, one.natural_gradient, rtol=1e-6)
+    np.testing.assert_allclose(small.value_weights * 1e-4, one.value_weights, rtol=1e-6)
