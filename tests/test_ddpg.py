@@ -164,3 +164,29 @@ def test_anchor_errors_and_checkpoints(tmp_path):
     # Refused part-way: the learner is as it was (policy, critics, counters, buffer).
     assert torch.equal(params(plain.policy), before[0]) and torch.equal(params(plain.critics), before[1])
     assert (plain.total_steps, plain.buffer.size) == before[2:]
+
+
+def test_shared_step_mechanics_actor_only_backward_polyak_and_replay_rows():
+    from mbpg.learners.replay import ReplayBuffer, actor_backward, parameter_pairs, polyak_update
+
+    learner, policy = pendulum_td3()
+    obs = torch.randn(8, 3)
+    loss = -learner.critics[0](obs, policy(obs)).mean()
+    expected = torch.autograd.grad(loss, list(policy.parameters()), retain_graph=True)
+    actor_backward(loss, learner._actor_parameters)
+    for p, g in zip(policy.parameters(), expected, strict=True):
+        torch.testing.assert_close(p.grad, g)
+    assert all(p.grad is None for p in learner.critics.parameters())  # no critic weight gradients
+    net, target = torch.nn.Linear(2, 2), torch.nn.Linear(2, 2)
+    before = [t.detach().clone() for t in target.parameters()]
+    polyak_update(parameter_pairs((net, target)), 0.1)
+    for b, p, t in zip(before, net.parameters(), target.parameters(), strict=True):
+        torch.testing.assert_close(t, 0.9 * b + 0.1 * p.detach())
+    buffer = ReplayBuffer(4, (3,), 1)
+    rows = np.arange(15, dtype=np.float64).reshape(5, 3)
+    buffer.add(rows, rows[:, :1], rows[:, 0], rows + 1, np.zeros(5))  # 5 rows into 4: the oldest dropped
+    obs_b, act_b, rew_b, nxt_b, _ = buffer.sample(32, np.random.default_rng(0))
+    assert {tuple(r) for r in obs_b.tolist()} <= {tuple(r) for r in rows[1:].tolist()}
+    torch.testing.assert_close(nxt_b, obs_b + 1)
+    torch.testing.assert_close(rew_b, obs_b[:, 0])
+    assert obs_b.dtype == torch.float32 and len(buffer.state()["obs"]) == 4
