@@ -29,9 +29,9 @@ Columns: seeds that got within 5%; the steps (environment transitions) when they
 seed; the final relative error (median over seeds); CPU seconds per run (``time.process_time``,
 this process, torch single-threaded); ``steps / 36,000`` (the paper's figure).
 
-    .venv/bin/python bench/nac_cartpole.py                 # seeds 0-2, NAC and the two vanilla rows
-    .venv/bin/python bench/nac_cartpole.py --ablations     # plus the one-change ablations
-    .venv/bin/python bench/nac_cartpole.py --seeds 0 1 2 3 4
+    .venv/bin/python bench/nac_cartpole.py                             # seeds 0-2: NAC, vanilla, GPOMDP
+    .venv/bin/python bench/nac_cartpole.py --rows ablations --budget 36000
+    .venv/bin/python bench/nac_cartpole.py --rows nac --seeds 0 1 2 3 4
 """
 
 from __future__ import annotations
@@ -246,7 +246,7 @@ ABLATIONS = {
     "NAC, gamma = 0.95 (K* of 0.99)": (_changed(discount=0.95), "sigmoid"),
 }
 VANILLA_RATES = (0.01, 0.03, 0.1, 0.3, 0.5, 1.0)
-GPOMDP_RATES = (1e-4, 3e-4, 1e-3, 3e-3)
+GPOMDP_RATES = (0.003, 0.01, 0.03, 0.1, 0.3)
 
 
 def summarize(label: str, records: list[dict]) -> str:
@@ -279,12 +279,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, nargs="*", default=[0, 1, 2])
     parser.add_argument("--budget", type=int, default=BUDGET, help="environment steps per sampled run")
-    parser.add_argument("--ablations", action="store_true", help="also the one-change ablations of NAC")
     parser.add_argument(
-        "--no-gpomdp", action="store_true", help="skip the GPOMDP step-size grid (the slowest)"
-    )
-    parser.add_argument(
-        "--only-ablations", action="store_true", help="the ablations alone (implies --ablations)"
+        "--rows",
+        nargs="*",
+        default=["nac", "vanilla", "gpomdp"],
+        choices=["nac", "ablations", "vanilla", "gpomdp"],
+        help="which rows (default: nac vanilla gpomdp; 'ablations': NAC with one setting changed)",
     )
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -299,22 +299,24 @@ def main() -> None:
     )
     print(header)
     print("-" * len(header))
-    rows = {} if args.only_ablations else {"NAC (paper setup)": (nac(PAPER_CONFIG), "sigmoid")}
-    if args.ablations or args.only_ablations:
+    rows = {"NAC (paper setup)": (nac(PAPER_CONFIG), "sigmoid")} if "nac" in args.rows else {}
+    if "ablations" in args.rows:
         rows.update(ABLATIONS)
     for label, (factory, kind) in rows.items():
         records = [train(factory, kind, seed, args.budget) for seed in args.seeds]
         print(summarize(label, records), flush=True)
-    if args.only_ablations:
-        return
-    rate, records = best_rate(lambda lr: [exact_vanilla(lr)], VANILLA_RATES)
-    print(summarize(f"vanilla (exact), alpha = {rate:g}", records), flush=True)
-    if not args.no_gpomdp:
+    if "vanilla" in args.rows:
+        rate, records = best_rate(lambda lr: [exact_vanilla(lr)], VANILLA_RATES)
+        print(summarize(f"vanilla (exact), alpha = {rate:g}", records), flush=True)
+    if "gpomdp" in args.rows:
         rate, records = best_rate(
             lambda lr: [train(gpomdp(lr), "sigmoid", seed, args.budget) for seed in args.seeds], GPOMDP_RATES
         )
         print(summarize(f"GPOMDP (sampled), alpha = {rate:g}", records), flush=True)
-    print("exact vanilla: one run (deterministic), 432,000 steps (2 h at 60 Hz); CPU s of the closed forms")
+    if "vanilla" in args.rows:
+        print(
+            "vanilla (exact): one deterministic run of 432,000 steps (2 h at 60 Hz); CPU s: the closed forms"
+        )
 
 
 if __name__ == "__main__":
