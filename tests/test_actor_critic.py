@@ -290,6 +290,62 @@ def test_value_loss_weight_is_stable_baselines3s(make, vf_coef):
     assert learner.critic.net[-1].bias.grad.item() == pytest.approx(-vf_coef * 2.99, rel=1e-6)
 
 
+def test_a2c_updates_equal_stable_baselines3s_on_its_rollouts():
+    """From SB3's initial weights and on SB3's own rollouts (4 CartPoles, its default settings), mbpg's
+    A2C updates step in lockstep with SB3's to float32 rounding (bench/a2c_vs_sb3.py --lockstep).
+    SB3 has folded gamma V(terminal obs) into truncated steps' rewards, so every episode end of its
+    rollout enters the batch as a cut without bootstrap."""
+    sb3 = pytest.importorskip("stable_baselines3")
+    from stable_baselines3.common.env_util import make_vec_env
+
+    T, N = 5, 4
+    torch.manual_seed(0)
+    model = sb3.A2C("MlpPolicy", make_vec_env("CartPole-v1", n_envs=N, seed=0), seed=0, device="cpu")
+    learner = A2C(cartpole_policy(), A2CConfig(num_envs=N, n_steps=T))
+    sp = model.policy
+    ours = [*learner.policy.logits_net[::2], *learner.critic.net[::2]]
+    theirs = [
+        *sp.mlp_extractor.policy_net[::2],
+        sp.action_net,
+        *sp.mlp_extractor.value_net[::2],
+        sp.value_net,
+    ]
+    with torch.no_grad():
+        for a, b in zip(ours, theirs, strict=True):
+            a.weight.copy_(b.weight)
+            a.bias.copy_(b.bias)
+    start = params(sp)
+    _, callback = model._setup_learn(40 * T * N, None)
+    callback.on_training_start(locals(), globals())
+    for _ in range(40):
+        model.collect_rollouts(model.env, callback, model.rollout_buffer, n_rollout_steps=T)
+        rb = model.rollout_buffer
+        ends = np.zeros((T, N), dtype=bool)
+        ends[:-1] = rb.episode_starts[1:] > 0.5
+        ends[-1] = model._last_episode_starts
+        no = np.zeros((T, N), dtype=bool)
+        batch = Batch(
+            obs=rb.observations.copy(),
+            actions=rb.actions.reshape(T, N).astype(np.int64),
+            rewards=rb.rewards.astype(np.float64),
+            next_obs=np.concatenate([rb.observations[1:], model._last_obs[None]]),
+            terminated=ends,
+            truncated=no,
+            valid=~no,
+            log_probs=rb.log_probs.astype(np.float64),
+            episode_returns=np.zeros(0),
+            episode_lengths=np.zeros(0, dtype=np.int64),
+            starts_fresh=~no[0],
+        )
+        out = learner.update(batch)
+        model.train()
+        assert out["value_loss"] == pytest.approx(model.logger.name_to_value["train/value_loss"], rel=1e-5)
+    assert (params(sp) - start).abs().max() > 1e-3  # the 40 updates moved the weights
+    for a, b in zip(ours, theirs, strict=True):
+        torch.testing.assert_close(a.weight, b.weight, rtol=0, atol=1e-5)
+        torch.testing.assert_close(a.bias, b.bias, rtol=0, atol=1e-5)
+
+
 def test_a2c_learns_with_any_stochastic_policy():
     env = gym.make("CartPole-v1")
     gelu = CategoricalMLPPolicy(env.observation_space, env.action_space, activation="gelu")
