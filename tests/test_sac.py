@@ -3,6 +3,7 @@ bad input, bitwise resumption after a crash, and (slow) learning Pendulum-v1 ove
 
 from __future__ import annotations
 
+import copy
 import math
 
 import gymnasium as gym
@@ -13,7 +14,7 @@ from gymnasium import spaces
 from scipy.stats import norm
 
 from mbpg import zoo
-from mbpg.learners import SAC, SACConfig
+from mbpg.learners import SAC, KLAnchor, SACConfig
 from mbpg.learners.sac import soft_q_target
 from mbpg.policies import DeterministicMLPPolicy, TanhGaussianPolicy
 from mbpg.rollout import evaluate
@@ -22,7 +23,7 @@ PENDULUM = gym.make("Pendulum-v1")
 OBS, PENDULUM_ACT = PENDULUM.observation_space, PENDULUM.action_space
 
 
-def small_sac(action_space=PENDULUM_ACT, **options):
+def small_sac(action_space=PENDULUM_ACT, terms=lambda policy: (), **options):
     torch.manual_seed(0)
     policy = TanhGaussianPolicy(
         OBS,
@@ -33,7 +34,7 @@ def small_sac(action_space=PENDULUM_ACT, **options):
         dtype=torch.float64,
     )
     config = SACConfig(**{"batch_size": 8, "critic_hidden_sizes": (16,), **options})
-    return SAC(policy, config)
+    return SAC(policy, config, loss_terms=terms(policy))
 
 
 def test_the_entropy_target_is_minus_the_action_dimension_unless_given():
@@ -143,6 +144,21 @@ def test_an_update_moves_the_actor_critics_and_alpha_and_fixed_alpha_stays():
     assert {"critic_loss", "actor_loss", "alpha", "alpha_loss", "entropy"} <= set(result.updates[-1].values)
     fixed, _ = run(learn_alpha=False, initial_alpha=0.1)
     assert math.isclose(fixed.alpha, 0.1, rel_tol=1e-12)
+
+
+def test_loss_terms_join_the_actor_loss_a_zero_weight_one_trains_bitwise_as_none():
+    runs = []
+    for coef in (None, 0.0, 5.0):
+
+        def terms(policy, coef=coef):
+            return () if coef is None else (KLAnchor(copy.deepcopy(policy), coef=coef),)
+
+        learner = small_sac(learning_starts=20, terms=terms)
+        result = learner.learn(gym.make("Pendulum-v1"), total_steps=60, progress=False)
+        runs.append((torch.nn.utils.parameters_to_vector(learner.policy.parameters()).detach(), result))
+    assert torch.equal(runs[0][0], runs[1][0])
+    assert not torch.equal(runs[0][0], runs[2][0])
+    assert "loss_term/kl_anchor" in runs[2][1].updates[-1].values
 
 
 class _Crash(RuntimeError):
