@@ -190,7 +190,14 @@ class AIRL(AdversarialImitation):
 
     def reward_function(self, kind: Literal["g", "f"] = "g") -> RecoveredReward:
         """The recovered reward as it is now, frozen: ``g`` (default) or the shaped ``f``
-        (:class:`RecoveredReward`); wrap an environment in it with :func:`recovered_reward_env`."""
+        (:class:`RecoveredReward`); wrap an environment in it with :func:`recovered_reward_env`.
+
+        It is determined up to a constant, and on a task that ends on failure the constant decides
+        whether living long pays: on CartPole-v1 (4 LQR demonstrations, 15,000 AIRL steps, 2 seeds)
+        a fresh PPO trained for 15,000 steps on ``g`` or ``f`` learned to fall at once (return ~10),
+        where the generator itself had trained on ``f - log pi``, whose ``-log pi`` adds about
+        ``log 2`` a step.
+        """
         return self._frozen(kind)
 
 
