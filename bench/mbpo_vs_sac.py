@@ -62,6 +62,8 @@ def run(
     wall, cpu = time.perf_counter(), time.process_time()
     learner.learn(env, total_steps=budget, progress=False, callback=callback)
     wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+    curve = ", ".join(f"{int(p['steps'])}: {p['return_mean']:.0f}" for p in callback.points)
+    print(f"  {kind} seed {seed} evaluations (real steps: return): {curve}", flush=True)
     reached = [p["steps"] for p in callback.points if p["return_mean"] >= args.target]
     return (int(reached[0]) if reached else None), wall, cpu
 
