@@ -171,6 +171,7 @@ def _summary(returns: list[float]) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=6)
+    parser.add_argument("--first-seed", type=int, default=0, help="the first of the seeds")
     parser.add_argument("--steps", type=int, default=50_000)
     parser.add_argument("--envs", type=int, nargs="+", default=[4, 8], help="numbers of environments")
     parser.add_argument("--separate-envs", action="store_true", help="mbpg on separate envs at any count")
@@ -197,7 +198,7 @@ def main() -> None:
                 f"max |theta_mbpg - theta_SB3| = {diff:.2e}"
             )
         return
-    seeds = range(args.seeds)
+    seeds = range(args.first_seed, args.first_seed + args.seeds)
     rows = []
     for num_envs in args.envs:
         ours, theirs = [], []
