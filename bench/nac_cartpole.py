@@ -32,6 +32,18 @@ this process, torch single-threaded); ``steps / 36,000`` (the paper's figure).
     .venv/bin/python bench/nac_cartpole.py                             # seeds 0-2: NAC, vanilla, GPOMDP
     .venv/bin/python bench/nac_cartpole.py --rows ablations --budget 36000
     .venv/bin/python bench/nac_cartpole.py --rows nac --seeds 0 1 2 3 4
+
+Measured (seeds 0-2; 2026-12-18, a shared 2-core machine): NAC within 5% after 7,200, 7,260 and
+6,840 steps (0.20 of the paper's 36,000), final error 0.011 after 72,000; the exact vanilla
+gradient (best alpha 0.5) at 0.49 after 432,000 steps (2 h) and 0.18 after 4,320,000 (20 h). The
+ablations (36,000 steps): the old absolute ridge ``1e-6 I`` diverges on all seeds; without the
+angle test alpha = 10 diverges on one seed of three (alpha = 3 then reaches 5% on two, after
+26,100 and 34,920); alpha = 3 with the test needs ~34,000 steps, alpha = 30 ~8,000; testing every
+600 steps instead of 60 needs 31,200; ``log sigma`` exploration instead of the bounded
+``sigma = 0.1 + 1 / (1 + exp(eta))`` is as fast (~7,000); a fixed ``sigma = 0.6`` reaches 5% on two
+seeds of three; forgetting beta = 0.9 on one (the statistics of old policies bias ``w``);
+lambda = 0.9 is a little faster (~6,500); discount 0.95 converges to *its* Riccati gain, 0.46
+away from the 0.99 one.
 """
 
 from __future__ import annotations
@@ -246,7 +258,7 @@ ABLATIONS = {
     "NAC, gamma = 0.95 (K* of 0.99)": (_changed(discount=0.95), "sigmoid"),
 }
 VANILLA_RATES = (0.01, 0.03, 0.1, 0.3, 0.5, 1.0)
-GPOMDP_RATES = (0.003, 0.01, 0.03, 0.1, 0.3)
+GPOMDP_RATES = (1e-5, 1e-4, 1e-3)
 
 
 def summarize(label: str, records: list[dict]) -> str:
