@@ -53,7 +53,10 @@ Against Table 1, row by row:
   ``angle_tolerance`` is ``epsilon``, ``learning_rate`` is ``alpha``, ``forgetting`` is ``beta``
   (``n`` and ``D`` are forgotten with them). The one departure: the test runs once per batch of
   ``batch_steps`` transitions, not after every transition (``batch_steps = num_envs = 1`` gives
-  the per-step test, at the cost of a learner iteration per step). Until it holds the statistics
+  the per-step test, at the cost of a learner iteration per step; with ``beta = 0`` it is
+  degenerate: two estimates from statistics one sample apart pass any angle test, and after the
+  step the critic restarts from a single sample. On the cart-pole below it diverged at
+  ``alpha = 1`` and ``10``; batches of 60 steps did not). Until it holds the statistics
   keep accumulating under the unchanged policy.
 
 The cart-pole of Peters & Schaal's comparison (``mbpg/LinearQuadratic-v0`` with
@@ -61,9 +64,9 @@ The cart-pole of Peters & Schaal's comparison (``mbpg/LinearQuadratic-v0`` with
 ``alpha = 10`` (picked from 3, 10, 30), ``epsilon = pi / 180`` tested every 60 steps (1 s at 60 Hz),
 ``beta = 0``, ``trace_decay = 0``, ``discount = 0.99``, one environment, NAC got from the LQR gain of
 the wrong costs (relative error 0.69) to within 5% of the Riccati gain in about 7,000 steps on
-seeds 0-2, against the paper's 36,000 (10 minutes); the exact vanilla gradient was still at 0.49
+seeds 0-5, against the paper's 36,000 (10 minutes); the exact vanilla gradient was still at 0.49
 after 432,000 (2 hours). ``bench/nac_cartpole.py`` has the table, the vanilla rows and the
-ablations (without the angle test the same ``alpha`` diverges).
+ablations (without the angle test the same ``alpha`` diverged on one seed of three).
 
 Step-based: batches of ``batch_steps`` transitions continue the running episodes
 (:class:`~mbpg.rollout.Sampler` in ``steps=`` mode) and each env's trace carries over between
