@@ -72,6 +72,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--env", default="InvertedPendulum-v5")
     parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument(
+        "--first-seed", type=int, default=0, help="seeds first-seed .. first-seed + seeds - 1"
+    )
     parser.add_argument("--target", type=float, default=900.0, help="evaluation return to reach")
     parser.add_argument("--every", type=int, default=250, help="real steps between evaluations")
     parser.add_argument("--updates", type=int, default=10, help="MBPO's SAC steps per real step")
@@ -80,7 +83,8 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     results: dict[str, list[tuple[int | None, float, float]]] = {"MBPO": [], "SAC": []}
-    for seed in range(args.seeds):
+    seeds = range(args.first_seed, args.first_seed + args.seeds)
+    for seed in seeds:
         for kind, budget in (("MBPO", args.mbpo_budget), ("SAC", args.sac_budget)):
             results[kind].append(run(kind, args.env, seed, budget, args))
             print(f"  {kind} seed {seed}: {results[kind][-1]}", flush=True)
@@ -95,8 +99,8 @@ def main() -> None:
     header = f"{'seed':>4} | {'MBPO steps':>10} {side} | {'SAC steps':>9} {side}"
     print(header)
     print("-" * len(header))
-    for seed in range(args.seeds):
-        (ms, mw, mc), (ss, sw, sc) = results["MBPO"][seed], results["SAC"][seed]
+    for i, seed in enumerate(seeds):
+        (ms, mw, mc), (ss, sw, sc) = results["MBPO"][i], results["SAC"][i]
         print(
             f"{seed:4d} | {shown(ms, args.mbpo_budget):>10} {mw:7.0f} {mc:7.0f} | "
             f"{shown(ss, args.sac_budget):>9} {sw:7.0f} {sc:7.0f}"
