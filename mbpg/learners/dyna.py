@@ -94,8 +94,9 @@ class DynaPGConfig:
     rollouts_per_step: int = 400
     """Branched rollouts started per real step (MBPO: 100,000 every 250 steps = 400 per step)."""
     rollout_noise: float | None = None
-    """Gaussian action noise of the model rollouts, as a fraction of the action half-width
-    (None: the inner learner's ``noise_std``)."""
+    """Gaussian action noise of the model rollouts of a DDPG/TD3 inner learner, as a fraction of the
+    action half-width (None: the inner learner's ``noise_std``); a SAC inner learner samples its own
+    policy instead and ignores it."""
     model_buffer_size: int = 200_000
     """Model transitions kept (oldest dropped first; MBPO keeps about one epoch's rollouts)."""
     real_ratio: float = 0.05
