@@ -41,7 +41,8 @@ class CartPoleModel:
         cart_mass: ``m_c`` [kg].
         gravity: ``g`` [m/s^2].
         timestep: ``dt`` [s] (60 Hz by default).
-        Q, R: cost matrices of ``reward = -(s' Q s + F R F)`` (current state and action).
+        Q: state cost matrix of ``reward = -(s' Q s + F R F)`` (current state and action).
+        R: action cost of that reward.
     """
 
     state_dim = 4
