@@ -82,10 +82,12 @@ class EnsembleModel(nn.Module):
     so the rare terminal transitions neither wait on nor disturb the dynamics' features).
 
     Args:
-        state_dim, action_dim: ``n``, ``m``.
+        state_dim: ``n``.
+        action_dim: ``m``.
         ensemble_size: members ``E``.
         hidden_sizes: widths of the hidden layers (SiLU, i.e. swish as in PETS).
-        learning_rate, weight_decay: Adam's.
+        learning_rate: Adam's step size.
+        weight_decay: Adam's weight decay.
         batch_size: minibatch per member per gradient step.
         patience: epochs without a relative holdout improvement above ``min_improvement`` before
             early stopping; the parameters of the best holdout epoch are restored.
