@@ -55,11 +55,14 @@ class GymCartPoleModel:
         continuous: ``False``: actions are the env's ``{0, 1}``; ``True``: actions are the force [N].
         integrator: ``"euler"`` (the env's default) or ``"semi-implicit euler"``.
         sutton_barto_reward: the env's option: reward ``-1`` on termination, ``0`` otherwise.
-        gravity, cart_mass, pole_mass: ``g`` [m/s^2], ``m_c``, ``m_p`` [kg].
+        gravity: ``g`` [m/s^2].
+        cart_mass: ``m_c`` [kg].
+        pole_mass: ``m_p`` [kg].
         half_length: ``l``, half the pole's length [m] (the env's ``length``).
         force_mag: the force of a discrete action [N].
         timestep: ``tau`` [s].
-        x_threshold, theta_threshold: termination bounds on ``|x|`` [m] and ``|theta|`` [rad].
+        x_threshold: termination bound on ``|x|`` [m].
+        theta_threshold: termination bound on ``|theta|`` [rad].
     """
 
     state_dim = 4
