@@ -59,9 +59,10 @@ class LinearModel:
     Args:
         A: ``[n, n]`` state matrix.
         B: ``[n, m]`` input matrix.
-        Q, R: optional cost matrices ``[n, n]`` (PSD) and ``[m, m]`` (PD). When both are given the
+        Q: optional state cost matrix ``[n, n]`` (PSD). When ``Q`` and ``R`` are both given the
             model has the ``reward`` capability ``-(x' Q x + u' R u)`` of the current state and
             action; without them it has no ``reward`` method.
+        R: optional action cost matrix ``[m, m]`` (PD).
         noise_cov: optional ``[n, n]`` process-noise covariance (not used by ``step``).
     """
 
