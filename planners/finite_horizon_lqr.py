@@ -48,19 +48,27 @@ class FiniteHorizonLQR(_StateFeedback):
     ``dx = x - x_ref``, ``du = u - u_ref``.
 
     Args:
-        A, B, Q, R: constant matrices or ``[H, ...]`` stacks (time-varying); the horizon is
-            their length, or ``horizon`` when all are constant.
+        A: the state matrix ``[n, n]``, constant, or an ``[H, n, n]`` stack (time-varying); the
+            horizon is the stacks' length, or ``horizon`` when all of ``A``, ``B``, ``Q``, ``R`` are
+            constant.
+        B: the input matrix ``[n, m]`` or an ``[H, n, m]`` stack.
+        Q: the state cost ``[n, n]`` or an ``[H, n, n]`` stack.
+        R: the action cost ``[m, m]`` or an ``[H, m, m]`` stack.
         horizon: ``H``, the number of controlled steps.
         Q_final: terminal cost ``Q_f [n, n]``; zeros when None, which matches an environment
             truncated after ``H`` rewards (the last gain is then zero). Pass the infinite-horizon
             ``P`` to approximate the stationary LQR.
         discount: ``gamma`` in ``(0, 1]``.
-        x_ref, u_ref: a constant set point, an equilibrium of every ``(A_t, B_t)`` (checked).
+        x_ref: a constant set point ``[n]``, with ``u_ref`` an equilibrium of every
+            ``(A_t, B_t)`` (checked).
+        u_ref: the input ``[m]`` that holds ``x_ref``.
         past_horizon: what :meth:`act` does once ``H`` actions have been taken since
             :meth:`reset`: ``"raise"`` (``RuntimeError``) or ``"restart"`` (the time index wraps to
             0, for back-to-back episodes of length ``H`` from an evaluator that does not call
             ``reset``).
-        observation_space, action_space, clip: as for :class:`LQR`.
+        observation_space: as for :class:`LQR`.
+        action_space: as for :class:`LQR`.
+        clip: as for :class:`LQR`.
 
     The policy has an internal time index ``t`` (:attr:`time`), 0 after :meth:`reset`, advanced
     by one on every :meth:`act` call; a batch of observations is taken to be at the same ``t``.
