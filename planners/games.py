@@ -61,7 +61,8 @@ class ConnectFour:
     """The rules of a connect-``connect`` game on a ``rows x cols`` board (see the module docstring).
 
     Args:
-        rows, cols: board size; ``cols * (rows + 1) <= 63`` (the bitboard fits an int64).
+        rows: board height; ``cols * (rows + 1) <= 63`` (the bitboard fits an int64).
+        cols: board width.
         connect: stones in a row that win, at most ``max(rows, cols)``.
         gravity: stones fall to the lowest free cell of the chosen column (actions are columns);
             without gravity actions are cells ``row * cols + col``.
@@ -284,7 +285,10 @@ class ConnectFourEnv(gym.Env):
     (0, 1 or ``None``).
 
     Args:
-        rows, cols, connect, gravity: the board (see :class:`ConnectFour`); or ``preset``.
+        rows: the board's height (see :class:`ConnectFour`); or ``preset``.
+        cols: its width.
+        connect: stones in a row that win.
+        gravity: whether stones fall to the lowest free cell of the chosen column.
         opponent: ``"random"`` (uniform over legal moves, drawn with the env's seeded generator), a
             :class:`~mbpg.interfaces.Policy` (``act(obs)`` on the opponent's own canonical
             observation, e.g. an ``MCTS`` on the same game), or ``None`` for self-play: every
