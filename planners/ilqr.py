@@ -198,10 +198,12 @@ class ILQR(Configured, _StateFeedback):
             ``state_from_obs`` when it has one.
         cost: a :class:`Cost` (e.g. :class:`QuadraticCost`, :func:`pendulum_swing_up_cost`).
         config: :class:`ILQRConfig` (None: its defaults).
-        action_low, action_high: control bounds ``[m]``; default the model's ``action_low`` /
-            ``action_high`` where it has them, else the bounds of ``action_space``, else none.
+        action_low: lower control bounds ``[m]``; default the model's ``action_low`` where it has
+            one, else the lower bounds of ``action_space``, else none.
+        action_high: upper control bounds ``[m]``, likewise.
         initial_actions: ``[H, m]`` first guess (zeros when None).
-        observation_space, action_space: Boxes (see :class:`~planners.lqr.LQR`).
+        observation_space: a Box (see :class:`~planners.lqr.LQR`).
+        action_space: a Box (see :class:`~planners.lqr.LQR`).
 
     Warm start: after a plan the solution is shifted by one step (the last action repeated) and
     used as the first guess of the next plan, per row of a batch of observations of the same
