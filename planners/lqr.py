@@ -171,14 +171,18 @@ class LQR(_StateFeedback):
     """Infinite-horizon LQR as a policy: ``u = u_ref - K (x - x_ref)``.
 
     Args:
-        A, B, Q, R: the system and the costs (scalars are ``[1, 1]``).
+        A: the system's state matrix ``[n, n]`` (a scalar is ``[1, 1]``).
+        B: its input matrix ``[n, m]``.
+        Q: the state cost ``[n, n]``.
+        R: the action cost ``[m, m]``.
         discount: ``gamma`` in ``(0, 1]`` (discrete time only).
         continuous: continuous-time LQR (``control.lqr``) instead of discrete (``control.dlqr``).
         x_ref: the set point ``[n]`` (zeros when None).
         u_ref: the input that holds ``x_ref`` ``[m]``; solved for when None. ``(x_ref, u_ref)``
             must be an equilibrium of ``(A, B)`` (checked, ``ValueError`` otherwise).
-        observation_space, action_space: Boxes; unbounded ones of dimension ``n`` and ``m`` when
-            None. Observations are states unless the model (see :meth:`from_model`) converts them.
+        observation_space: a Box; an unbounded one of dimension ``n`` when None. Observations are
+            states unless the model (see :meth:`from_model`) converts them.
+        action_space: a Box; an unbounded one of dimension ``m`` when None.
         clip: clip actions to ``action_space`` (rollouts of :mod:`mbpg.rollout` clip what they send
             to a bounded env anyway; this also clips the predictions of :meth:`plan`).
         horizon: number of steps ``H`` that :meth:`plan` predicts.
