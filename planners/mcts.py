@@ -270,7 +270,8 @@ class MCTS(Configured):
             the player to move, e.g. :class:`mbpg.learners.critics.ValueNetwork`.
         widening_policy: a StochasticPolicy with a Box action space to sample new children from
             (clipped to the box); ``None``: ``model.sample_action`` (uniform).
-        observation_space, action_space: the Policy's spaces (default the model's).
+        observation_space: the Policy's observation space (default the model's).
+        action_space: the Policy's action space (default the model's).
     """
 
     config_class = MCTSConfig
