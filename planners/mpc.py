@@ -176,19 +176,23 @@ class MPC(Configured):
             present (the planner works on observations), ``linearize`` for the LQR terminal cost
             and fallback, ``angle_dims`` (2 pi-periodic state dimensions) to re-wrap the warm start.
         config: :class:`MPCConfig` (None: its defaults).
-        observation_space, action_space: the spaces of the environment; by default an unbounded
-            Box of the state and a Box of the action bounds.
-        Q, R: ``[n, n]`` PSD and ``[m, m]`` PD weights of the quadratic stage cost about
-            ``x_ref [n]``/``u_ref [m]`` (zero by default). Needed for the quadratic stage cost, the
-            ``"lqr"`` terminal cost, and the LQR fallback.
+        observation_space: the environment's; by default an unbounded Box of the state.
+        action_space: the environment's; by default a Box of the action bounds.
+        Q: ``[n, n]`` PSD weight of the quadratic stage cost about ``x_ref [n]`` (zero by default).
+            ``Q`` and ``R`` are needed for the quadratic stage cost, the ``"lqr"`` terminal cost,
+            and the LQR fallback.
+        R: ``[m, m]`` PD weight of the stage cost about ``u_ref [m]`` (zero by default).
         stage_cost: a function ``(x [n, 1], u [m, 1]) -> casadi scalar`` replacing the quadratic one.
         terminal_cost: ``"lqr"`` (default where ``Q``, ``R`` and ``model.linearize`` exist; the Riccati
             ``P`` of the linearisation at the reference, by :func:`mbpg.lq.dlqr`), ``None``, a matrix
             ``P [n, n]`` about ``x_ref``, or a function ``x [n, 1] -> casadi scalar``.
-        state_low, state_high, action_low, action_high: box bounds (scalars or ``[dim]``; ``+-inf``
-            for none); by default the model's ``state_low``/... attributes, the action space's bounds.
-            The state bounds hold at every knot including the first, so an initial state outside
-            them makes the NLP infeasible (a failure, reported as such).
+        state_low: lower state bounds (a scalar or ``[n]``; ``-inf`` for none); by default the
+            model's ``state_low``. The state bounds hold at every knot including the first, so an
+            initial state outside them makes the NLP infeasible (a failure, reported as such).
+        state_high: upper state bounds, likewise (default the model's ``state_high``).
+        action_low: lower action bounds (a scalar or ``[m]``); by default the model's
+            ``action_low``, else the action space's.
+        action_high: upper action bounds, likewise.
         dynamics: ``(x, u) -> next x`` in casadi, instead of ``model.casadi_step`` (for example
             ``lambda x, u: pendulum.casadi_step(x, u, clip=False)``, or :func:`torch_mlp_to_casadi`).
     """
