@@ -327,8 +327,11 @@ class ValueIteration:
     Args:
         model: a :class:`TabularModel` (or an environment exposing one: :meth:`TabularModel.from_env`).
         reward: ``[S]`` or ``[S, A]``.
-        tolerance, max_iterations, initial_values: as :func:`value_iteration`.
-        observation_space, action_space: ``Discrete(S)`` and ``Discrete(A)`` when None.
+        tolerance: as :func:`value_iteration`.
+        max_iterations: as :func:`value_iteration`.
+        initial_values: as :func:`value_iteration`.
+        observation_space: ``Discrete(S)`` when None.
+        action_space: ``Discrete(A)`` when None.
 
     Solves at construction: ``result`` (:class:`ValueIterationResult`), ``values``, ``q_values``,
     ``policy`` (``[S]``); ``act(obs)`` is the greedy action of a state index or a batch ``[B]`` of them.
