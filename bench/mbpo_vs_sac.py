@@ -15,6 +15,13 @@ with wall and CPU seconds, and the ratio of SAC's real steps to MBPO's.
 
     .venv/bin/python bench/mbpo_vs_sac.py                                  # InvertedPendulum-v5, 3 seeds
     .venv/bin/python bench/mbpo_vs_sac.py --seeds 1 --mbpo-budget 2000 --sac-budget 8000
+    .venv/bin/python bench/mbpo_vs_sac.py --env Pendulum-v1 --target -300 --mbpo-budget 2500 --sac-budget 8000
+
+Measured (2 shared cores, seeds run one at a time with ``--first-seed S --seeds 1``): on Pendulum-v1
+to -300, MBPO took 1750, 1750 and 1250 real steps (seeds 0-2; 93-121 CPU s each), SAC alone 6000,
+5750 and 5750 (47-64 CPU s): 3.7x fewer real steps on average. On InvertedPendulum-v5 to 900
+(seed 0 only), neither reached it: MBPO within 3000 real steps (its evaluations stayed near 60 from
+500 steps on), SAC within 15,000.
 """
 
 from __future__ import annotations
