@@ -20,8 +20,8 @@ with wall and CPU seconds, and the ratio of SAC's real steps to MBPO's.
 Measured (2 shared cores, seeds run one at a time with ``--first-seed S --seeds 1``): on Pendulum-v1
 to -300, MBPO took 1750, 1750 and 1250 real steps (seeds 0-2; 93-121 CPU s each), SAC alone 6000,
 5750 and 5750 (47-64 CPU s): 3.7x fewer real steps on average. On InvertedPendulum-v5 to 900
-(seed 0 only), neither reached it: MBPO within 3000 real steps (its evaluations stayed near 60 from
-500 steps on), SAC within 15,000.
+(seed 0 only), neither reached it: MBPO within 3000 real steps, SAC within 15,000 (a separate run of
+the same MBPO evaluated about 60 from 500 to 1500 real steps).
 """
 
 from __future__ import annotations
