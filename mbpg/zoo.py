@@ -521,7 +521,7 @@ ENTRIES: dict[str, Callable[[gym.Env, int], Any]] = {
 }
 #: Entries whose learners take ``loss_terms`` (a regulariser added to the policy's loss) and start
 #: from a given ``policy``: the refiners of the imitate-then-refine pipeline.
-LOSS_TERM_ENTRIES = ("ppo", "a2c", "trpo", "ddpg", "td3")
+LOSS_TERM_ENTRIES = ("ppo", "a2c", "trpo", "ddpg", "td3", "sac")
 #: Entries that learn on-policy from a stochastic policy (a deterministic clone cannot start them).
 ON_POLICY_ENTRIES = (
     "gpomdp",

@@ -31,7 +31,7 @@ from mbpg.cli import (
 
 #: mbpg.zoo.LOSS_TERM_ENTRIES and MODEL_BASED_ENTRIES, spelled out (tests/test_cli.py checks that
 #: they agree).
-REFINERS = ("ppo", "a2c", "trpo", "ddpg", "td3")
+REFINERS = ("ppo", "a2c", "trpo", "ddpg", "td3", "sac")
 #: pipelines.model_based.DEFAULT_LEARNERS, likewise.
 DEFAULT_LEARNERS = ("pets", "dyna", "bptt", "ppo", "td3")
 MODEL_BASED_NAMES = (
