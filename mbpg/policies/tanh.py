@@ -222,7 +222,9 @@ class TanhGaussianPolicy(StochasticPolicy):
     def distribution(self, obs: Any) -> TanhNormal:
         """The squashed Gaussian over actions ``[B, act_dim]``; ``log_prob -> [B]``."""
         mean, std = self._mean_std(obs)
-        return TanhNormal(mean, std, self.low, self.high)
+        # As for the Gaussian policies (policies._common.gaussian): std is positive by construction and
+        # torch.distributions' argument check costs more than the arithmetic at rollout batch sizes.
+        return TanhNormal(mean, std, self.low, self.high, validate_args=False)
 
     def mode(self, obs: Any) -> torch.Tensor:
         """``c + r tanh(mu_w(s))``: ``[B, act_dim]``."""
@@ -242,6 +244,6 @@ class TanhGaussianPolicy(StochasticPolicy):
         see a clamped action.
         """
         mean, std = self._mean_std(obs)
-        dist = TanhNormal(mean, std, self.low, self.high)
+        dist = TanhNormal(mean, std, self.low, self.high, validate_args=False)
         u = mean + std * standard_normal(mean, generator)
         return dist.squash(u), dist.log_prob_pre_tanh(u)
