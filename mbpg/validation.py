@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 __all__ = [
+    "Configured",
     "SYMMETRY_TOL",
     "check_covariance",
     "check_discount",
@@ -103,3 +104,32 @@ def check_mean(value: Any, dim: int, *, name: str) -> np.ndarray:
     if arr.shape != (dim,) or not np.all(np.isfinite(arr)):
         raise ValueError(f"{name}: expected {dim} finite numbers, got {value!r}")
     return arr
+
+
+class Configured:
+    """Tuned by a config dataclass named in :attr:`config_class` (the learners and the planners):
+    ``config=None`` means :meth:`default_config`, and a config of another class is refused."""
+
+    config_class: type | None = None
+    """The config dataclass (``None``: an abstract base, which checks nothing)."""
+
+    @classmethod
+    def default_config(cls) -> Any:
+        """The configuration with every field at its default: ``config_class()``."""
+        if cls.config_class is None:
+            raise TypeError(f"{cls.__name__}: config: no default (config_class is not set); pass a config")
+        return cls.config_class()
+
+    @classmethod
+    def checked_config(cls, config: Any) -> Any:
+        """``config`` itself, or :meth:`default_config` where it is ``None``; ``TypeError`` naming
+        ``config``, the expected class and the given one unless it is a :attr:`config_class`."""
+        if config is None:
+            return cls.default_config()
+        expected = cls.config_class
+        if expected is not None and not isinstance(config, expected):
+            raise TypeError(
+                f"{cls.__name__}: config: expected a {expected.__name__} (or None for its defaults), "
+                f"got a {type(config).__name__}"
+            )
+        return config

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from mbpg.validation import check_discount
+from mbpg.validation import Configured, check_discount
 
 __all__ = [
     "check_choice",
@@ -126,30 +126,3 @@ def finite_number(
     return float(value)
 
 
-class Configured:
-    """A planner tuned by a config dataclass, named in :attr:`config_class` (as the learners do):
-    ``config=None`` means :meth:`default_config`, and a config of another class is refused."""
-
-    config_class: type | None = None
-    """The planner's config dataclass."""
-
-    @classmethod
-    def default_config(cls) -> Any:
-        """The planner's configuration with every field at its default: ``config_class()``."""
-        if cls.config_class is None:
-            raise TypeError(f"{cls.__name__}: config: no default (config_class is not set); pass a config")
-        return cls.config_class()
-
-    @classmethod
-    def checked_config(cls, config: Any) -> Any:
-        """``config`` itself, or :meth:`default_config` where it is ``None``; ``TypeError`` naming
-        ``config``, the expected class and the given one unless it is a :attr:`config_class`."""
-        if config is None:
-            return cls.default_config()
-        expected = cls.config_class
-        if expected is not None and not isinstance(config, expected):
-            raise TypeError(
-                f"{cls.__name__}: config: expected a {expected.__name__} (or None for its defaults), "
-                f"got a {type(config).__name__}"
-            )
-        return config

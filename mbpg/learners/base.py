@@ -50,6 +50,7 @@ from mbpg.learners.loss_terms import LossContext, LossTerm
 from mbpg.logger import Logger
 from mbpg.results import Curve, TrainResult, UpdateMetrics
 from mbpg.rollout import Batch, Sampler, first_nonfinite_reward
+from mbpg.validation import Configured
 
 __all__ = [
     "CONFIG_ON_LOAD",
@@ -139,7 +140,7 @@ def require_stochastic(policy: Any, name: str) -> None:
         )
 
 
-class BatchLearner(abc.ABC):
+class BatchLearner(Configured, abc.ABC):
     """A learner that alternates collecting a batch and updating from it.
 
     Subclasses set ``name``, keep their configuration in ``self.config`` (a frozen dataclass with a
@@ -171,27 +172,6 @@ class BatchLearner(abc.ABC):
     config_class: type | None = None
     """The learner's config dataclass: what :meth:`default_config` builds and what a config given to
     the constructor must be an instance of (``None``: an abstract base, which checks nothing)."""
-
-    @classmethod
-    def default_config(cls) -> Any:
-        """The learner's configuration with every field at its default: ``config_class()``."""
-        if cls.config_class is None:
-            raise TypeError(f"{cls.__name__}: config: no default (config_class is not set); pass a config")
-        return cls.config_class()
-
-    @classmethod
-    def checked_config(cls, config: Any) -> Any:
-        """``config`` itself, or :meth:`default_config` where it is ``None``; ``TypeError`` naming
-        ``config``, the expected class and the given one unless it is a :attr:`config_class`."""
-        if config is None:
-            return cls.default_config()
-        expected = cls.config_class
-        if expected is not None and not isinstance(config, expected):
-            raise TypeError(
-                f"{cls.__name__}: config: expected a {expected.__name__} (or None for its defaults), "
-                f"got a {type(config).__name__}"
-            )
-        return config
 
     def __init__(self, policy: Any, config: Any = None, *, loss_terms: Sequence[LossTerm] = ()) -> None:
         config = self.checked_config(config)
