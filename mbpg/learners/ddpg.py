@@ -39,7 +39,14 @@ from mbpg.learners.base import (
 )
 from mbpg.learners.critics import QNetwork
 from mbpg.learners.loss_terms import DPG_FIELDS, LossTerm
-from mbpg.learners.replay import ReplayBuffer, actor_backward, adam, parameter_pairs, polyak_update
+from mbpg.learners.replay import (
+    ReplayBuffer,
+    actor_backward,
+    adam,
+    check_buffer_holds_batch,
+    parameter_pairs,
+    polyak_update,
+)
 from mbpg.rollout import Batch
 
 NOISES = ("gaussian", "ornstein-uhlenbeck")
@@ -106,11 +113,7 @@ class DDPGConfig:
             integer=True,
         )
         check_unit_interval(self, "discount", "tau")
-        if self.buffer_size < self.batch_size:
-            raise ValueError(
-                f"{type(self).__name__}.buffer_size: expected at least batch_size ({self.batch_size}: a "
-                f"minibatch is drawn from the buffer), got {self.buffer_size}"
-            )
+        check_buffer_holds_batch(self)
         if self.noise not in NOISES:
             raise ValueError(f"DDPGConfig.noise: expected one of {NOISES}, got {self.noise!r}")
         if self.warmup_actions not in WARMUP_ACTIONS:

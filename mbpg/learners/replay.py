@@ -175,3 +175,13 @@ class MixedReplay:
     def load_state(self, state: dict[str, Any]) -> None:
         self.real.load_state(state["real"])
         self.model.load_state(state["model"])
+
+
+def check_buffer_holds_batch(config: Any) -> None:
+    """``config.buffer_size >= config.batch_size`` (a minibatch is drawn from the buffer), else a
+    ``ValueError`` naming the config's field."""
+    if config.buffer_size < config.batch_size:
+        raise ValueError(
+            f"{type(config).__name__}.buffer_size: expected at least batch_size ({config.batch_size}: a "
+            f"minibatch is drawn from the buffer), got {config.buffer_size}"
+        )

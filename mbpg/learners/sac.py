@@ -44,7 +44,14 @@ from mbpg.checkpoint import numpy_generator_state, restore_numpy_generator
 from mbpg.learners.base import BatchLearner, check_finite, check_positive, check_unit_interval
 from mbpg.learners.critics import QNetwork
 from mbpg.learners.loss_terms import STOCHASTIC_FIELDS, LossTerm
-from mbpg.learners.replay import ReplayBuffer, actor_backward, adam, parameter_pairs, polyak_update
+from mbpg.learners.replay import (
+    ReplayBuffer,
+    actor_backward,
+    adam,
+    check_buffer_holds_batch,
+    parameter_pairs,
+    polyak_update,
+)
 from mbpg.policies.tanh import TanhGaussianPolicy
 from mbpg.rollout import Batch
 
@@ -103,11 +110,7 @@ class SACConfig:
             integer=True,
         )
         check_unit_interval(self, "discount", "tau")
-        if self.buffer_size < self.batch_size:
-            raise ValueError(
-                f"SACConfig.buffer_size: expected at least batch_size ({self.batch_size}: a minibatch is "
-                f"drawn from the buffer), got {self.buffer_size}"
-            )
+        check_buffer_holds_batch(self)
         if isinstance(self.learning_starts, bool) or self.learning_starts < 0:
             raise ValueError(
                 f"SACConfig.learning_starts: expected a value >= 0, got {self.learning_starts!r}"
