@@ -4,7 +4,7 @@
 """
 
 from mbpg import envs  # noqa: F401  (registers the mbpg/ environment ids)
-from mbpg.experiment import Comparison, JobFailure, JobsFailed, compare, run_jobs
+from mbpg.experiment import Comparison, JobFailure, JobsFailed, compare, run_jobs, shared_workers
 from mbpg.interfaces import (
     DeterministicPolicy,
     DynamicsModel,
@@ -44,4 +44,5 @@ __all__ = [
     "compare",
     "evaluate",
     "run_jobs",
+    "shared_workers",
 ]

@@ -38,21 +38,24 @@ the folder is checked writable before any job starts and locked (``run.lock``) f
 second run into it is refused; a run whose every job failed writes no results.
 
 This module holds :func:`compare`, the runners (:func:`run_jobs`, :func:`run_saved_jobs`,
-:func:`check_main_guard`) and :class:`JobsFailed`, and re-exports the names it is built on: job
-specs, keys and job files from :mod:`mbpg.jobs`, run folders from :mod:`mbpg.run_folder`, one
-comparison job and :class:`Comparison` from :mod:`mbpg.comparison`.
+:func:`check_main_guard`, and :func:`shared_workers`, which keeps one pool of workers across
+comparisons) and :class:`JobsFailed`, and re-exports the names it is built on: job specs, keys and
+job files from :mod:`mbpg.jobs`, run folders from :mod:`mbpg.run_folder`, one comparison job and
+:class:`Comparison` from :mod:`mbpg.comparison`.
 """
 
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import functools
 import multiprocessing
 import os
 import pickle
 import sys
 import traceback
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Any
 
@@ -122,6 +125,7 @@ __all__ = [
     "read_job_file",
     "run_job",
     "run_jobs",
+    "shared_workers",
     "run_saved_jobs",
 ]
 
@@ -202,7 +206,8 @@ def run_jobs(
 
     * ``"serial"``: in this process, in order.
     * ``"process"``: a pool of ``workers`` spawned processes (default: one per job, at most the
-      CPU count); a killed worker fails its job (``BrokenProcessPool``).
+      CPU count), started for the call, or inside :func:`shared_workers` kept for the next; a
+      killed worker fails its job (``BrokenProcessPool``).
     * ``"ray"``: one Ray task per job (one CPU each, no retries, so a killed worker fails its job
       as with the process runner), at most ``workers`` in flight (default: all).
       ``ray.init(address=ray_address)`` if Ray is not initialised yet (and shut down after).
@@ -232,9 +237,7 @@ def run_jobs(
         _check_picklable(job_fn, specs)
         check_main_guard()
         workers = workers or min(len(specs), os.cpu_count() or 1)
-        # spawn, not fork: forking a process that has started torch's thread pools can deadlock.
-        ctx = multiprocessing.get_context("spawn")
-        with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        with _process_pool(workers) as pool:
             futures = {pool.submit(_call_job, job_fn, spec): i for i, spec in enumerate(specs)}
             out: list[Any] = [None] * len(specs)
             for fut in cf.as_completed(futures):
@@ -243,10 +246,71 @@ def run_jobs(
                     out[i] = fut.result()
                 except Exception as exc:  # a worker killed outright (BrokenProcessPool)
                     out[i] = _failure(specs[i], exc, traceback.format_exc())
+                    if isinstance(exc, BrokenProcessPool):
+                        _discard_shared_pool(workers)
                 bar.update()
             return out
     finally:
         bar.close()
+
+
+#: The pools kept open by :func:`shared_workers`, by worker count (None: outside it).
+_SHARED_POOLS: dict[int, cf.ProcessPoolExecutor] | None = None
+
+
+def _new_pool(workers: int) -> cf.ProcessPoolExecutor:
+    # spawn, not fork: forking a process that has started torch's thread pools can deadlock.
+    return cf.ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+
+
+@contextlib.contextmanager
+def _process_pool(workers: int) -> Iterator[cf.ProcessPoolExecutor]:
+    """A pool of ``workers`` spawned processes: a fresh one, shut down after the block, or inside
+    :func:`shared_workers` the one kept there for that count (a broken one is replaced)."""
+    if _SHARED_POOLS is None:
+        with _new_pool(workers) as pool:
+            yield pool
+        return
+    pool = _SHARED_POOLS.get(workers)
+    if pool is None:
+        pool = _SHARED_POOLS[workers] = _new_pool(workers)
+    yield pool
+
+
+def _discard_shared_pool(workers: int) -> None:
+    """Drop the shared pool of ``workers`` (a killed worker breaks a whole pool); the next call
+    starts a fresh one."""
+    if _SHARED_POOLS is not None and workers in _SHARED_POOLS:
+        _SHARED_POOLS.pop(workers).shutdown(wait=False, cancel_futures=True)
+
+
+@contextlib.contextmanager
+def shared_workers() -> Iterator[None]:
+    """Within the block, every ``runner="process"`` call of :func:`run_jobs` (so every
+    :func:`compare` and pipeline) with the same worker count reuses one pool of spawned processes,
+    shut down when the block ends.
+
+    A spawned worker imports torch and the library before its first job (seconds of CPU each);
+    a script that runs several comparisons one after another pays that once per worker instead of
+    once per comparison. Jobs do not depend on the process they run in (each seeds everything
+    and pins torch to one thread), so the results are those of separate pools. Nested blocks
+    share the outer block's pools.
+
+    >>> with shared_workers():  # doctest: +SKIP
+    ...     run_imitate_refine("runs/ir", seeds=(0, 1))
+    ...     run_model_free_vs_model_based("runs/mf", seeds=(0, 1))
+    """
+    global _SHARED_POOLS
+    if _SHARED_POOLS is not None:
+        yield
+        return
+    _SHARED_POOLS = {}
+    try:
+        yield
+    finally:
+        pools, _SHARED_POOLS = _SHARED_POOLS, None
+        for pool in pools.values():
+            pool.shutdown(wait=True, cancel_futures=True)
 
 
 def check_main_guard() -> None:

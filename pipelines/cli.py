@@ -149,11 +149,14 @@ def cmd_imitate_refine(args: argparse.Namespace) -> int:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     """The main job: both pipelines users come for first, at a budget of a few minutes on 2 cores."""
+    from mbpg.experiment import shared_workers
+
     out = Path(args.out)
-    print(f"== imitate then refine: {args.env}, a weak planner's demonstrations, BC, {args.refiner} ==")
-    _imitate_refine(args, out / "imitate_refine", args.budget)
-    print(f"== model-free against model-based: {args.env} ==")
-    _mf_vs_mb(args, out / "mf_vs_mb")
+    with shared_workers():  # one pool of workers for both pipelines: their imports paid once
+        print(f"== imitate then refine: {args.env}, a weak planner's demonstrations, BC, {args.refiner} ==")
+        _imitate_refine(args, out / "imitate_refine", args.budget)
+        print(f"== model-free against model-based: {args.env} ==")
+        _mf_vs_mb(args, out / "mf_vs_mb")
     return 0
 
 

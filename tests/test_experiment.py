@@ -257,3 +257,29 @@ def test_the_process_runner_refuses_an_unguarded_script_in_one_line(tmp_path):
     assert 'put that call under `if __name__ == "__main__":`' in bad.stderr.splitlines()[-1]
     good = subprocess.run([sys.executable, "guarded.py"], cwd=tmp_path, capture_output=True, text=True)
     assert good.returncode == 0 and good.stdout.strip() == "started", good.stderr
+
+
+def _job_pid(spec):
+    if spec.seed < 0:  # a worker killed outright, as by the out-of-memory killer
+        os._exit(1)
+    return os.getpid()
+
+
+def test_shared_workers_reuse_one_pool_across_calls_and_replace_a_broken_one():
+    from types import SimpleNamespace
+
+    from mbpg import experiment, shared_workers
+
+    specs = [SimpleNamespace(entry="pid", seed=s) for s in range(4)]
+    apart = [set(run_jobs(_job_pid, specs, workers=2, progress=False)) for _ in range(2)]
+    assert apart[0].isdisjoint(apart[1])  # a fresh pool per call outside the block
+    with shared_workers():
+        first = set(run_jobs(_job_pid, specs, workers=2, progress=False))
+        with shared_workers():  # nested: the outer block's pool
+            second = set(run_jobs(_job_pid, specs, workers=2, progress=False))
+        assert first == second and len(first) <= 2 and os.getpid() not in first
+        killed = run_jobs(_job_pid, [SimpleNamespace(entry="pid", seed=-1)], workers=2, progress=False)
+        assert isinstance(killed[0], JobFailure) and killed[0].error_type == "BrokenProcessPool"
+        after = run_jobs(_job_pid, specs, workers=2, progress=False)  # a fresh pool replaces it
+        assert all(isinstance(p, int) for p in after) and set(after).isdisjoint(first)
+    assert experiment._SHARED_POOLS is None
