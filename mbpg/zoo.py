@@ -145,6 +145,17 @@ HYPERPARAMS: dict[str, dict[str, dict[str, Any]]] = {
             "iterations": 3,
             "particles": 5,
         },
+        # A cheaper CEM than the paper's (about 0.1 CPU-s per real step on one core); one random
+        # episode first, then a refit every 250 real steps (bench/halfcheetah_mf_vs_mb.py).
+        "HalfCheetah-v5": {
+            "initial_steps": 1000,
+            "steps_per_fit": 250,
+            "horizon": 15,
+            "num_samples": 100,
+            "num_elites": 10,
+            "iterations": 3,
+            "particles": 5,
+        },
     },
 }
 
