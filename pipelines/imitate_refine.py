@@ -18,9 +18,12 @@ Silver et al. 2016, Nature 529) on any gymnasium task with Box observations:
    (:class:`mbpg.learners.KLAnchor`) for a stochastic policy, the squared distance to the clone's
    action scaled by ``mean |Q|`` (:class:`mbpg.learners.SquaredDistanceAnchor`, the scale of
    TD3+BC, Fujimoto & Gu 2021) for a deterministic one. An off-policy refiner (one with
-   ``add_transitions``) also gets the demonstrations in its replay buffer and, where its config has
-   the fields, acts with the clone from the first step and warms its critic up before the actor
-   moves (DDPG from demonstrations, Vecerik et al. 2017, without prioritised replay).
+   ``add_transitions`` or a replay ``buffer``: DDPG, TD3, SAC) also gets the demonstrations in its
+   replay buffer and, where its config has the fields, acts with the clone from the first step and
+   warms its critic up before the actor moves (DDPG from demonstrations, Vecerik et al. 2017,
+   without prioritised replay). An actor-critic with a state-value critic (PPO, A2C, TRPO) has
+   that critic fitted to the demonstrations' returns first (``pretrain_critic``), and a zoo
+   refiner takes the settings of :data:`REFINE_DEFAULTS` in this arm (PPO: ``vf_coef`` 0.25).
 
 Demonstrations are collected with Gaussian noise on the executed actions (:class:`NoisyExpert`,
 DART: Laskey et al. 2017), so they visit the states a slightly wrong clone reaches.
@@ -58,7 +61,9 @@ from mbpg.experiment import Comparison, compare
 from mbpg.interfaces import DeterministicPolicy, StochasticPolicy
 from mbpg.learners import KLAnchor, SquaredDistanceAnchor
 from mbpg.learners.critics import ValueNetwork
+from mbpg.learners.replay import ReplayBuffer
 from mbpg.plotting import plot_comparison
+from mbpg.rollout import Batch
 from pipelines.demonstration_critic import demonstration_returns, fit_critic_to_demonstrations
 from pipelines.experts import ExpertSpec, check_expert_fits, env_name, make_env, make_expert
 from pipelines.imitate_refine_config import (
@@ -80,6 +85,7 @@ __all__ = [
     "ImitateRefineConfig",
     "ImitateRefineResult",
     "NoisyExpert",
+    "REFINE_DEFAULTS",
     "Refiner",
     "SeedFigures",
     "clone_policy",
@@ -93,6 +99,13 @@ __all__ = [
 
 
 # -- the refiner and the plan of a run ----------------------------------------------------------
+
+#: Config overrides of a zoo refiner in the BC-then-RL arm only (RL from scratch keeps the zoo's
+#: settings). PPO: ``vf_coef`` 0.25, half the zoo's 0.5: PPO's value loss is the plain mean squared
+#: error (as in Stable-Baselines3), so this is the critic weight of ``0.5 * (1/2) MSE``; with the
+#: critic fitted to the demonstrations first (``pretrain_critic``) its loss need not dominate the
+#: clipped gradient of the first updates.
+REFINE_DEFAULTS: dict[str, dict[str, Any]] = {"ppo": {"vf_coef": 0.25}}
 
 
 @dataclass(frozen=True)
@@ -132,14 +145,19 @@ class _Plan:
     policy: Callable[[gym.Env, int], Any] | None
     handover: Mapping[str, Any]
     cache_dir: str | None
+    off_policy: bool = False
+    """The refiner learns from a replay buffer (:func:`is_off_policy`)."""
 
 
-def anchor_terms(policy: Any, config: ImitateRefineConfig) -> tuple[Any, ...]:
+def anchor_terms(policy: Any, config: ImitateRefineConfig, *, off_policy: bool = False) -> tuple[Any, ...]:
     """The decaying anchor towards ``policy`` (the clone, frozen by the term): KL for a stochastic
-    policy, the ``mean |Q|``-scaled squared distance for a deterministic one; none at weight 0."""
+    policy, the ``mean |Q|``-scaled squared distance for a deterministic one; none at weight 0.
+    ``off_policy``: the refiner updates after every step (SAC), so the KL's default decay is the
+    per-step one of the squared distance, not the per-update one of an on-policy refiner."""
     if isinstance(policy, StochasticPolicy):
         coef = 1.0 if config.anchor_coef is None else config.anchor_coef
-        decay = 0.9 if config.anchor_decay is None else config.anchor_decay
+        default_decay = 0.9998 if off_policy else 0.7
+        decay = default_decay if config.anchor_decay is None else config.anchor_decay
         return (KLAnchor(policy, coef=coef, decay=decay),) if coef > 0 else ()
     if isinstance(policy, DeterministicPolicy):
         coef = 0.4 if config.anchor_coef is None else config.anchor_coef
@@ -149,6 +167,50 @@ def anchor_terms(policy: Any, config: ImitateRefineConfig) -> tuple[Any, ...]:
         "policy: the clone must be an mbpg StochasticPolicy or DeterministicPolicy, got "
         f"{type(policy).__name__}"
     )
+
+
+def is_off_policy(learner: Any) -> bool:
+    """Whether ``learner`` learns from a replay buffer: it takes transitions (``add_transitions``,
+    DDPG and TD3) or holds a :class:`~mbpg.learners.replay.ReplayBuffer` as ``buffer`` (SAC)."""
+    return callable(getattr(learner, "add_transitions", None)) or isinstance(
+        getattr(learner, "buffer", None), ReplayBuffer
+    )
+
+
+def add_demonstrations(learner: Any, demonstrations: Demonstrations) -> None:
+    """Put the demonstrations' transitions into an off-policy ``learner``'s replay buffer (its
+    ``add_transitions`` where it has one, else its ``buffer``); they are not counted as its steps."""
+    transitions = demonstrations.transitions()
+    if callable(getattr(learner, "add_transitions", None)):
+        learner.add_transitions(*transitions)
+    else:
+        learner.buffer.add(*(np.asarray(x, dtype=np.float32) for x in transitions))
+
+
+def pretrain_on_demonstrations(learner: Any, updates: int) -> None:
+    """``updates`` calls of ``learner.update`` on a batch of no transitions: each is one round of
+    gradient steps on the replay buffer as it is (before the first environment step: the
+    demonstrations alone). The learner's steps and iterations are not counted."""
+    if updates <= 0:
+        return
+    space = learner.policy.observation_space
+    act_dim = int(np.prod(learner.policy.action_space.shape))
+    none = np.zeros((0, 1), dtype=bool)
+    empty = Batch(
+        obs=np.zeros((0, 1, *space.shape), dtype=np.float32),
+        actions=np.zeros((0, 1, act_dim), dtype=np.float32),
+        rewards=np.zeros((0, 1)),
+        next_obs=np.zeros((0, 1, *space.shape), dtype=np.float32),
+        terminated=none,
+        truncated=none,
+        valid=none,
+        log_probs=np.zeros((0, 1)),
+        episode_returns=np.zeros(0),
+        episode_lengths=np.zeros(0, dtype=np.int64),
+        starts_fresh=np.ones(1, dtype=bool),
+    )
+    for _ in range(updates):
+        learner.update(empty)
 
 
 def fresh_policy(env: gym.Env, seed: int, plan: _Plan) -> Any:
@@ -282,10 +344,12 @@ def refine_factory(env: gym.Env, seed: int, *, plan: _Plan) -> Any:
     """The refiner started from the clone, anchored to it, with the hand-over settings of ``plan``."""
     demos = demonstrations_for(env, seed, plan)
     policy = imitate_policy(fresh_policy(env, seed, plan), demos, env, seed, plan)
-    terms = anchor_terms(policy, plan.config)
+    terms = anchor_terms(policy, plan.config, off_policy=plan.off_policy)
     learner = plan.refiner.factory(env, seed, policy=policy, loss_terms=terms, **plan.handover)
-    if callable(getattr(learner, "add_transitions", None)):
-        learner.add_transitions(*demos.transitions())
+    if plan.off_policy:
+        add_demonstrations(learner, demos)
+        if "actor_warmup_updates" in plan.handover:
+            pretrain_on_demonstrations(learner, plan.config.demo_updates)
     if plan.config.pretrain_critic:
         c = plan.config
         fit_critic_to_demonstrations(
@@ -344,7 +408,7 @@ def _prepare(
             f"refiner: {refiner.name!r} built a {type(probe).__name__}; expected a Learner (learn, policy)"
         )
     start = fresh_policy(env, seed, plan)
-    off_policy = callable(getattr(probe, "add_transitions", None))
+    off_policy = is_off_policy(probe)
     if not off_policy and not isinstance(start, StochasticPolicy):
         raise ValueError(
             f"refiner: {refiner.name!r} learns on-policy and needs a stochastic policy to start from; the "
@@ -356,24 +420,30 @@ def _prepare(
             f"ImitateRefineConfig.imitation: {config.imitation!r} trains the policy with the refiner as "
             f"its generator and needs an on-policy refiner ('ppo', 'a2c', 'trpo'), got {refiner.name!r}"
         )
+    has_value_critic = isinstance(getattr(probe, "critic", None), ValueNetwork)
+    if config.pretrain_critic is None:
+        config = dataclasses.replace(config, pretrain_critic=has_value_critic)
     scratch_factory(env, seed, plan=plan)
     handover: dict[str, Any] = {}
+    if refiner.name in REFINE_DEFAULTS and refiner.factory is zoo.ENTRIES.get(refiner.name):
+        handover.update(REFINE_DEFAULTS[refiner.name])
     if off_policy and dataclasses.is_dataclass(getattr(probe, "config", None)):
         fields = {f.name for f in dataclasses.fields(probe.config)}
         wanted = {
             "learning_starts": 0,
             "warmup_actions": "policy",
-            "actor_warmup_updates": config.actor_warmup_updates,
+            "actor_warmup_updates": config.actor_warmup_updates + config.demo_updates,
         }
-        handover = {k: v for k, v in wanted.items() if k in fields}
-    if config.pretrain_critic and not isinstance(getattr(probe, "critic", None), ValueNetwork):
+        handover.update({k: v for k, v in wanted.items() if k in fields})
+    if config.pretrain_critic and not has_value_critic:
         raise ValueError(
             f"ImitateRefineConfig.pretrain_critic: {refiner.name!r} has no state-value critic to fit "
             "(an actor-critic such as 'ppo', 'a2c' or 'trpo' has)"
         )
     # The anchored learner is built once here, so its loss terms check their fit now, not in the jobs.
-    refiner.factory(env, seed, policy=start, loss_terms=anchor_terms(start, config), **handover)
-    plan = dataclasses.replace(plan, handover=handover)
+    terms = anchor_terms(start, config, off_policy=off_policy)
+    refiner.factory(env, seed, policy=start, loss_terms=terms, **handover)
+    plan = dataclasses.replace(plan, config=config, handover=handover, off_policy=off_policy)
     if runner != "serial":
         try:
             pickle.dumps(plan)
@@ -445,6 +515,7 @@ def run_imitate_refine(
     out = Path(out_dir)
     env_kwargs = dict(env_kwargs or {})
     plan = _plan_run(env_id, env_kwargs, spec, refiner_spec, policy, config, seeds[0], runner, out)
+    config = plan.config  # with the defaults that depend on the refiner filled in
     comparison = compare(
         _entries(plan),
         env_id,

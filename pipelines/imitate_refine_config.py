@@ -87,18 +87,27 @@ class ImitateRefineConfig:
     """Weight of the anchor towards the clone (0: none). None: 1.0 for the KL anchor of a stochastic
     policy, 0.4 (TD3+BC's ``1 / alpha``) for the squared-distance anchor of a deterministic one."""
     anchor_decay: float | None = None
-    """Factor on the anchor's weight after every update (1: constant). None: 0.9 per update for the
-    KL anchor (an on-policy update is thousands of steps), 0.9998 per actor step for the squared
-    distance (it halves in about 3,500 actor steps)."""
-    pretrain_critic: bool = False
+    """Factor on the anchor's weight after every update (1: constant). None: 0.7 per update for the
+    KL anchor of an on-policy refiner (an update is thousands of steps: the weight is under a fifth
+    after 5 updates, so the anchor guards the first updates and then lets RL leave the clone), 0.9998
+    per actor step for an off-policy refiner's anchor, the squared distance or SAC's KL (it halves
+    in about 3,500 actor steps)."""
+    pretrain_critic: bool | None = None
     """Fit an actor-critic refiner's state-value critic on the demonstrations' returns first
-    (:func:`fit_critic_to_demonstrations`), so the first advantages do not come from a random V(s)."""
+    (:func:`fit_critic_to_demonstrations`), so the first advantages do not come from a random V(s).
+    None: on for a refiner with a state-value critic (PPO, A2C, TRPO), off for the others; True for
+    a refiner without one is refused."""
     critic_rounds: int = 3
     """Rounds of :func:`fit_critic_to_demonstrations` (each re-bootstraps the truncated ends)."""
     critic_epochs: int = 50
     """Epochs per round of critic fitting."""
     actor_warmup_updates: int = 1000
     """Off-policy refiners whose config has the field: critic steps before the clone's actor moves."""
+    demo_updates: int = 0
+    """Off-policy refiners whose config has ``actor_warmup_updates`` (DDPG, TD3): updates of the
+    refiner on its replay buffer, which holds the demonstrations alone, before its first environment
+    step, the actor held meanwhile (its warm-up is lengthened by as many): the pre-training phase of
+    DQfD (Hester et al. 2018) for the critic only. They are not environment steps."""
     tolerance: float = 0.05
     """A return counts as reached within ``tolerance * |return|``."""
     max_drop: float = 0.10
@@ -116,6 +125,7 @@ class ImitateRefineConfig:
         if self.demo_episodes is not None:
             _check_int("demo_episodes", self.demo_episodes, low=1)
         _check_int("actor_warmup_updates", self.actor_warmup_updates, low=0)
+        _check_int("demo_updates", self.demo_updates, low=0)
         _check_number("bc_learning_rate", self.bc_learning_rate, low=0.0, strict=True)
         _check_number("demo_noise", self.demo_noise, low=0.0)
         if self.handover_std is not None:

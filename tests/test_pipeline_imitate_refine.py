@@ -312,3 +312,76 @@ def test_demonstrations_from_a_file(tmp_path):
         run_imitate_refine(tmp_path / "x", expert=str(path), config=ImitateRefineConfig(demo_episodes=3))
     with pytest.raises(ValueError, match="does not fit"):
         run_imitate_refine(tmp_path / "x", env_id="Pendulum-v1", expert=str(path))
+
+
+def _plan(tmp_path, env, refiner, config, expert="lqr"):
+    return _prepare(
+        env,
+        expert=ExpertSpec.parse(expert),
+        refiner=Refiner.parse(refiner),
+        policy=None,
+        config=config,
+        seed=0,
+        runner="serial",
+        cache_dir=str(tmp_path),
+    )
+
+
+def test_ppo_refine_stage_defaults_leave_scratch_at_the_zoo_settings(tmp_path):
+    from mbpg.learners import PPO, KLAnchor
+
+    env = gym.make("InvertedPendulum-v5")
+    plan = _plan(tmp_path, env, "ppo", ImitateRefineConfig(demo_episodes=1, bc_epochs=5, critic_epochs=2))
+    # The critic is fitted by default for a refiner with a state-value critic; PPO's vf_coef is halved.
+    assert plan.config.pretrain_critic is True and plan.handover == {"vf_coef": 0.25} and not plan.off_policy
+    learner = refine_factory(env, 0, plan=plan)
+    assert isinstance(learner, PPO) and learner.config.vf_coef == 0.25
+    (term,) = learner.loss_terms
+    assert isinstance(term, KLAnchor) and term.coef == 1.0 and term.decay == 0.7
+    assert scratch_factory(env, 0, plan=plan).config.vf_coef == 0.5
+    # Off for a refiner without one; given explicitly, kept (and the anchor's settings too).
+    td3 = _plan(tmp_path, env, "td3", ImitateRefineConfig(demo_episodes=1))
+    assert td3.config.pretrain_critic is False and td3.off_policy
+    cfg = ImitateRefineConfig(
+        demo_episodes=1, bc_epochs=5, pretrain_critic=False, anchor_coef=0.5, anchor_decay=0.9
+    )
+    learner = refine_factory(env, 0, plan=_plan(tmp_path, env, "ppo", cfg))
+    assert (learner.loss_terms[0].coef, learner.loss_terms[0].decay) == (0.5, 0.9)
+
+
+def test_sac_refiner_starts_from_the_clone_with_the_demonstrations_in_its_buffer(tmp_path):
+    from mbpg.learners import SAC, KLAnchor
+
+    env = gym.make("InvertedPendulum-v5")
+    plan = _plan(tmp_path, env, "sac", ImitateRefineConfig(demo_episodes=1, bc_epochs=30))
+    assert plan.off_policy and plan.handover == {"learning_starts": 0}
+    assert plan.config.pretrain_critic is False
+    learner = refine_factory(env, 0, plan=plan)
+    assert isinstance(learner, SAC) and learner.config.learning_starts == 0
+    assert learner.buffer.size == 999 and learner.total_steps == 0  # 1000 steps, 999 known next states
+    # The KL anchor decays per gradient step, as slowly as TD3's squared distance.
+    (term,) = learner.loss_terms
+    assert isinstance(term, KLAnchor) and term.coef == 1.0 and term.decay == 0.9998
+    scratch = scratch_factory(env, 0, plan=plan)
+    assert scratch.buffer.size == 0 and scratch.config.learning_starts == SAC.default_config().learning_starts
+    with pytest.raises(ValueError, match="needs an on-policy refiner"):
+        _plan(tmp_path, env, "sac", ImitateRefineConfig(imitation="gail"))
+
+
+def test_td3_refiner_updates_on_the_demonstrations_before_its_first_step(tmp_path):
+    env = gym.make("InvertedPendulum-v5")
+    cfg = ImitateRefineConfig(demo_episodes=1, bc_epochs=5, actor_warmup_updates=50, demo_updates=7)
+    plan = _plan(tmp_path, env, "td3", cfg)
+    assert plan.handover["actor_warmup_updates"] == 57  # the actor still waits 50 updates online
+    learner = refine_factory(env, 0, plan=plan)
+    assert learner.critic_updates == 7 and learner.total_steps == 0 and learner.buffer.size == 999
+    # The actor did not move: its Polyak target, a copy of the clone, still equals it.
+    pairs = zip(learner.actor_target.parameters(), learner.policy.parameters(), strict=True)
+    assert all(torch.equal(a, b) for a, b in pairs)
+    assert not all(
+        torch.equal(a, b)
+        for a, b in zip(*(c.parameters() for c in (learner.critics, learner.critic_target)), strict=True)
+    )
+    assert learner.loss_terms[0].coef == 0.4  # no actor step yet, so the anchor has not decayed
+    with pytest.raises(ValueError, match="demo_updates"):
+        ImitateRefineConfig(demo_updates=-1)
