@@ -309,7 +309,15 @@ def imitate_policy(policy: Any, demonstrations: Demonstrations, env: gym.Env, se
     """
     config = plan.config
     if config.imitation == "bc":
-        return clone_policy(policy, demonstrations, config, seed=seed)
+        path = _clone_cache_path(policy, demonstrations, seed, plan)
+        if path is not None and path.is_file():
+            policy.load_state_dict(torch.load(path, weights_only=True))
+            return policy
+        clone_policy(policy, demonstrations, config, seed=seed)
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            atomic_write(path, lambda fh: torch.save(policy.state_dict(), fh))
+        return policy
     learner = plan.refiner.factory(env, seed, policy=policy)
     adversarial = (GAIL if config.imitation == "gail" else AIRL)(learner, demonstrations)
     train_env = gym.make(env.spec.id, **env.spec.kwargs) if env.spec is not None else copy.deepcopy(env)
@@ -453,6 +461,28 @@ def _prepare(
                 f"cannot be pickled ({exc}); use module-level classes and functions or runner='serial'"
             ) from None
     return plan
+
+
+def _clone_cache_path(policy: Any, demonstrations: Demonstrations, seed: int, plan: _Plan) -> Path | None:
+    """Where the behaviour clone of ``seed`` is kept for the other job of the seed (BC alone and BC
+    then RL fit the same clone; the fit uses its own seeded generator, so the kept weights are
+    those a second fit would give): ``clone_seed<seed>_<digest>.pt`` in ``plan.cache_dir``, the
+    digest over the BC settings, the policy's class and parameter shapes and the demonstrations'
+    arrays. None without a cache folder or for a policy without ``state_dict``."""
+    if plan.cache_dir is None or not callable(getattr(policy, "state_dict", None)):
+        return None
+    import hashlib
+
+    c = plan.config
+    digest = hashlib.sha256()
+    shapes = [(k, tuple(v.shape)) for k, v in policy.state_dict().items()]
+    settings = [c.bc_learning_rate, c.bc_batch_size, c.bc_epochs, c.handover_std, seed, shapes]
+    digest.update(
+        json.dumps([type(policy).__module__, type(policy).__qualname__, settings], default=repr).encode()
+    )
+    for array in (demonstrations.observations, demonstrations.actions, demonstrations.episode_lengths):
+        digest.update(np.ascontiguousarray(array).tobytes())
+    return Path(plan.cache_dir) / f"clone_seed{seed}_{digest.hexdigest()[:10]}.pt"
 
 
 def _demo_digest(expert: ExpertSpec, config: ImitateRefineConfig) -> str:

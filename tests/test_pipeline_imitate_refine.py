@@ -385,3 +385,24 @@ def test_td3_refiner_updates_on_the_demonstrations_before_its_first_step(tmp_pat
     assert learner.loss_terms[0].coef == 0.4  # no actor step yet, so the anchor has not decayed
     with pytest.raises(ValueError, match="demo_updates"):
         ImitateRefineConfig(demo_updates=-1)
+
+
+def test_the_clone_is_fitted_once_per_seed_and_kept_for_the_other_job(tmp_path):
+    import dataclasses
+
+    from pipelines.imitate_refine import bc_factory
+
+    env = gym.make("InvertedPendulum-v5")
+    plan = _plan(tmp_path, env, "ppo", ImitateRefineConfig(demo_episodes=1, bc_epochs=5))
+    torch.manual_seed(0)
+    first = bc_factory(env, 0, plan=plan).state_dict()  # fits, keeps the weights
+    (kept,) = tmp_path.glob("clone_seed0_*.pt")
+    torch.manual_seed(0)
+    second = bc_factory(env, 0, plan=plan).state_dict()  # reads them back
+    torch.manual_seed(0)
+    fresh = bc_factory(env, 0, plan=dataclasses.replace(plan, cache_dir=None)).state_dict()  # fits again
+    for key, value in first.items():
+        assert torch.equal(value, second[key]) and torch.equal(value, fresh[key]), key
+    other = dataclasses.replace(plan, config=dataclasses.replace(plan.config, bc_epochs=6))
+    bc_factory(env, 0, plan=other)  # other BC settings: another clone, not the kept one
+    assert len(list(tmp_path.glob("clone_seed0_*.pt"))) == 2 and kept.is_file()
