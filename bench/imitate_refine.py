@@ -4,9 +4,12 @@ Each case is one :func:`pipelines.imitate_refine.run_imitate_refine` (RL from sc
 then RL and the expert, every seed on the same evaluation starts) and one row of the table: the
 expert's, BC's, scratch's and BC then RL's final returns (mean over seeds), BC then RL's gain over
 the expert, the median steps BC then RL needs to reach RL from scratch's final return (against the
-budget), and the pipeline's four claims over seeds (faster to the expert's return, no collapse after
-the hand-over, ends 10% above expert and BC, scratch's final within a third of the budget). CPU
-seconds of all jobs (children's user + system time) beside the wall time.
+budget) and the median steps RL from scratch itself needs to come within the same tolerance of its
+own final return (a budget far past that makes "within a third of the budget" easy), the seeds on
+which BC alone is already there (``BC>=``: nothing left to refine on them), and the pipeline's four
+claims over seeds (faster to the expert's return, no collapse after the hand-over, ends 10% above
+expert and BC, scratch's final within a third of the budget). CPU seconds of all jobs (children's
+user + system time) beside the wall time.
 
 Cases (``--cases``):
 
@@ -15,11 +18,24 @@ Cases (``--cases``):
   demonstrations, PPO with RL Zoo's settings;
 * ``pendulum-flawed-mpc-td3``: the same expert and demonstrations, TD3 as the refiner (the
   demonstrations go into its replay buffer);
+* ``pendulum-flawed-mpc-td3-pretrained``: the same with 4,000 updates of TD3 on the demonstrations
+  alone before its first environment step, the actor held (``demo_updates``);
+* ``pendulum-flawed-mpc-sac``: the same with SAC (the demonstrations in its replay buffer, the KL
+  anchor decaying per gradient step);
 * ``pendulum-weak-cem-ppo``: the same with CEM of a 10-step horizon and 30 samples on the exact model;
 * ``pendulum-mpc-ppo``: the same with the strong casadi swing-up MPC (horizon 30) as the expert;
 * ``inverted-pendulum-lqr-ppo``, ``inverted-pendulum-lqr-td3``: InvertedPendulum-v5 with the LQR
   expert (the clone starts at the maximum: only the hand-over without collapse can show);
 * ``halfcheetah-mppi-td3``: HalfCheetah-v5 with a short-horizon MPPI on the simulator (long).
+
+Measured (2 shared cores under load 3, ``--cases pendulum-flawed-mpc-td3-pretrained --seeds 0 1 2
+--workers 1``; 972 CPU s): expert -659 / -410 / -672, BC -309 / -284 / -690, RL from scratch -179 /
+-161 / -198, BC then RL -174 / -156 / -197 (+74% / +62% / +71% over the expert, +44% / +45% / +71%
+over BC); BC then RL reaches scratch's final return at 2,250 / 3,000 / 3,000 steps, scratch itself
+comes within 5% of it at 7,500 (median); the lowest return after the hand-over is 0.7% below BC's;
+all four claims hold. Without the demonstration updates (``pendulum-flawed-mpc-td3``, an earlier
+run) BC then RL sat at BC's return until about 5,000 steps and reached scratch's final at 6,750 /
+6,000 / 5,250, when scratch did.
 
 ``--bc-mpc`` measures behaviour cloning of the Pendulum-v1 swing-up MPC alone (40 demonstrations)
 into a 64-64 ``DeterministicMLPPolicy`` and a ``GaussianMLPPolicy``'s mean on 20 unseen starts.
@@ -43,7 +59,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from pipelines.imitate_refine import run_imitate_refine  # noqa: E402
+from pipelines.imitate_refine import SCRATCH, ImitateRefineConfig, run_imitate_refine  # noqa: E402
 
 
 @dataclass(frozen=True)
@@ -60,6 +76,10 @@ class Case:
 CASES = {
     "pendulum-flawed-mpc-ppo": Case("Pendulum-v1", "mpc", "ppo", 40_960, 20_480),
     "pendulum-flawed-mpc-td3": Case("Pendulum-v1", "mpc", "td3", 15_000, 6_000),
+    "pendulum-flawed-mpc-td3-pretrained": Case(
+        "Pendulum-v1", "mpc", "td3", 15_000, 6_000, kwargs={"config": ImitateRefineConfig(demo_updates=4000)}
+    ),
+    "pendulum-flawed-mpc-sac": Case("Pendulum-v1", "mpc", "sac", 15_000, 6_000),
     "pendulum-weak-cem-ppo": Case(
         "Pendulum-v1",
         "cem",
@@ -100,11 +120,13 @@ def run_case(name: str, case: Case, *, seeds: list[int], quick: bool, out: Path,
     wall, cpu = time.perf_counter() - wall, _children_cpu() - cpu
     print(result.table(), flush=True)
     f = result.seeds
-    steps = [s.steps_refined_to_scratch_final for s in f]
-    reached = [s for s in steps if s is not None]
-    median = (
-        f"{np.median(reached):,.0f}" if len(reached) == len(steps) else f"{len(reached)}/{len(steps)} seeds"
-    )
+    median = _median_steps([s.steps_refined_to_scratch_final for s in f])
+    # How long RL from scratch itself takes to come within the tolerance of its own final return: a
+    # budget far beyond it makes "within a third of the budget" easy for any start.
+    scratch_curves = result.comparison.curves[SCRATCH]
+    own = _median_steps([scratch_curves[s.seed].steps_to(s.scratch_target) for s in f])
+    # Seeds where BC alone is already within the tolerance of scratch's final: nothing to refine there.
+    trivial = sum(s.bc_return >= s.scratch_target for s in f)
 
     def mean(attr: str) -> float:
         return float(np.mean([getattr(s, attr) for s in f]))
@@ -112,9 +134,17 @@ def run_case(name: str, case: Case, *, seeds: list[int], quick: bool, out: Path,
     return (
         f"{name:<26} {result.expert:<16} {result.refiner:<5} {budget:>7,} {mean('expert_return'):>8.1f} "
         f"{mean('bc_return'):>8.1f} {mean('scratch_final'):>8.1f} {mean('refined_final'):>8.1f} "
-        f"{mean('gain_over_expert'):>+8.1%} {median:>12} {result.faster!s:>6} {result.no_collapse!s:>6} "
+        f"{mean('gain_over_expert'):>+8.1%} {median:>12} {own:>12} {trivial:>4} "
+        f"{result.faster!s:>6} {result.no_collapse!s:>6} "
         f"{result.beats_expert!s:>6} {result.third_of_steps!s:>6} {cpu:>7.0f} {wall:>6.0f}"
     )
+
+
+def _median_steps(steps: list[int | None]) -> str:
+    reached = [s for s in steps if s is not None]
+    if len(reached) < len(steps):
+        return f"{len(reached)}/{len(steps)} seeds"
+    return f"{np.median(reached):,.0f}"
 
 
 def bc_of_mpc(seeds: list[int], *, demo_episodes: int = 40, eval_episodes: int = 20) -> None:
@@ -175,7 +205,8 @@ def main() -> None:
     print(f"\nseeds {seeds}; returns are means over seeds of the last evaluation")
     print(
         f"{'case':<26} {'expert':<16} {'RL':<5} {'budget':>7} {'expert':>8} {'BC':>8} {'scratch':>8} "
-        f"{'BC+RL':>8} {'vs exp.':>8} {'to scratch':>12} {'faster':>6} {'no col':>6} {'beats':>6} "
+        f"{'BC+RL':>8} {'vs exp.':>8} {'to scratch':>12} {'scr. itself':>12} {'BC>=':>4} {'faster':>6} "
+        f"{'no col':>6} {'beats':>6} "
         f"{'third':>6} {'cpu s':>7} {'wall s':>6}"
     )
     print("\n".join(rows))
