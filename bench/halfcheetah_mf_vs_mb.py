@@ -17,9 +17,11 @@ episodes with fixed seeds. PETS is judged by the 1000-step episode its planner h
 the real environment (evaluating CEM on extra episodes would double its cost), so its steps-to-return
 have a resolution of one episode. "Steps to R" is the real-step count at the first score of R or
 more; a run stops there (``--full``: runs its whole budget). CPU and wall seconds per real step count
-training only (evaluations excluded; torch on 1 thread, one process). "x fewer" is the model-free
-reference's median steps over the model-based entry's median (a reference seed that never reached R
-counts its budget, and the ratio is then a lower bound, ``>``).
+training only (evaluations excluded; torch on 1 thread, one process). "x vs M" (model-based rows)
+is model-free M's median steps over the entry's median over the seeds that reached R, i.e. how many
+times fewer real steps it needed (a seed of M that never reached R
+counts its budget, and the ratio is then a lower bound, ``>``; a model-based entry that reached R on
+no seed within its budget gets the upper bound reference / budget, ``<``).
 
     .venv/bin/python bench/halfcheetah_mf_vs_mb.py --quick   # smoke: 1 seed, 100-step episodes
     .venv/bin/python bench/halfcheetah_mf_vs_mb.py --methods PETS --seeds 0 1 2 --out runs/hc_pets
@@ -151,6 +153,8 @@ def read_runs(folders: Sequence[Path], target: float | None = None) -> list[dict
             with open(Path(folder) / "curves.csv") as f:
                 curves = list(csv.DictReader(f))
         for r in runs:
+            r.setdefault("target", str(TARGET))  # rows written before these columns were
+            r.setdefault("full", "False")
             r["seed"] = int(r["seed"])
             r["steps_to_target"] = int(r["steps_to_target"]) if r["steps_to_target"] else None
             for k in ("final_return", "best_return", "cpu_s_per_step", "wall_s_per_step", "target"):
@@ -210,11 +214,15 @@ def summarise(rows: Sequence[Mapping[str, Any]], target: float = TARGET) -> tupl
         ratios = ""
         for c in cols:
             ref, bound = refs[c]
-            ok = s["method"] in MODEL_BASED and s["median_steps"]
-            ratio = ref / s["median_steps"] if ok else None
+            mb = s["method"] in MODEL_BASED
+            ratio = ref / s["median_steps"] if mb and s["median_steps"] else None
             s[f"x_vs_{c}"] = ratio
             s[f"x_vs_{c}_is_lower_bound"] = bool(ratio is not None and bound)
-            ratios += f"{'-' if ratio is None else ('>' if bound else '') + f'{ratio:.1f}':>10}"
+            # Reached on no seed within its budget while the reference did: at most ref / budget.
+            upper = ref / s["budget"] if mb and s["median_steps"] is None and not bound else None
+            s[f"x_vs_{c}_upper_bound"] = upper
+            text = "-" if ratio is None else (">" if bound else "") + f"{ratio:.1f}"
+            ratios += f"{text if upper is None else f'<{upper:.1f}':>10}"
         finals = " ".join(f"{v:.0f}" for v in s["final_returns"])
         lines.append(
             f"{s['method']:<20} {s['budget']:>7} {s['reached']:>7} {per_seed:>22} {median:>7} {ratios}"

@@ -43,6 +43,11 @@ def test_summary_ratios_and_lower_bound():
     assert pets["x_vs_PPO"] == pytest.approx(50.0)
     assert summary[1]["x_vs_SAC"] is None  # no ratio for a model-free row
     assert ">6.0" in text and "x vs PPO" in text and "x vs TD3" not in text
+    # Not reached within 4000 steps while PPO reached it at 40,000: at most 10x fewer.
+    rows = [_row("PETS", 0, None, 4000), _row("PPO", 0, 40_000, 100_000)]
+    summary, text = bench.summarise(rows)
+    assert summary[0]["x_vs_PPO"] is None and summary[0]["x_vs_PPO_upper_bound"] == pytest.approx(10.0)
+    assert "<10.0" in text
 
 
 def test_tiny_run_and_merge(tmp_path):
