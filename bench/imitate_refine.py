@@ -35,7 +35,10 @@ over BC); BC then RL reaches scratch's final return at 2,250 / 3,000 / 3,000 ste
 comes within 5% of it at 7,500 (median); the lowest return after the hand-over is 0.7% below BC's;
 all four claims hold. Without the demonstration updates (``pendulum-flawed-mpc-td3``, an earlier
 run) BC then RL sat at BC's return until about 5,000 steps and reached scratch's final at 6,750 /
-6,000 / 5,250, when scratch did.
+6,000 / 5,250, when scratch did. ``pendulum-flawed-mpc-sac --quick`` (seed 0, 6,000 steps, 237 CPU
+s): BC then RL falls from the clone's -574 to -1106 within 600 steps and reaches scratch's final
+(-172) at 5,700 steps, scratch itself at 5,100: SAC has no actor warm-up, so its actor follows the
+untrained critic from the first step (the KL anchor does not hold it).
 
 ``--bc-mpc`` measures behaviour cloning of the Pendulum-v1 swing-up MPC alone (40 demonstrations)
 into a 64-64 ``DeterministicMLPPolicy`` and a ``GaussianMLPPolicy``'s mean on 20 unseen starts.
