@@ -23,6 +23,7 @@ from mbpg.cli import (
     add_seeds,
     default_out,
     key_value,
+    nonneg_int,
     plain,
     positive_int,
     run_command,
@@ -132,6 +133,7 @@ def _imitate_refine(args: argparse.Namespace, out: Path, budget: int | None) -> 
             demo_episodes=args.demo_episodes,
             imitation=args.imitation,
             imitation_steps=args.imitation_steps,
+            demo_updates=args.demo_updates,
         ),
         progress=not args.quiet,
         checkpoint_every=args.checkpoint_every,
@@ -313,6 +315,13 @@ def _imitate_refine_options(p: argparse.ArgumentParser) -> None:
         type=positive_int,
         default=20_000,
         help="environment steps of the GAIL or AIRL step (default 20000)",
+    )
+    p.add_argument(
+        "--demo-updates",
+        type=nonneg_int,
+        default=0,
+        help="off-policy refiners: updates on the demonstrations alone before the first step, the "
+        "actor held (DQfD's pre-training; default 0)",
     )
 
 

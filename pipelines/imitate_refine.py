@@ -443,6 +443,11 @@ def _prepare(
             "actor_warmup_updates": config.actor_warmup_updates + config.demo_updates,
         }
         handover.update({k: v for k, v in wanted.items() if k in fields})
+    if config.demo_updates and "actor_warmup_updates" not in handover:
+        raise ValueError(
+            f"ImitateRefineConfig.demo_updates: updates on the demonstrations before the first step need "
+            f"an off-policy refiner with an actor warm-up ('ddpg', 'td3', 'sac'), got {refiner.name!r}"
+        )
     if config.pretrain_critic and not has_value_critic:
         raise ValueError(
             f"ImitateRefineConfig.pretrain_critic: {refiner.name!r} has no state-value critic to fit "

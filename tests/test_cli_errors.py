@@ -71,6 +71,8 @@ SPECIFIC = {
         (["--budget", "-3"], "argument --budget: expected a positive integer, got '-3'"),
         (["--budget", "0"], "argument --budget: expected a positive integer, got '0'"),
         (["--demo-episodes", "0"], "argument --demo-episodes: expected a positive integer, got '0'"),
+        (["--demo-updates", "-1"], "argument --demo-updates: expected an integer >= 0, got '-1'"),
+        (["--demo-updates", "100"], "ImitateRefineConfig.demo_updates: updates on the demonstrations"),
         (["--eval-episodes", "0"], "argument --eval-episodes: expected a positive integer, got '0'"),
         (["--refiner", "nosuch"], "argument --refiner: invalid choice: 'nosuch'"),
         (["--expert", "nosuch"], "expert: expected one of ('lqr', 'mpc', 'mppi', 'cem'), a path to a .npz"),

@@ -146,6 +146,22 @@ def test_an_update_moves_the_actor_critics_and_alpha_and_fixed_alpha_stays():
     assert math.isclose(fixed.alpha, 0.1, rel_tol=1e-12)
 
 
+def test_actor_warmup_holds_the_actor_and_alpha_while_the_critics_learn():
+    learner = small_sac(learning_starts=20, actor_warmup_updates=30)
+    env = gym.make("Pendulum-v1")
+    actor = torch.nn.utils.parameters_to_vector(learner.policy.parameters()).detach().clone()
+    critic = torch.nn.utils.parameters_to_vector(learner.critics.parameters()).detach().clone()
+    learner.learn(env, total_steps=40, progress=False)  # 21 critic steps, all within the warm-up
+    assert learner.critic_updates == 21 and learner.alpha == 1.0
+    assert torch.equal(actor, torch.nn.utils.parameters_to_vector(learner.policy.parameters()))
+    assert not torch.equal(critic, torch.nn.utils.parameters_to_vector(learner.critics.parameters()))
+    learner.learn(env, total_steps=60, progress=False)  # past the warm-up: the actor and alpha move
+    assert not torch.equal(actor, torch.nn.utils.parameters_to_vector(learner.policy.parameters()))
+    assert learner.alpha != 1.0
+    with pytest.raises(ValueError, match="SACConfig.actor_warmup_updates: expected an integer >= 0, got -1"):
+        SACConfig(actor_warmup_updates=-1)
+
+
 def test_loss_terms_join_the_actor_loss_a_zero_weight_one_trains_bitwise_as_none():
     runs = []
     for coef in (None, 0.0, 5.0):

@@ -70,6 +70,10 @@ class SACConfig:
     """Transitions kept in the replay buffer (oldest dropped first)."""
     learning_starts: int = 100
     """Uniformly random steps before learning starts."""
+    actor_warmup_updates: int = 0
+    """Critic steps before the actor's and the temperature's first step: a started actor (e.g.
+    cloned from an expert) keeps its behaviour while the critics learn its values (the targets
+    still follow them by Polyak averaging), as :attr:`DDPGConfig.actor_warmup_updates`."""
     batch_size: int = 256
     """Minibatch size of each gradient step."""
     train_freq: int = 1
@@ -111,10 +115,10 @@ class SACConfig:
         )
         check_unit_interval(self, "discount", "tau")
         check_buffer_holds_batch(self)
-        if isinstance(self.learning_starts, bool) or self.learning_starts < 0:
-            raise ValueError(
-                f"SACConfig.learning_starts: expected a value >= 0, got {self.learning_starts!r}"
-            )
+        for name in ("learning_starts", "actor_warmup_updates"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+                raise ValueError(f"SACConfig.{name}: expected an integer >= 0, got {value!r}")
         if not isinstance(self.learn_alpha, bool):
             raise ValueError(f"SACConfig.learn_alpha: expected a bool, got {self.learn_alpha!r}")
         if self.target_entropy is not None and not math.isfinite(self.target_entropy):
@@ -284,6 +288,11 @@ class SAC(BatchLearner):
             critic_loss.backward()
             self.critic_optimizer.step()
             self.critic_updates += 1
+            out["critic_loss"] = float(critic_loss.detach())
+            if self.critic_updates <= cfg.actor_warmup_updates:  # the actor and alpha wait
+                if self.critic_updates % cfg.target_update_interval == 0:
+                    polyak_update(self._target_pairs, cfg.tau)
+                continue
 
             actions, log_prob = self._policy.sample_and_log_prob(obs, generator=self.generator)
             q_pi = torch.min(*(q(obs, actions) for q in self.critics))
@@ -302,7 +311,6 @@ class SAC(BatchLearner):
                 out["alpha_loss"] = float(alpha_loss.detach())
             if self.critic_updates % cfg.target_update_interval == 0:
                 polyak_update(self._target_pairs, cfg.tau)
-            out["critic_loss"] = float(critic_loss.detach())
             out["actor_loss"] = float(actor_loss.detach())
             out["entropy"] = float(-log_prob.detach().mean())
         out["alpha"] = self.alpha
