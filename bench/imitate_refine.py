@@ -20,25 +20,13 @@ Cases (``--cases``):
   demonstrations go into its replay buffer);
 * ``pendulum-flawed-mpc-td3-pretrained``: the same with 4,000 updates of TD3 on the demonstrations
   alone before its first environment step, the actor held (``demo_updates``);
-* ``pendulum-flawed-mpc-sac``: the same with SAC (the demonstrations in its replay buffer, the KL
-  anchor decaying per gradient step);
+* ``pendulum-flawed-mpc-sac``: the same with SAC (the demonstrations in its replay buffer, the
+  critics' warm-up before the actor moves, the KL anchor decaying per gradient step);
 * ``pendulum-weak-cem-ppo``: the same with CEM of a 10-step horizon and 30 samples on the exact model;
 * ``pendulum-mpc-ppo``: the same with the strong casadi swing-up MPC (horizon 30) as the expert;
 * ``inverted-pendulum-lqr-ppo``, ``inverted-pendulum-lqr-td3``: InvertedPendulum-v5 with the LQR
   expert (the clone starts at the maximum: only the hand-over without collapse can show);
 * ``halfcheetah-mppi-td3``: HalfCheetah-v5 with a short-horizon MPPI on the simulator (long).
-
-Measured (2 shared cores under load 3, ``--cases pendulum-flawed-mpc-td3-pretrained --seeds 0 1 2
---workers 1``; 972 CPU s): expert -659 / -410 / -672, BC -309 / -284 / -690, RL from scratch -179 /
--161 / -198, BC then RL -174 / -156 / -197 (+74% / +62% / +71% over the expert, +44% / +45% / +71%
-over BC); BC then RL reaches scratch's final return at 2,250 / 3,000 / 3,000 steps, scratch itself
-comes within 5% of it at 7,500 (median); the lowest return after the hand-over is 0.7% below BC's;
-all four claims hold. Without the demonstration updates (``pendulum-flawed-mpc-td3``, an earlier
-run) BC then RL sat at BC's return until about 5,000 steps and reached scratch's final at 6,750 /
-6,000 / 5,250, when scratch did. ``pendulum-flawed-mpc-sac --quick`` (seed 0, 6,000 steps, 237 CPU
-s): BC then RL falls from the clone's -574 to -1106 within 600 steps and reaches scratch's final
-(-172) at 5,700 steps, scratch itself at 5,100: SAC has no actor warm-up, so its actor follows the
-untrained critic from the first step (the KL anchor does not hold it).
 
 ``--bc-mpc`` measures behaviour cloning of the Pendulum-v1 swing-up MPC alone (40 demonstrations)
 into a 64-64 ``DeterministicMLPPolicy`` and a ``GaussianMLPPolicy``'s mean on 20 unseen starts.
