@@ -277,9 +277,10 @@ def test_shared_workers_reuse_one_pool_across_calls_and_replace_a_broken_one():
         first = set(run_jobs(_job_pid, specs, workers=2, progress=False))
         with shared_workers():  # nested: the outer block's pool
             second = set(run_jobs(_job_pid, specs, workers=2, progress=False))
-        assert first == second and len(first) <= 2 and os.getpid() not in first
+        # Every job of both calls ran in the same two workers (a call may keep one of them idle).
+        assert len(first | second) <= 2 and os.getpid() not in first | second
         killed = run_jobs(_job_pid, [SimpleNamespace(entry="pid", seed=-1)], workers=2, progress=False)
         assert isinstance(killed[0], JobFailure) and killed[0].error_type == "BrokenProcessPool"
         after = run_jobs(_job_pid, specs, workers=2, progress=False)  # a fresh pool replaces it
-        assert all(isinstance(p, int) for p in after) and set(after).isdisjoint(first)
+        assert all(isinstance(p, int) for p in after) and set(after).isdisjoint(first | second)
     assert experiment._SHARED_POOLS is None

@@ -354,7 +354,7 @@ def test_sac_refiner_starts_from_the_clone_with_the_demonstrations_in_its_buffer
 
     env = gym.make("InvertedPendulum-v5")
     plan = _plan(tmp_path, env, "sac", ImitateRefineConfig(demo_episodes=1, bc_epochs=30))
-    assert plan.off_policy and plan.handover == {"learning_starts": 0}
+    assert plan.off_policy and plan.handover == {"learning_starts": 0, "actor_warmup_updates": 1000}
     assert plan.config.pretrain_critic is False
     learner = refine_factory(env, 0, plan=plan)
     assert isinstance(learner, SAC) and learner.config.learning_starts == 0
