@@ -10,6 +10,9 @@ Methods (the zoo's factories with their HalfCheetah-v5 settings, :data:`mbpg.zoo
 
 * PETS (Chua et al. 2018; CEM with trajectory sampling on a probabilistic ensemble) with the known
   reward, and PETS-learned-reward (the ensemble's reward head);
+* DynaPG (:func:`mbpg.zoo.dyna`: MBPO-style, SAC 64-64 with 10 updates per real step on real and
+  1-step ensemble branches, the known reward and termination; not in the default run: its cost
+  per real step grows with the ensemble refits);
 * PPO, TD3 and SAC (Stable-Baselines3's defaults).
 
 Model-free learners are evaluated every ``every`` real steps on ``--eval-episodes`` deterministic
@@ -52,7 +55,9 @@ from mbpg.rollout import evaluate
 
 ENV = "HalfCheetah-v5"
 TARGET = 500.0
-MODEL_BASED = ("PETS", "PETS-learned-reward")
+MODEL_BASED = ("PETS", "PETS-learned-reward", "DynaPG")
+#: Scored by their training episodes (a CEM planner: evaluating it on extra episodes costs as much).
+PLANNED = ("PETS", "PETS-learned-reward")
 #: The model-free references the ratios are taken against, in column order.
 REFERENCES = ("PPO", "SAC", "TD3")
 
@@ -60,6 +65,7 @@ REFERENCES = ("PPO", "SAC", "TD3")
 METHODS: dict[str, tuple[str, int, int]] = {
     "PETS": ("pets", 5000, 1000),
     "PETS-learned-reward": ("pets-learned-reward", 5000, 1000),
+    "DynaPG": ("dyna", 5000, 1000),
     "PPO": ("ppo", 301_056, 10_240),
     "SAC": ("sac", 20_000, 1000),
     "TD3": ("td3", 20_000, 1000),
@@ -73,6 +79,7 @@ QUICK: dict[str, tuple[int, int, dict[str, Any]]] = {
         100,
         {"initial_steps": 100, "steps_per_fit": 100, "horizon": 5, "num_samples": 20},
     ),
+    "DynaPG": (400, 200, {}),
     "PPO": (1024, 512, {"n_steps": 256}),
     "SAC": (400, 200, {"learning_starts": 100}),
     "TD3": (400, 200, {"learning_starts": 100}),
@@ -107,7 +114,7 @@ def run(
         result = learner.learn(env, total_steps=min(every, budget - learner.total_steps), progress=False)
         wall += time.perf_counter() - w0
         cpu += time.process_time() - c0
-        if name in MODEL_BASED:
+        if name in PLANNED:
             finished = [u.episode_return_mean for u in result.updates if np.isfinite(u.episode_return_mean)]
             if not finished:  # no episode ended in this chunk (the random steps before the first fit)
                 continue
@@ -242,7 +249,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="smoke run: 1 seed, 100-step episodes")
     parser.add_argument("--seeds", type=int, nargs="+", default=None, help="default 0 1 2 (quick: 0)")
-    parser.add_argument("--methods", nargs="+", default=None, help=f"subset of {list(METHODS)}")
+    parser.add_argument(
+        "--methods", nargs="+", default=None, help=f"subset of {list(METHODS)} (default: all but DynaPG)"
+    )
     parser.add_argument(
         "--budget", type=int, default=None, help="real steps of each run (default per method)"
     )
@@ -262,7 +271,7 @@ def main() -> None:
         return
     names = {m.lower(): m for m in METHODS}
     chosen = []
-    for m in args.methods or list(METHODS):
+    for m in args.methods or [m for m in METHODS if m != "DynaPG"]:
         if m.lower() not in names:
             raise SystemExit(f"--methods: expected names among {list(METHODS)}, got {m!r}")
         chosen.append(names[m.lower()])
