@@ -124,5 +124,3 @@ def finite_number(
         bound = f"{'>' if open_low else '>='} {low}" + (f" and <= {high}" if high < math.inf else "")
         raise ValueError(f"{name}: expected a finite number {bound}, got {value!r}")
     return float(value)
-
-

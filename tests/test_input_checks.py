@@ -199,9 +199,7 @@ def test_a_reward_wrapper_is_kept_with_several_environments(num_envs, kind):
     assert np.isfinite(plain)
     np.testing.assert_allclose(scaled, 10.0 * plain, rtol=1e-12)
     vec = make_vector_env(ScaleReward(gym.make(LQ), 10.0), num_envs=num_envs)
-    assert vec.num_envs == num_envs and all(
-        isinstance(e, ScaleReward) for e in getattr(vec, "envs", [])
-    )
+    assert vec.num_envs == num_envs and all(isinstance(e, ScaleReward) for e in getattr(vec, "envs", []))
     vec.close()
 
 
