@@ -104,10 +104,11 @@ class ImitateRefineConfig:
     actor_warmup_updates: int = 1000
     """Off-policy refiners whose config has the field: critic steps before the clone's actor moves."""
     demo_updates: int = 0
-    """Off-policy refiners whose config has ``actor_warmup_updates`` (DDPG, TD3): updates of the
+    """Off-policy refiners whose config has ``actor_warmup_updates`` (DDPG, TD3, SAC): updates of the
     refiner on its replay buffer, which holds the demonstrations alone, before its first environment
     step, the actor held meanwhile (its warm-up is lengthened by as many): the pre-training phase of
-    DQfD (Hester et al. 2018) for the critic only. They are not environment steps."""
+    DQfD (Hester et al. 2018) for the critic only. They are not environment steps. A refiner
+    without an actor warm-up (PPO, A2C, TRPO) is refused for ``demo_updates > 0``."""
     tolerance: float = 0.05
     """A return counts as reached within ``tolerance * |return|``."""
     max_drop: float = 0.10
