@@ -125,8 +125,8 @@ __all__ = [
     "read_job_file",
     "run_job",
     "run_jobs",
-    "shared_workers",
     "run_saved_jobs",
+    "shared_workers",
 ]
 
 RUNNERS = ("serial", "process", "ray")
