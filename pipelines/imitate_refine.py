@@ -18,7 +18,7 @@ Silver et al. 2016, Nature 529) on any gymnasium task with Box observations:
    (:class:`mbpg.learners.KLAnchor`) for a stochastic policy, the squared distance to the clone's
    action scaled by ``mean |Q|`` (:class:`mbpg.learners.SquaredDistanceAnchor`, the scale of
    TD3+BC, Fujimoto & Gu 2021) for a deterministic one. An off-policy refiner (one with
-   ``add_transitions`` or a replay ``buffer``: DDPG, TD3, SAC) also gets the demonstrations in its
+   ``add_transitions``: DDPG, TD3, SAC) also gets the demonstrations in its
    replay buffer and, where its config has the fields, acts with the clone from the first step and
    warms its critic up before the actor moves (DDPG from demonstrations, Vecerik et al. 2017,
    without prioritised replay). An actor-critic with a state-value critic (PPO, A2C, TRPO) has
@@ -61,7 +61,6 @@ from mbpg.experiment import Comparison, compare
 from mbpg.interfaces import DeterministicPolicy, StochasticPolicy
 from mbpg.learners import KLAnchor, SquaredDistanceAnchor
 from mbpg.learners.critics import ValueNetwork
-from mbpg.learners.replay import ReplayBuffer
 from mbpg.plotting import plot_comparison
 from mbpg.rollout import Batch
 from pipelines.demonstration_critic import demonstration_returns, fit_critic_to_demonstrations
@@ -170,21 +169,9 @@ def anchor_terms(policy: Any, config: ImitateRefineConfig, *, off_policy: bool =
 
 
 def is_off_policy(learner: Any) -> bool:
-    """Whether ``learner`` learns from a replay buffer: it takes transitions (``add_transitions``,
-    DDPG and TD3) or holds a :class:`~mbpg.learners.replay.ReplayBuffer` as ``buffer`` (SAC)."""
-    return callable(getattr(learner, "add_transitions", None)) or isinstance(
-        getattr(learner, "buffer", None), ReplayBuffer
-    )
-
-
-def add_demonstrations(learner: Any, demonstrations: Demonstrations) -> None:
-    """Put the demonstrations' transitions into an off-policy ``learner``'s replay buffer (its
-    ``add_transitions`` where it has one, else its ``buffer``); they are not counted as its steps."""
-    transitions = demonstrations.transitions()
-    if callable(getattr(learner, "add_transitions", None)):
-        learner.add_transitions(*transitions)
-    else:
-        learner.buffer.add(*(np.asarray(x, dtype=np.float32) for x in transitions))
+    """Whether ``learner`` learns from a replay buffer that takes given transitions
+    (``add_transitions``: DDPG, TD3, SAC)."""
+    return callable(getattr(learner, "add_transitions", None))
 
 
 def pretrain_on_demonstrations(learner: Any, updates: int) -> None:
@@ -355,7 +342,7 @@ def refine_factory(env: gym.Env, seed: int, *, plan: _Plan) -> Any:
     terms = anchor_terms(policy, plan.config, off_policy=plan.off_policy)
     learner = plan.refiner.factory(env, seed, policy=policy, loss_terms=terms, **plan.handover)
     if plan.off_policy:
-        add_demonstrations(learner, demos)
+        learner.add_transitions(*demos.transitions())
         if "actor_warmup_updates" in plan.handover:
             pretrain_on_demonstrations(learner, plan.config.demo_updates)
     if plan.config.pretrain_critic:

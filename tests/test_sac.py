@@ -146,6 +146,20 @@ def test_an_update_moves_the_actor_critics_and_alpha_and_fixed_alpha_stays():
     assert math.isclose(fixed.alpha, 0.1, rel_tol=1e-12)
 
 
+def test_add_transitions_fills_the_buffer_without_counting_steps():
+    learner = small_sac()
+    rng = np.random.default_rng(0)
+    obs, nxt = rng.normal(size=(5, 3)), rng.normal(size=(5, 3))
+    learner.add_transitions(obs, rng.uniform(-2, 2, (5, 1)), rng.normal(size=5), nxt, np.zeros(5))
+    assert learner.buffer.size == 5 and learner.total_steps == 0
+    np.testing.assert_allclose(learner.buffer.next_obs[:5], nxt.astype(np.float32))
+    with pytest.raises(ValueError, match=r"actions: expected shape \(5, 1\) \(M = 5 rewards\), got \(5,\)"):
+        learner.add_transitions(obs, np.zeros(5), np.zeros(5), nxt, np.zeros(5))
+    with pytest.raises(ValueError, match="next_obs: expected finite values"):
+        learner.add_transitions(obs, np.zeros((5, 1)), np.zeros(5), nxt * np.nan, np.zeros(5))
+    assert learner.buffer.size == 5  # a refused call adds nothing
+
+
 def test_actor_warmup_holds_the_actor_and_alpha_while_the_critics_learn():
     learner = small_sac(learning_starts=20, actor_warmup_updates=30)
     env = gym.make("Pendulum-v1")

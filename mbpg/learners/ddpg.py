@@ -44,6 +44,7 @@ from mbpg.learners.replay import (
     actor_backward,
     adam,
     check_buffer_holds_batch,
+    checked_transitions,
     parameter_pairs,
     polyak_update,
 )
@@ -282,26 +283,17 @@ class DDPG(BatchLearner):
         """Put ``M`` transitions (e.g. demonstrations) into the replay buffer, as if experienced:
         ``obs``, ``next_obs`` ``[M, *obs_shape]``, ``actions [M, act_dim]``, ``rewards [M]``,
         ``terminated [M]`` (a time limit is not a termination). They are not counted as steps."""
-        obs_shape = self._policy.observation_space.shape
-        count = len(np.atleast_1d(rewards))
-        shapes = {
-            "obs": (count, *obs_shape),
-            "actions": (count, len(self.low)),
-            "rewards": (count,),
-            "next_obs": (count, *obs_shape),
-            "terminated": (count,),
-        }
-        arrays = {}
-        for name, value in zip(shapes, (obs, actions, rewards, next_obs, terminated), strict=True):
-            arr = np.asarray(value, dtype=np.float64)
-            if arr.shape != shapes[name]:
-                raise ValueError(
-                    f"{name}: expected shape {shapes[name]} (M = {count} rewards), got {arr.shape}"
-                )
-            if not np.all(np.isfinite(arr)):
-                raise ValueError(f"{name}: expected finite values, got NaN or inf")
-            arrays[name] = arr
-        self.buffer.add(**arrays)
+        self.buffer.add(
+            **checked_transitions(
+                self._policy.observation_space.shape,
+                len(self.low),
+                obs,
+                actions,
+                rewards,
+                next_obs,
+                terminated,
+            )
+        )
 
     def _polyak(self) -> None:
         polyak_update(self._target_pairs, self.config.tau)

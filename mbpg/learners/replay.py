@@ -177,6 +177,38 @@ class MixedReplay:
         self.model.load_state(state["model"])
 
 
+def checked_transitions(
+    obs_shape: tuple[int, ...],
+    act_dim: int,
+    obs: Any,
+    actions: Any,
+    rewards: Any,
+    next_obs: Any,
+    terminated: Any,
+) -> dict[str, np.ndarray]:
+    """``M`` given transitions (e.g. demonstrations) as float64 arrays keyed as
+    :meth:`ReplayBuffer.add` takes them, checked: ``obs``, ``next_obs`` ``[M, *obs_shape]``,
+    ``actions [M, act_dim]``, ``rewards [M]``, ``terminated [M]``, all finite; a wrong shape or a
+    NaN/inf raises ``ValueError`` naming the array."""
+    count = len(np.atleast_1d(rewards))
+    shapes = {
+        "obs": (count, *obs_shape),
+        "actions": (count, act_dim),
+        "rewards": (count,),
+        "next_obs": (count, *obs_shape),
+        "terminated": (count,),
+    }
+    arrays = {}
+    for name, value in zip(shapes, (obs, actions, rewards, next_obs, terminated), strict=True):
+        arr = np.asarray(value, dtype=np.float64)
+        if arr.shape != shapes[name]:
+            raise ValueError(f"{name}: expected shape {shapes[name]} (M = {count} rewards), got {arr.shape}")
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"{name}: expected finite values, got NaN or inf")
+        arrays[name] = arr
+    return arrays
+
+
 def check_buffer_holds_batch(config: Any) -> None:
     """``config.buffer_size >= config.batch_size`` (a minibatch is drawn from the buffer), else a
     ``ValueError`` naming the config's field."""

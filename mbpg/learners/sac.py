@@ -49,6 +49,7 @@ from mbpg.learners.replay import (
     actor_backward,
     adam,
     check_buffer_holds_batch,
+    checked_transitions,
     parameter_pairs,
     polyak_update,
 )
@@ -315,6 +316,22 @@ class SAC(BatchLearner):
             out["entropy"] = float(-log_prob.detach().mean())
         out["alpha"] = self.alpha
         return out | self.loss_term_metrics()
+
+    def add_transitions(self, obs: Any, actions: Any, rewards: Any, next_obs: Any, terminated: Any) -> None:
+        """Put ``M`` transitions (e.g. demonstrations) into the replay buffer, as if experienced, as
+        :meth:`mbpg.learners.DDPG.add_transitions`: ``obs``, ``next_obs`` ``[M, *obs_shape]``,
+        ``actions [M, act_dim]``, ``rewards [M]``, ``terminated [M]``. They are not counted as steps."""
+        self.buffer.add(
+            **checked_transitions(
+                self._policy.observation_space.shape,
+                len(self.low),
+                obs,
+                actions,
+                rewards,
+                next_obs,
+                terminated,
+            )
+        )
 
     def extra_state(self) -> dict[str, Any]:
         return {
