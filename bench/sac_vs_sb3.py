@@ -18,13 +18,6 @@ one run, where both libraries ran under the same load, not absolute figures acro
     .venv/bin/python bench/sac_vs_sb3.py --algos SAC --seeds 1 --steps 3000 --envs Pendulum-v1
     .venv/bin/python bench/sac_vs_sb3.py --halfcheetah   # adds HalfCheetah-v5 (50k steps, 1 seed)
 
-Measured (2 shared cores, 1 seed each; CPU steps/s, mbpg / SB3): Pendulum-v1 at 10k steps, quiet
-machine: SAC 68 / 58 (1.16x), TD3 114 / 100 (1.14x), DDPG 129 / 106 (1.21x), final returns equal
-(-110 / -108, -111 / -112, -110 / -108); SAC at 4k steps under load 9: 1.28x. InvertedPendulum-v5
-at 4k steps under load: SAC 1.06x, TD3 1.19x, DDPG 1.13x (neither library solves it in 4k steps).
-The step is compute-bound (the 256-256 matrix products forward and backward), and both libraries do
-the same products; the gain is the actor step's skipped critic weight gradients, fused Adam and less
-Python per step, far from 2x.
 """
 
 from __future__ import annotations
