@@ -72,13 +72,10 @@ METHODS: dict[str, tuple[str, int, int]] = {
 }
 # --quick: 100-step episodes, tiny budgets and a tiny PETS planner (a smoke run, not a result).
 QUICK_EPISODE = 100
+_TINY_PETS = {"initial_steps": 100, "steps_per_fit": 100, "horizon": 5, "num_samples": 20}
 QUICK: dict[str, tuple[int, int, dict[str, Any]]] = {
-    "PETS": (300, 100, {"initial_steps": 100, "steps_per_fit": 100, "horizon": 5, "num_samples": 20}),
-    "PETS-learned-reward": (
-        300,
-        100,
-        {"initial_steps": 100, "steps_per_fit": 100, "horizon": 5, "num_samples": 20},
-    ),
+    "PETS": (300, 100, _TINY_PETS),
+    "PETS-learned-reward": (300, 100, _TINY_PETS),
     "DynaPG": (400, 200, {}),
     "PPO": (1024, 512, {"n_steps": 256}),
     "SAC": (400, 200, {"learning_starts": 100}),
